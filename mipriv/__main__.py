@@ -1,0 +1,3 @@
+from mipriv.cli import main
+
+raise SystemExit(main())

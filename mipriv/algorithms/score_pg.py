@@ -1,0 +1,289 @@
+"""MI-constrained score-function policy gradients (paper Algorithm 1), written once for every env.
+
+``ScorePG(env, cfg)`` gives pure functions: ``init(member) -> TrainState`` and
+``run_chunk(state, member) -> (state, metrics)``, a ``lax.scan`` over ``train.log_every``
+iterations. Callers jit and vmap them over a batch of :class:`Member` settings (seeds,
+fixed multipliers, budgets) so a whole grid trains as one compiled program; the Python loop
+over chunks is only for logging and progress.
+
+One iteration (Algorithm 1's inner loop, with n = m = 1):
+  1. draw B trajectories from q_phi;
+  2. R_t = log p(u_t|a_t) - log p(u_t) from the batch's (a_t, u_t) frequency table;
+  3. policy loss = -1/(BT) sum log q(a_t|s_t) (G_t - theta(s_t, t))
+                   + sum_t lam_t * [model-based MI surrogate, eq. 4]
+                   - beta_i * mean entropy            (exploration bonus, see below)
+     baseline loss = 1/(BT) sum (theta(s_t, t) - G_t)^2; one Adam step on each;
+  4. budget arms: projected dual ascent on lam (mipriv.lagrange).
+
+The objective's units follow Algorithm 1: the reward term is averaged over B*T samples,
+the MI term summed over t, i.e. phi maximises E[sum_t r_t]/T - sum_t lam_t I(a_t;u_t).
+
+Exploration: the paper gives no exploration scheme; its authors' code adds an entropy bonus
+(coefficient 10, annealed as 1/log(i+2)). Here beta_i = train.entropy_coef * schedule(i),
+by default decaying linearly to 0 at ``train.entropy_until`` of training.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from mipriv.envs.base import is_tabular
+from mipriv.estimators.discriminators import tabular_log_ratio
+from mipriv.estimators.model_based import model_based_mi_surrogate, reward_surrogate
+from mipriv.exact import exact_metrics
+from mipriv.information import plugin_mi_per_t
+from mipriv.lagrange import LagrangeState, dual_ascent_update, init_lagrange
+from mipriv.networks import MLP, Critic, time_features
+
+
+class Member(NamedTuple):
+    """Per-member settings of a vmapped run (one trained policy)."""
+
+    key: jax.Array  # PRNG key (from the seed)
+    lam0: jax.Array  # float [T] initial (or fixed) multipliers
+    eps: jax.Array  # float [T] budgets (unused when dual_lr = 0)
+    dual_lr: jax.Array  # float scalar; 0 = fixed multipliers
+
+
+@struct.dataclass
+class TrainState:
+    policy_params: dict
+    critic_params: dict
+    policy_opt: optax.OptState
+    critic_opt: optax.OptState
+    lagrange: LagrangeState
+    key: jax.Array
+    iteration: jax.Array  # int32 scalar
+
+
+class Batch(NamedTuple):
+    """B trajectories of length T."""
+
+    obs: jax.Array  # float [B, T, O] env observation
+    actions: jax.Array  # int [B, T]
+    rewards: jax.Array  # float [B, T]
+    u: jax.Array  # [B, T] sensitive state
+    x: jax.Array  # [B, T] public state
+    trans_logp: jax.Array  # float [B, T, A] log p(s_{t+1}|s_t, a') for every a'
+
+
+def returns_to_go(rewards: jax.Array) -> jax.Array:
+    """G_t = sum_{t'>=t} r_t' along axis 1 (undiscounted, Algorithm 1)."""
+    return jnp.flip(jnp.cumsum(jnp.flip(rewards, 1), 1), 1)
+
+
+def entropy_schedule(iteration, epochs: int, coef: float, kind: str, until: float):
+    i = jnp.asarray(iteration, jnp.float32)
+    if kind == "constant":
+        return jnp.asarray(coef, jnp.float32)
+    if kind == "inv_log":
+        return coef / jnp.log(i + 2.0)
+    if kind == "linear":
+        end = max(until * epochs, 1.0)
+        return coef * jnp.clip(1.0 - i / end, 0.0, 1.0)
+    raise ValueError(f"unknown entropy schedule {kind!r}")
+
+
+class ScorePG:
+    """Algorithm 1 for an env implementing the protocol with a dynamics model and discrete u."""
+
+    def __init__(self, env, cfg):
+        self.env = env
+        self.T = int(env.horizon)
+        self.A = int(env.num_actions)
+        self.num_u = env.num_u
+        self.cfg = cfg
+        self.B = int(cfg.train.batch_size)
+        self.epochs = int(cfg.train.epochs)
+        self.chunk = int(cfg.train.log_every)
+        self.time_input = bool(cfg.policy.time_input)
+        self.policy_net = MLP(tuple(cfg.policy.hidden), self.A)
+        self.critic_net = Critic(tuple(cfg.policy.critic_hidden))
+        self.policy_tx = optax.adam(cfg.train.lr)
+        self.critic_tx = optax.adam(cfg.train.critic_lr)
+        self.variant = str(cfg.estimator.variant)
+        self.tabular = is_tabular(env)
+
+    # ---------------------------------------------------------------- network inputs
+    def _with_time(self, obs, t):
+        tf = jnp.broadcast_to(time_features(t, self.T), obs.shape[:-1] + (self.T,))
+        return jnp.concatenate([obs, tf], -1)
+
+    def policy_input(self, obs, t):
+        return self._with_time(obs, t) if self.time_input else obs
+
+    def critic_input(self, obs, t):
+        return self._with_time(obs, t)
+
+    def log_pi(self, params, obs, t):
+        """float [..., A] log q(.|s_t)."""
+        return jax.nn.log_softmax(self.policy_net.apply(params, self.policy_input(obs, t)))
+
+    # ------------------------------------------------------------------------- init
+    def init(self, member: Member) -> TrainState:
+        k_pi, k_v, key = jax.random.split(member.key, 3)
+        obs = jnp.zeros((self.env.obs_size,))
+        pp = self.policy_net.init(k_pi, self.policy_input(obs, 0))
+        vp = self.critic_net.init(k_v, self.critic_input(obs, 0))
+        return TrainState(
+            policy_params=pp,
+            critic_params=vp,
+            policy_opt=self.policy_tx.init(pp),
+            critic_opt=self.critic_tx.init(vp),
+            lagrange=init_lagrange(member.lam0),
+            key=key,
+            iteration=jnp.asarray(0, jnp.int32),
+        )
+
+    # ---------------------------------------------------------------------- rollout
+    def rollout(self, params, key, n: int) -> Batch:
+        """n trajectories under the current policy (one lax.scan over t, vmapped over n)."""
+        env = self.env
+        k_reset, k_steps = jax.random.split(key)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        actions_all = jnp.arange(self.A)
+
+        def step(s, inp):
+            t, k = inp
+            k_a, k_s = jax.random.split(k)
+            obs = jax.vmap(env.observe)(s)
+            logits = self.log_pi(params, obs, t)
+            a = jax.random.categorical(k_a, logits)
+            s_next, r = jax.vmap(env.step)(jax.random.split(k_s, n), s, a)
+            trans = jax.vmap(lambda si, sn: jax.vmap(lambda ai: env.transition_log_prob(si, ai, sn))(actions_all))(
+                s, s_next
+            )
+            out = (obs, a, r, jax.vmap(env.sensitive)(s), jax.vmap(env.public)(s), trans)
+            return s_next, out
+
+        _, (obs, a, r, u, x, trans) = jax.lax.scan(step, s0, (jnp.arange(self.T), jax.random.split(k_steps, self.T)))
+        swap = lambda z: jnp.swapaxes(z, 0, 1)
+        return Batch(swap(obs), swap(a), swap(r), swap(u), swap(x), swap(trans))
+
+    # ------------------------------------------------------------------------ update
+    def update(self, state: TrainState, member: Member):
+        cfg = self.cfg
+        key, k_roll, k_est = jax.random.split(state.key, 3)
+        batch = self.rollout(state.policy_params, k_roll, self.B)
+        ts = jnp.arange(self.T)
+        g = returns_to_go(batch.rewards)
+        critic_in = self.critic_input(batch.obs, ts[None, :])
+        ratio = tabular_log_ratio(batch.actions, batch.u, self.A, self.num_u, cfg.estimator.pseudocount)
+        beta = entropy_schedule(
+            state.iteration, self.epochs, cfg.train.entropy_coef, cfg.train.entropy_schedule, cfg.train.entropy_until
+        )
+        lam = state.lagrange.lam
+
+        def policy_loss(pp, vp):
+            log_pi = self.log_pi(pp, batch.obs, ts[None, :])
+            log_pi_a = jnp.take_along_axis(log_pi, batch.actions[..., None], -1)[..., 0]
+            adv = g - self.critic_net.apply(vp, critic_in)
+            l_reward = -reward_surrogate(log_pi_a, adv)
+            l_mi = model_based_mi_surrogate(
+                log_pi,
+                batch.actions,
+                batch.trans_logp,
+                ratio,
+                lam,
+                variant=self.variant,
+                baseline=cfg.estimator.mi_baseline,
+                key=k_est,
+            )
+            entropy = -jnp.mean(jnp.sum(jnp.exp(log_pi) * log_pi, -1))
+            return l_reward + l_mi - beta * entropy, (entropy, l_reward, l_mi)
+
+        def critic_loss(vp):
+            return jnp.mean((self.critic_net.apply(vp, critic_in) - g) ** 2)
+
+        (loss_pi, (entropy, l_reward, l_mi)), grads_pi = jax.value_and_grad(policy_loss, has_aux=True)(
+            state.policy_params, state.critic_params
+        )
+        loss_v, grads_v = jax.value_and_grad(critic_loss)(state.critic_params)
+        upd_pi, opt_pi = self.policy_tx.update(grads_pi, state.policy_opt, state.policy_params)
+        upd_v, opt_v = self.critic_tx.update(grads_v, state.critic_opt, state.critic_params)
+
+        mi_plugin = plugin_mi_per_t(batch.actions, batch.u, self.A, self.num_u)
+        mi_for_dual = plugin_mi_per_t(
+            batch.actions, batch.u, self.A, self.num_u, miller_madow=cfg.lagrange.mi_estimate == "plugin_mm"
+        )
+        do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
+        lagrange = dual_ascent_update(
+            state.lagrange,
+            mi_for_dual,
+            member.eps,
+            jnp.where(do_dual, member.dual_lr, 0.0),
+            cfg.lagrange.lam_max,
+            cfg.lagrange.mi_ema,
+            first=state.iteration == 0,
+        )
+        new_state = TrainState(
+            policy_params=optax.apply_updates(state.policy_params, upd_pi),
+            critic_params=optax.apply_updates(state.critic_params, upd_v),
+            policy_opt=opt_pi,
+            critic_opt=opt_v,
+            lagrange=lagrange,
+            key=key,
+            iteration=state.iteration + 1,
+        )
+        metrics = {
+            "return": jnp.mean(jnp.sum(batch.rewards, 1)),
+            "mi_batch": mi_plugin,
+            "lam": lam,
+            "entropy": entropy,
+            "entropy_coef": beta,
+            "loss_policy": loss_pi,
+            "loss_reward": l_reward,
+            "loss_mi": l_mi,
+            "loss_critic": loss_v,
+            "grad_norm": optax.global_norm(grads_pi),
+        }
+        return new_state, metrics
+
+    def run_chunk(self, state: TrainState, member: Member):
+        """``train.log_every`` iterations as one lax.scan; iterations past ``train.epochs`` are no-ops."""
+
+        def body(s, _):
+            new, metrics = self.update(s, member)
+            active = s.iteration < self.epochs
+            new = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s)
+            metrics["iteration"] = s.iteration
+            metrics["active"] = active
+            return new, metrics
+
+        state, metrics = jax.lax.scan(body, state, None, length=self.chunk)
+        summary = self.exact(state.policy_params) if self.tabular else {}
+        return state, metrics, summary
+
+    # -------------------------------------------------------------------- evaluation
+    def policy_table(self, params) -> jax.Array:
+        """float [T, S, A] q(a|s) at every timestep (tabular envs)."""
+        obs = self.env.observe_all()
+        return jax.vmap(lambda t: jnp.exp(self.log_pi(params, obs, t)))(jnp.arange(self.T))
+
+    def exact(self, params) -> dict:
+        m = exact_metrics(self.env.tabular(), self.policy_table(params), self.num_u)
+        return {"return": m.expected_return, "mi_per_t": m.mi_per_t, "action_given_u": m.action_given_u}
+
+    def evaluate(self, params, key, episodes: int, keep: int):
+        """Monte-Carlo evaluation: sampled return and plug-in I(a_t;u_t); the first ``keep`` episodes."""
+        batch = self.rollout(params, key, episodes)
+        ret = jnp.sum(batch.rewards, 1)
+        out = {
+            "return_mean": jnp.mean(ret),
+            "return_std": jnp.std(ret),
+            "mi_per_t": plugin_mi_per_t(batch.actions, batch.u, self.A, self.num_u),
+            "trajectories": {
+                "u": batch.u[:keep],
+                "x": batch.x[:keep],
+                "a": batch.actions[:keep],
+                "r": batch.rewards[:keep],
+            },
+        }
+        if self.tabular:
+            out["exact"] = self.exact(params)
+        return out

@@ -1,0 +1,198 @@
+"""Structured-config schemas (Hydra 1.3 / OmegaConf) and their validation.
+
+The YAML files in ``conf/`` (shipped as package data ``mipriv.conf``) compose these
+schemas; because every node is typed, a mistyped key or a value of the wrong type in an
+override is rejected by Hydra itself. Checks that a type cannot express (a negative
+budget, a lambda vector of the wrong length) live in :func:`validate`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from mipriv.errors import UserError
+
+
+# --------------------------------------------------------------------------- env group
+@dataclass
+class VPNEnvConfig:
+    """Private internet connection (paper section 5.1, 'Internet Connectivity' table)."""
+
+    kind: str = "vpn"
+    n_mirrors: int = 4
+    horizon: int = 10
+    r_star: float = 1.0  # mirror matching the (private) IP address, no VPN
+    r_minus: float = 0.5  # any other mirror, no VPN
+    r_vpn: float = 0.9  # any mirror once the VPN is bought
+
+
+# ----------------------------------------------------------------------- other groups
+@dataclass
+class PolicyConfig:
+    """Policy and baseline networks: MLPs with the given hidden widths (tanh)."""
+
+    hidden: List[int] = field(default_factory=lambda: [32, 32])
+    critic_hidden: List[int] = field(default_factory=lambda: [32, 32])
+    time_input: bool = False  # feed a one-hot of t to the policy (the critic always gets it)
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 5000
+    batch_size: int = 32
+    lr: float = 3e-3
+    critic_lr: float = 3e-3
+    # Exploration bonus beta_i * H(q(.|s)); beta_i = entropy_coef * schedule(i).
+    entropy_coef: float = 1.0
+    entropy_schedule: str = "linear"  # constant | linear (to 0 at entropy_until) | inv_log
+    entropy_until: float = 0.5  # fraction of training after which a linear schedule is 0
+    log_every: int = 100  # iterations per compiled chunk (metrics come back per chunk)
+
+
+@dataclass
+class EstimatorConfig:
+    """Model-based MI-gradient estimator (paper eq. 4, Algorithm 1)."""
+
+    kind: str = "model_based"
+    # How the sum over earlier transitions is formed (see mipriv/estimators/model_based.py):
+    #   marginal  - exact expectation over a' of the ratio-weighted score (default, unbiased)
+    #   resampled - ratio paired with the score of a fresh a' ~ q(.|s_t') (unbiased)
+    #   paper     - ratio paired with the score of the trajectory's own a_t' (Algorithm 1
+    #               read literally; biased, kept for comparison)
+    #   reinforce - plain score function of all earlier actions (unbiased, no model)
+    variant: str = "marginal"
+    mi_baseline: bool = True  # subtract the leave-one-out batch mean of R_t (unbiased)
+    pseudocount: float = 0.0  # additive smoothing of the tabular discriminator
+
+
+@dataclass
+class LagrangeConfig:
+    """Per-timestep Lagrange multipliers (paper eq. 3)."""
+
+    dual_lr: float = 0.5  # step size of projected dual ascent on lambda
+    dual_every: int = 1  # iterations between dual steps
+    lam_init: float = 0.0  # initial lambda of budget (eps) arms
+    lam_max: float = 100.0  # cap for dual ascent
+    # estimate of I(a_t;u_t) the dual step compares to eps: plug-in on the batch,
+    # with the Miller-Madow bias correction (plugin_mm) or without (plugin)
+    mi_estimate: str = "plugin_mm"
+    mi_ema: float = 0.9  # exponential smoothing of that estimate across iterations
+
+
+@dataclass
+class ArmConfig:
+    """One trained policy: fixed multipliers, or a budget eps_t with dual ascent."""
+
+    label: str = ""  # name in results.json; defaults to the arm's key
+    lam: List[float] = field(default_factory=lambda: [0.0])  # one value, or one per timestep
+    eps: Optional[List[float]] = None  # budget: one value, or one per timestep
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 16384  # Monte-Carlo episodes per policy for the sampled figures
+    log_episodes: int = 16  # episodes per policy written to trajectories.mcap / recording.rrd
+
+
+@dataclass
+class Config:
+    name: str = MISSING  # experiment name (set by conf/experiment/*.yaml)
+    seed: int = 0
+    seeds: int = 1  # seeds per arm (seed, seed+1, ...), trained together under vmap
+    env: Any = MISSING
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    lagrange: LagrangeConfig = field(default_factory=LagrangeConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    arms: Dict[str, ArmConfig] = field(default_factory=dict)
+    only: List[str] = field(default_factory=list)  # train only these arms (keys); [] = all
+    progress: bool = True  # periodic progress line on stderr
+
+
+def register_configs() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)
+    cs.store(group="env", name="vpn_schema", node=VPNEnvConfig)
+
+
+# ------------------------------------------------------------------------ validation
+_ENTROPY_SCHEDULES = ("constant", "linear", "inv_log")
+_VARIANTS = ("marginal", "resampled", "paper", "reinforce")
+_MI_ESTIMATES = ("plugin", "plugin_mm")
+
+
+def _vector(values, horizon: int, what: str) -> List[float]:
+    values = [float(v) for v in values]
+    if len(values) not in (1, horizon):
+        raise UserError(
+            f"{what} has {len(values)} entries; give one value or one per timestep (T={horizon})"
+        )
+    if any(v < 0 for v in values):
+        raise UserError(f"{what} must be >= 0, got {values}")
+    return values * horizon if len(values) == 1 else values
+
+
+def selected_arms(cfg) -> Dict[str, dict]:
+    """The arms to train, as plain dicts with full-length ``lam`` and ``eps`` vectors."""
+    horizon = int(cfg.env.horizon)
+    unknown = [a for a in cfg.only if a not in cfg.arms]
+    if unknown:
+        raise UserError(f"only={list(cfg.only)}: unknown arm(s) {unknown}; arms are {list(cfg.arms)}")
+    keys = list(cfg.only) if cfg.only else list(cfg.arms)
+    if not keys:
+        raise UserError("no arms to train (arms is empty)")
+    arms = {}
+    for key in keys:
+        arm = cfg.arms[key]
+        label = arm.label or key
+        lam = _vector(arm.lam, horizon, f"arms.{key}.lam")
+        eps = None if arm.eps is None else _vector(arm.eps, horizon, f"arms.{key}.eps")
+        arms[label] = {"key": key, "lam": lam, "eps": eps}
+    return arms
+
+
+def validate(cfg) -> None:
+    """Raise UserError (one line) for values the schema types cannot rule out."""
+    t = cfg.train
+    positive = {
+        "train.epochs": t.epochs,
+        "train.batch_size": t.batch_size,
+        "train.log_every": t.log_every,
+        "seeds": cfg.seeds,
+        "eval.episodes": cfg.eval.episodes,
+        "env.horizon": cfg.env.horizon,
+        "lagrange.dual_every": cfg.lagrange.dual_every,
+    }
+    for key, value in positive.items():
+        if value <= 0:
+            raise UserError(f"{key} must be > 0, got {value}")
+    for key, value in {"train.lr": t.lr, "train.critic_lr": t.critic_lr}.items():
+        if not value > 0:
+            raise UserError(f"{key} must be > 0, got {value}")
+    nonneg = {
+        "train.entropy_coef": t.entropy_coef,
+        "lagrange.dual_lr": cfg.lagrange.dual_lr,
+        "lagrange.lam_init": cfg.lagrange.lam_init,
+        "estimator.pseudocount": cfg.estimator.pseudocount,
+        "eval.log_episodes": cfg.eval.log_episodes,
+        "seed": cfg.seed,
+    }
+    for key, value in nonneg.items():
+        if value < 0:
+            raise UserError(f"{key} must be >= 0, got {value}")
+    if not 0.0 <= cfg.lagrange.mi_ema < 1.0:
+        raise UserError(f"lagrange.mi_ema must be in [0, 1), got {cfg.lagrange.mi_ema}")
+    if t.entropy_schedule not in _ENTROPY_SCHEDULES:
+        raise UserError(f"train.entropy_schedule must be one of {_ENTROPY_SCHEDULES}, got {t.entropy_schedule!r}")
+    if cfg.estimator.variant not in _VARIANTS:
+        raise UserError(f"estimator.variant must be one of {_VARIANTS}, got {cfg.estimator.variant!r}")
+    if cfg.lagrange.mi_estimate not in _MI_ESTIMATES:
+        raise UserError(f"lagrange.mi_estimate must be one of {_MI_ESTIMATES}, got {cfg.lagrange.mi_estimate!r}")
+    if any(h <= 0 for h in list(cfg.policy.hidden) + list(cfg.policy.critic_hidden)):
+        raise UserError("policy.hidden / policy.critic_hidden widths must be > 0")
+    selected_arms(cfg)

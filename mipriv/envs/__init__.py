@@ -1,0 +1,15 @@
+"""Environments (see :mod:`mipriv.envs.base` for the protocol)."""
+
+from mipriv.envs.base import Env, TabularMDP, has_dynamics_model, is_tabular
+from mipriv.envs.tabular import TabularEnv
+from mipriv.envs.vpn import make_vpn
+
+ENV_BUILDERS = {"vpn": make_vpn}
+
+
+def make_env(cfg):
+    """Build the environment named by ``cfg.kind``."""
+    return ENV_BUILDERS[cfg.kind](cfg)
+
+
+__all__ = ["Env", "TabularMDP", "TabularEnv", "make_env", "has_dynamics_model", "is_tabular"]
