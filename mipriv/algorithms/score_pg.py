@@ -89,6 +89,31 @@ def entropy_schedule(iteration, epochs: int, coef: float, kind: str, until: floa
     raise ValueError(f"unknown entropy schedule {kind!r}")
 
 
+def rollout(env, log_pi_fn, key, n: int) -> Batch:
+    """n trajectories of ``env`` under log q(.|s_t) = log_pi_fn(obs [n, O], t) (float [n, A]).
+
+    One lax.scan over t, vectorised over the n trajectories.
+    """
+    k_reset, k_steps = jax.random.split(key)
+    s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+    actions_all = jnp.arange(env.num_actions)
+    trans_all = lambda s, sn: jax.vmap(lambda a: env.transition_log_prob(s, a, sn))(actions_all)
+
+    def step(s, inp):
+        t, k = inp
+        k_a, k_s = jax.random.split(k)
+        obs = jax.vmap(env.observe)(s)
+        a = jax.random.categorical(k_a, log_pi_fn(obs, t))
+        s_next, r = jax.vmap(env.step)(jax.random.split(k_s, n), s, a)
+        out = (obs, a, r, jax.vmap(env.sensitive)(s), jax.vmap(env.public)(s), jax.vmap(trans_all)(s, s_next))
+        return s_next, out
+
+    xs = (jnp.arange(env.horizon), jax.random.split(k_steps, env.horizon))
+    _, (obs, a, r, u, x, trans) = jax.lax.scan(step, s0, xs)
+    swap = lambda z: jnp.swapaxes(z, 0, 1)
+    return Batch(swap(obs), swap(a), swap(r), swap(u), swap(x), swap(trans))
+
+
 class ScorePG:
     """Algorithm 1 for an env implementing the protocol with a dynamics model and discrete u."""
 
@@ -142,28 +167,7 @@ class ScorePG:
 
     # ---------------------------------------------------------------------- rollout
     def rollout(self, params, key, n: int) -> Batch:
-        """n trajectories under the current policy (one lax.scan over t, vmapped over n)."""
-        env = self.env
-        k_reset, k_steps = jax.random.split(key)
-        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
-        actions_all = jnp.arange(self.A)
-
-        def step(s, inp):
-            t, k = inp
-            k_a, k_s = jax.random.split(k)
-            obs = jax.vmap(env.observe)(s)
-            logits = self.log_pi(params, obs, t)
-            a = jax.random.categorical(k_a, logits)
-            s_next, r = jax.vmap(env.step)(jax.random.split(k_s, n), s, a)
-            trans = jax.vmap(lambda si, sn: jax.vmap(lambda ai: env.transition_log_prob(si, ai, sn))(actions_all))(
-                s, s_next
-            )
-            out = (obs, a, r, jax.vmap(env.sensitive)(s), jax.vmap(env.public)(s), trans)
-            return s_next, out
-
-        _, (obs, a, r, u, x, trans) = jax.lax.scan(step, s0, (jnp.arange(self.T), jax.random.split(k_steps, self.T)))
-        swap = lambda z: jnp.swapaxes(z, 0, 1)
-        return Batch(swap(obs), swap(a), swap(r), swap(u), swap(x), swap(trans))
+        return rollout(self.env, lambda obs, t: self.log_pi(params, obs, t), key, n)
 
     # ------------------------------------------------------------------------ update
     def update(self, state: TrainState, member: Member):

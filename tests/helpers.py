@@ -1,0 +1,36 @@
+"""Shared test fixtures: small configs and random tabular MDPs."""
+
+from __future__ import annotations
+
+import numpy as np
+import jax.numpy as jnp
+from omegaconf import OmegaConf
+
+from mipriv.config import Config, VPNEnvConfig
+from mipriv.envs.base import TabularMDP
+from mipriv.envs.tabular import TabularEnv
+
+
+def vpn_cfg(**overrides):
+    cfg = OmegaConf.structured(Config(name="vpn", env=VPNEnvConfig()))
+    for key, value in overrides.items():
+        OmegaConf.update(cfg, key, value)
+    return cfg
+
+
+def random_tabular_env(seed: int = 0, num_x: int = 3, num_u: int = 2, num_a: int = 3, horizon: int = 4) -> TabularEnv:
+    """A random finite MDP with stochastic, many-to-one transitions in which u changes over time."""
+    rng = np.random.default_rng(seed)
+    S = num_x * num_u
+    P = rng.dirichlet(np.ones(S) * 0.7, size=(S, num_a))
+    R = rng.normal(size=(S, num_a))
+    init = rng.dirichlet(np.ones(S))
+    states = np.arange(S)
+    mdp = TabularMDP(
+        initial=jnp.asarray(init, jnp.float32),
+        transition=jnp.asarray(P, jnp.float32),
+        reward=jnp.asarray(R, jnp.float32),
+        u=jnp.asarray(states % num_u, jnp.int32),
+        x=jnp.asarray(states // num_u, jnp.int32),
+    )
+    return TabularEnv(mdp=mdp, horizon=horizon, num_x=num_x, num_u=num_u)
