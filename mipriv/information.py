@@ -20,27 +20,34 @@ def mi_from_joint(joint: jax.Array) -> jax.Array:
 
 
 def joint_counts(a: jax.Array, u: jax.Array, num_a: int, num_u: int) -> jax.Array:
-    """float [A, U] counts of the pairs (a_i, u_i) of two int vectors of equal length."""
-    return jnp.zeros((num_a, num_u)).at[a, u].add(1.0)
+    """float [..., A, U] counts of the pairs (a_i, u_i) along axis 0 of int arrays [N, ...].
+
+    Computed as a one-hot contraction (a dense matmul, faster than a scatter on CPU).
+    """
+    return jnp.einsum("n...a,n...u->...au", jax.nn.one_hot(a, num_a), jax.nn.one_hot(u, num_u))
 
 
-def plugin_mi(a: jax.Array, u: jax.Array, num_a: int, num_u: int, miller_madow: bool = False) -> jax.Array:
-    """Plug-in estimate of I(A;U) from paired samples int [N].
+def mi_from_counts(counts: jax.Array, miller_madow: bool = False) -> jax.Array:
+    """Plug-in I(A;U) of count tables float [..., A, U].
 
     With ``miller_madow`` the first-order bias (K_AU - K_A - K_U + 1) / (2N) is subtracted,
     where K are the numbers of occupied cells (Miller 1955, applied to the three entropies).
     """
-    counts = joint_counts(a, u, num_a, num_u)
     mi = mi_from_joint(counts)
     if miller_madow:
-        n = a.shape[0]
-        k_au = jnp.sum(counts > 0)
-        k_a = jnp.sum(jnp.sum(counts, 1) > 0)
-        k_u = jnp.sum(jnp.sum(counts, 0) > 0)
+        n = jnp.sum(counts, axis=(-2, -1))
+        k_au = jnp.sum(counts > 0, axis=(-2, -1))
+        k_a = jnp.sum(jnp.sum(counts, -1) > 0, axis=-1)
+        k_u = jnp.sum(jnp.sum(counts, -2) > 0, axis=-1)
         mi = mi - (k_au - k_a - k_u + 1) / (2.0 * n)
     return mi
 
 
+def plugin_mi(a: jax.Array, u: jax.Array, num_a: int, num_u: int, miller_madow: bool = False) -> jax.Array:
+    """Plug-in estimate of I(A;U) from paired samples int [N] (see :func:`mi_from_counts`)."""
+    return mi_from_counts(joint_counts(a, u, num_a, num_u), miller_madow)
+
+
 def plugin_mi_per_t(a: jax.Array, u: jax.Array, num_a: int, num_u: int, miller_madow: bool = False) -> jax.Array:
     """float [T]: plug-in I(a_t;u_t) per timestep from int [N, T] samples."""
-    return jax.vmap(lambda at, ut: plugin_mi(at, ut, num_a, num_u, miller_madow), in_axes=(1, 1))(a, u)
+    return mi_from_counts(joint_counts(a, u, num_a, num_u), miller_madow)

@@ -36,7 +36,7 @@ from mipriv.envs.base import is_tabular
 from mipriv.estimators.discriminators import tabular_log_ratio
 from mipriv.estimators.model_based import model_based_mi_surrogate, reward_surrogate
 from mipriv.exact import exact_metrics
-from mipriv.information import plugin_mi_per_t
+from mipriv.information import joint_counts, mi_from_counts, plugin_mi_per_t
 from mipriv.lagrange import LagrangeState, dual_ascent_update, init_lagrange
 from mipriv.networks import MLP, Critic, time_features
 
@@ -89,6 +89,16 @@ def entropy_schedule(iteration, epochs: int, coef: float, kind: str, until: floa
     raise ValueError(f"unknown entropy schedule {kind!r}")
 
 
+def sample_categorical(log_p: jax.Array, uniform: jax.Array) -> jax.Array:
+    """Inverse-CDF draw from normalised log-probabilities float [..., K] with uniforms float [...].
+
+    One uniform per draw instead of K Gumbel variates: the rollout's main cost on CPU.
+    """
+    cdf = jnp.cumsum(jnp.exp(log_p), axis=-1)
+    k = jnp.sum(cdf < uniform[..., None] * cdf[..., -1:], axis=-1)
+    return jnp.minimum(k, log_p.shape[-1] - 1).astype(jnp.int32)
+
+
 def rollout(env, log_pi_fn, key, n: int) -> Batch:
     """n trajectories of ``env`` under log q(.|s_t) = log_pi_fn(obs [n, O], t) (float [n, A]).
 
@@ -100,15 +110,15 @@ def rollout(env, log_pi_fn, key, n: int) -> Batch:
     trans_all = lambda s, sn: jax.vmap(lambda a: env.transition_log_prob(s, a, sn))(actions_all)
 
     def step(s, inp):
-        t, k = inp
-        k_a, k_s = jax.random.split(k)
+        t, k_s, uniform = inp
         obs = jax.vmap(env.observe)(s)
-        a = jax.random.categorical(k_a, log_pi_fn(obs, t))
+        a = sample_categorical(log_pi_fn(obs, t), uniform)
         s_next, r = jax.vmap(env.step)(jax.random.split(k_s, n), s, a)
         out = (obs, a, r, jax.vmap(env.sensitive)(s), jax.vmap(env.public)(s), jax.vmap(trans_all)(s, s_next))
         return s_next, out
 
-    xs = (jnp.arange(env.horizon), jax.random.split(k_steps, env.horizon))
+    k_steps, k_actions = jax.random.split(k_steps)
+    xs = (jnp.arange(env.horizon), jax.random.split(k_steps, env.horizon), jax.random.uniform(k_actions, (env.horizon, n)))
     _, (obs, a, r, u, x, trans) = jax.lax.scan(step, s0, xs)
     swap = lambda z: jnp.swapaxes(z, 0, 1)
     return Batch(swap(obs), swap(a), swap(r), swap(u), swap(x), swap(trans))
@@ -177,7 +187,8 @@ class ScorePG:
         ts = jnp.arange(self.T)
         g = returns_to_go(batch.rewards)
         critic_in = self.critic_input(batch.obs, ts[None, :])
-        ratio = tabular_log_ratio(batch.actions, batch.u, self.A, self.num_u, cfg.estimator.pseudocount)
+        counts = joint_counts(batch.actions, batch.u, self.A, self.num_u)  # [T, A, U]
+        ratio = tabular_log_ratio(batch.actions, batch.u, self.A, self.num_u, cfg.estimator.pseudocount, counts)
         beta = entropy_schedule(
             state.iteration, self.epochs, cfg.train.entropy_coef, cfg.train.entropy_schedule, cfg.train.entropy_until
         )
@@ -211,10 +222,8 @@ class ScorePG:
         upd_pi, opt_pi = self.policy_tx.update(grads_pi, state.policy_opt, state.policy_params)
         upd_v, opt_v = self.critic_tx.update(grads_v, state.critic_opt, state.critic_params)
 
-        mi_plugin = plugin_mi_per_t(batch.actions, batch.u, self.A, self.num_u)
-        mi_for_dual = plugin_mi_per_t(
-            batch.actions, batch.u, self.A, self.num_u, miller_madow=cfg.lagrange.mi_estimate == "plugin_mm"
-        )
+        mi_plugin = mi_from_counts(counts)
+        mi_for_dual = mi_from_counts(counts, miller_madow=cfg.lagrange.mi_estimate == "plugin_mm")
         do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
         lagrange = dual_ascent_update(
             state.lagrange,

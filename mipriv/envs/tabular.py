@@ -43,8 +43,9 @@ class TabularEnv:
 
     def step(self, key, state, action):
         reward = self.mdp.reward[state, action]
-        next_state = jax.random.categorical(key, jnp.log(self.mdp.transition[state, action]))
-        return next_state.astype(jnp.int32), reward
+        cdf = jnp.cumsum(self.mdp.transition[state, action])
+        next_state = jnp.sum(cdf < jax.random.uniform(key) * cdf[-1])
+        return jnp.minimum(next_state, self.num_states - 1).astype(jnp.int32), reward
 
     def transition_log_prob(self, state, action, next_state):
         return jnp.log(self.mdp.transition[state, action, next_state])

@@ -12,20 +12,23 @@ import jax.numpy as jnp
 from mipriv.information import joint_counts
 
 
-def tabular_log_ratio(a: jax.Array, u: jax.Array, num_a: int, num_u: int, pseudocount: float = 0.0) -> jax.Array:
+def tabular_log_ratio(a: jax.Array, u: jax.Array, num_a: int, num_u: int, pseudocount: float = 0.0,
+                      counts: jax.Array | None = None) -> jax.Array:
     """float [B, T]: R(u_t, a_t) = log p(u_t|a_t) - log p(u_t) from the batch's own counts.
 
     Args:
       a, u: int [B, T] actions and sensitive values.
       pseudocount: added to every (a, u) cell before normalising (0 = plain frequencies).
+      counts: the batch's float [T, A, U] counts, if already computed.
     """
-
-    def per_t(at, ut):
-        counts = joint_counts(at, ut, num_a, num_u) + pseudocount
-        log_joint = jnp.log(counts[at, ut])
-        log_a = jnp.log(jnp.sum(counts, axis=1))[at]
-        log_u = jnp.log(jnp.sum(counts, axis=0))[ut]
-        log_n = jnp.log(jnp.sum(counts))
-        return log_joint - log_a - log_u + log_n
-
-    return jax.vmap(per_t, in_axes=(1, 1), out_axes=1)(a, u)
+    if counts is None:
+        counts = joint_counts(a, u, num_a, num_u)
+    log_c = jnp.log(counts + pseudocount)  # [T, A, U]
+    log_ratio = (
+        log_c
+        - jax.nn.logsumexp(log_c, axis=2, keepdims=True)
+        - jax.nn.logsumexp(log_c, axis=1, keepdims=True)
+        + jax.nn.logsumexp(log_c, axis=(1, 2), keepdims=True)
+    )
+    t = jnp.arange(a.shape[1])[None, :]
+    return log_ratio[t, a, u]

@@ -1,0 +1,240 @@
+"""``mipriv``: run, sweep, plot and list experiments.
+
+    mipriv run EXP [hydra overrides...]          e.g. mipriv run vpn seed=3 train.epochs=500
+    mipriv sweep EXP [--eps 0,0.1] [--seeds 5] [overrides...]
+    mipriv plot [EXP] [--runs DIR]
+    mipriv list
+
+Bad input (unknown experiment, a mistyped or ill-typed override, a negative budget, an
+existing non-empty run directory, ...) ends with one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+USAGE_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise _ArgError(message)
+
+
+class _ArgError(Exception):
+    pass
+
+
+def _fail(message: str, code: int = USAGE_ERROR) -> int:
+    print(f"mipriv: error: {message}", file=sys.stderr)
+    return code
+
+
+# --------------------------------------------------------------------------- config
+def _one_line(exc: BaseException) -> str:
+    """Hydra/OmegaConf errors are multi-line; keep their first lines and the root cause."""
+    parts = []
+    seen = set()
+    e = exc
+    while e is not None:
+        text = str(e).strip()
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        keep = [
+            ln
+            for ln in lines
+            if not ln.startswith(("full_key:", "reference_type", "object_type", "To append", "Set the environment"))
+        ]
+        for ln in keep[:2]:
+            if ln not in seen:
+                seen.add(ln)
+                parts.append(ln)
+        e = e.__cause__ or e.__context__
+    return " ".join(parts) or type(exc).__name__
+
+
+def compose_config(experiment: str, overrides: list[str]):
+    """Compose conf/ (package data ``mipriv.conf``) for EXP with the user's overrides."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from mipriv.config import register_configs
+    from mipriv.errors import UserError
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_module(config_module="mipriv.conf", version_base="1.3"):
+            cfg = compose(config_name="config", overrides=[f"experiment={experiment}", *overrides], return_hydra_config=True)
+        run_dir = str(cfg.hydra.run.dir)
+        sweep_dir = str(cfg.hydra.sweep.dir)
+    except Exception as e:  # Hydra's own messages (mistyped key, wrong type, bad syntax)
+        raise UserError(f"invalid override: {_one_line(e)}") from None
+    finally:
+        GlobalHydra.instance().clear()
+    OmegaConf.set_readonly(cfg, False)
+    with __import__("omegaconf").open_dict(cfg):
+        del cfg["hydra"]
+    try:
+        OmegaConf.resolve(cfg)
+    except Exception as e:
+        raise UserError(f"invalid config: {_one_line(e)}") from None
+    return cfg, run_dir, sweep_dir
+
+
+def _explicit(overrides: list[str], key: str) -> bool:
+    return any(o.split("=", 1)[0].lstrip("+~") == key for o in overrides)
+
+
+# --------------------------------------------------------------------------- commands
+def cmd_list(_args) -> int:
+    from mipriv.experiments import EXPERIMENTS
+
+    width = max(len(n) for n in EXPERIMENTS)
+    for info in EXPERIMENTS.values():
+        status = "" if info.implemented else f"  [not yet implemented: {info.planned_in}]"
+        print(f"{info.name:<{width}}  {info.description}{status}")
+    return 0
+
+
+def _setup(experiment: str, overrides: list[str]):
+    from mipriv.config import validate
+    from mipriv.experiments import load_experiment
+
+    module = load_experiment(experiment)
+    cfg, run_dir, sweep_dir = compose_config(experiment, overrides)
+    validate(cfg)
+    env, algo = module.build(cfg)
+    return module, cfg, env, algo, run_dir, sweep_dir
+
+
+def cmd_run(args) -> int:
+    from mipriv.config import selected_arms
+    from mipriv.runner import (
+        RESULTS,
+        MemberSpec,
+        RunOutput,
+        prepare_run_dir,
+        results_table,
+        save_member_arrays,
+        summarize_arm,
+        train_members,
+        write_json_atomic,
+    )
+
+    module, cfg, env, algo, run_dir, _ = _setup(args.experiment, args.overrides)
+    arms = selected_arms(cfg)
+    run_dir = prepare_run_dir(Path(run_dir), explicit=_explicit(args.overrides, "hydra.run.dir"))
+    out = RunOutput(run_dir, cfg, args.overrides, env.horizon, module.NAME)
+    print(f"[{module.NAME}] run directory: {run_dir}", file=sys.stderr)
+    specs = [
+        MemberSpec(label=label, seed=cfg.seed + k, lam=arm["lam"], eps=arm["eps"], out=out)
+        for label, arm in arms.items()
+        for k in range(cfg.seeds)
+    ]
+    try:
+        timing = train_members(algo, cfg, specs, module.NAME)
+        save_member_arrays(run_dir, specs)
+        results = {
+            "experiment": module.NAME,
+            "arms": {label: summarize_arm([s for s in specs if s.label == label]) for label in arms},
+            "paper": module.paper_block(cfg, list(arms)),
+            "reference": module.reference(cfg),
+        }
+        write_json_atomic(run_dir / RESULTS, results)
+        out.close()
+        out.status("completed", cfg.train.epochs, message=_timing_text(timing))
+    except BaseException as e:
+        out.close()
+        out.status("failed", 0, message=f"{type(e).__name__}: {e}")
+        raise
+    print(results_table(results))
+    print(f"[{module.NAME}] {_timing_text(timing)}; outputs in {run_dir}", file=sys.stderr)
+    return 0
+
+
+def _timing_text(timing: dict) -> str:
+    return f"compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, evaluate {timing['eval_s']:.1f}s"
+
+
+def _parse_floats(text: str, what: str) -> list[float]:
+    from mipriv.errors import UserError
+
+    try:
+        values = [float(v) for v in text.split(",") if v.strip() != ""]
+    except ValueError:
+        raise UserError(f"{what} must be a comma-separated list of numbers, got {text!r}") from None
+    if not values:
+        raise UserError(f"{what} is empty")
+    if any(v < 0 for v in values):
+        raise UserError(f"{what} must be >= 0, got {text!r}")
+    return values
+
+
+def cmd_sweep(args) -> int:
+    from mipriv.sweep import run_sweep
+
+    return run_sweep(args, _setup, _parse_floats, _explicit)
+
+
+def cmd_plot(args) -> int:
+    from mipriv.plots import plot_command
+
+    return plot_command(args.experiment, Path(args.runs))
+
+
+# ------------------------------------------------------------------------------ main
+def build_parser() -> _Parser:
+    p = _Parser(prog="mipriv", description="Privacy-constrained RL via mutual-information regularised policy gradients.")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    r = sub.add_parser("run", help="train an experiment's policies into one run directory")
+    r.add_argument("experiment")
+    r.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. seed=3 train.epochs=500 hydra.run.dir=PATH")
+    r.set_defaults(func=cmd_run)
+    s = sub.add_parser("sweep", help="sweep budgets eps (x seeds) as one vmapped program")
+    s.add_argument("experiment")
+    s.add_argument("--eps", default=None, help="comma-separated budgets, e.g. 0,0.05,0.2 (default: sweeps/EXP.yaml)")
+    s.add_argument("--seeds", type=int, default=None, help="seeds per budget (default: sweeps/EXP.yaml)")
+    s.add_argument("overrides", nargs="*", help="Hydra overrides; hydra.sweep.dir=PATH sets the sweep directory")
+    s.set_defaults(func=cmd_sweep)
+    pl = sub.add_parser("plot", help="regenerate an experiment's paper figures from saved runs")
+    pl.add_argument("experiment", nargs="?", default=None)
+    pl.add_argument("--runs", default="outputs", help="a run directory or a folder of runs (default: outputs)")
+    pl.set_defaults(func=cmd_plot)
+    ls = sub.add_parser("list", help="list the experiments")
+    ls.set_defaults(func=cmd_list)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mipriv.errors import UserError
+
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    try:
+        args, extra = parser.parse_known_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return USAGE_ERROR
+        if extra:
+            return _fail(f"unrecognized arguments: {' '.join(extra)}")
+        return args.func(args)
+    except _ArgError as e:
+        return _fail(str(e))
+    except UserError as e:
+        return _fail(str(e))
+    except KeyboardInterrupt:
+        return _fail("interrupted", 130)
+    except Exception as e:  # never a raw traceback from deep inside JAX
+        if os.environ.get("MIPRIV_DEBUG"):
+            raise
+        return _fail(f"internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
+                     "(set MIPRIV_DEBUG=1 for the traceback)", 1)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,326 @@
+"""Running a batch of policies (members) as one compiled, vmapped program, and its outputs.
+
+``mipriv run`` trains every (arm, seed) of an experiment into one run directory;
+``mipriv sweep`` trains every (budget, seed) into one directory each. Both go through
+:func:`train_members`, which jits ``vmap(run_chunk)`` once and loops over chunks in Python
+only to log, report progress and write outputs.
+
+Run directory contents (see README "Outputs"):
+  config.yaml          resolved config;   overrides.yaml  the command-line overrides
+  status.json          running / completed / failed, with the last iteration
+  results.json         {"experiment", "arms": {NAME: {...}}, "paper": {...}, "reference": {...}}
+  metrics.csv          one row per (arm, seed, iteration)
+  trajectories.mcap    /train/metrics and /eval/step (JSON schemas; opens in Foxglove)
+  recording.rrd        the same as rerun time series (``rerun recording.rrd``)
+  params.npz           final policy / critic parameters (flattened, no pickle)
+  evaluation.npz       exact action distributions and evaluation rollouts, for the figures
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax.traverse_util import flatten_dict
+from omegaconf import OmegaConf
+
+from mipriv.algorithms.score_pg import Member
+from mipriv.errors import UserError
+from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows
+
+RESULTS = "results.json"
+STATUS = "status.json"
+
+
+# --------------------------------------------------------------------------- files
+def write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, sort_keys=False)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def prepare_run_dir(path: Path, explicit: bool) -> Path:
+    """Create a fresh run directory. An explicit one must not exist with contents; an automatic
+    (timestamped) one that happens to exist gets a numeric suffix."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"run directory {path} exists and is not a directory")
+    if path.exists() and any(path.iterdir()):
+        if explicit:
+            raise UserError(f"run directory {path} already exists and is not empty; choose another hydra.run.dir")
+        n = 1
+        while (path.parent / f"{path.name}-{n}").exists():
+            n += 1
+        path = path.parent / f"{path.name}-{n}"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise UserError(f"cannot write to run directory {path}: {e.strerror or e}") from None
+    return path
+
+
+class RunOutput:
+    """The files of one run directory, opened for writing."""
+
+    def __init__(self, run_dir: Path, cfg, overrides: list[str], horizon: int, experiment: str):
+        self.dir = Path(run_dir)
+        self.experiment = experiment
+        self.epochs = int(cfg.train.epochs)
+        OmegaConf.save(cfg, self.dir / "config.yaml", resolve=True)
+        OmegaConf.save(OmegaConf.create(list(overrides)), self.dir / "overrides.yaml")
+        self.started = time.time()
+        self.status("running", 0)
+        self.metrics = MetricsCSV(self.dir / "metrics.csv", horizon)
+        self.mcap = McapLogger(self.dir / "trajectories.mcap")
+        self.rerun = RerunLogger(self.dir / "recording.rrd", run_name=f"{experiment}:{self.dir.name}")
+
+    def status(self, state: str, iteration: int, message: str = "") -> None:
+        write_json_atomic(
+            self.dir / STATUS,
+            {
+                "state": state,
+                "experiment": self.experiment,
+                "iteration": int(iteration),
+                "epochs": self.epochs,
+                "started": self.started,
+                "updated": time.time(),
+                "message": message,
+            },
+        )
+
+    def log_rows(self, rows: list[dict]) -> None:
+        self.metrics.write(rows)
+        self.mcap.log_metrics(rows)
+        self.rerun.log_metrics(rows)
+
+    def close(self) -> None:
+        for log in (self.metrics, self.mcap, self.rerun):
+            log.close()
+
+
+# ------------------------------------------------------------------------ members
+@dataclass
+class MemberSpec:
+    label: str  # arm name in results.json
+    seed: int
+    lam: list  # float [T] initial / fixed multipliers
+    eps: Optional[list]  # float [T] budgets, or None for fixed multipliers
+    out: RunOutput
+    result: dict = field(default_factory=dict)
+
+
+def stack_members(specs: list[MemberSpec], dual_lr: float) -> Member:
+    T = len(specs[0].lam)
+    return Member(
+        key=jnp.stack([jax.random.PRNGKey(s.seed) for s in specs]),
+        lam0=jnp.asarray([s.lam for s in specs], jnp.float32),
+        eps=jnp.asarray([s.eps if s.eps is not None else [0.0] * T for s in specs], jnp.float32),
+        dual_lr=jnp.asarray([dual_lr if s.eps is not None else 0.0 for s in specs], jnp.float32),
+    )
+
+
+def _take(tree, i):
+    return jax.tree.map(lambda x: np.asarray(x[i]), tree)
+
+
+class Progress:
+    """Periodic one-line progress report on stderr (iteration, return, MI, lambda per arm)."""
+
+    def __init__(self, name: str, specs: list[MemberSpec], epochs: int, enabled: bool, every_s: float = 2.0):
+        self.name, self.epochs, self.enabled, self.every_s = name, epochs, enabled, every_s
+        self.labels = list(dict.fromkeys(s.label for s in specs))
+        self.index = {lab: [i for i, s in enumerate(specs) if s.label == lab] for lab in self.labels}
+        self.t0 = self.last = time.time()
+
+    def __call__(self, iteration: int, metrics: dict, force: bool = False) -> None:
+        now = time.time()
+        if not self.enabled or (not force and now - self.last < self.every_s):
+            return
+        self.last = now
+        parts = []
+        for lab in self.labels[:6]:
+            idx = self.index[lab]
+            ret = float(np.mean(metrics["return"][idx, -1]))
+            mi = float(np.mean(metrics["mi_batch"][idx, -1]))
+            lam = float(np.mean(metrics["lam"][idx, -1]))
+            parts.append(f"{lab}: R {ret:.2f} MI {mi:.3f} lam {lam:.2f}")
+        if len(self.labels) > 6:
+            parts.append(f"... {len(self.labels) - 6} more")
+        pct = 100.0 * iteration / self.epochs
+        print(f"[{self.name}] it {iteration}/{self.epochs} ({pct:3.0f}%) {now - self.t0:6.1f}s | " + " | ".join(parts), file=sys.stderr, flush=True)
+
+
+def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
+    """Train all members as one vmapped program; log each chunk; evaluate; fill ``spec.result``.
+
+    Returns timings {"compile_s", "train_s", "eval_s"}.
+    """
+    members = stack_members(specs, cfg.lagrange.dual_lr)
+    init = jax.jit(jax.vmap(algo.init))
+    run_chunk = jax.jit(jax.vmap(algo.run_chunk))
+    n_chunks = -(-algo.epochs // algo.chunk)
+    progress = Progress(name, specs, algo.epochs, cfg.progress)
+    outs = list(dict.fromkeys(s.out for s in specs))
+
+    t0 = time.time()
+    state = init(members)
+    compiled = run_chunk.lower(state, members).compile()
+    compile_s = time.time() - t0
+    t1 = time.time()
+    for c in range(n_chunks):
+        state, metrics, summary = compiled(state, members)
+        metrics = jax.device_get(metrics)
+        summary = jax.device_get(summary)
+        for i, spec in enumerate(specs):
+            rows = metric_rows(spec.label, spec.seed, _take(metrics, i), _take(summary, i) if summary else None)
+            spec.out.log_rows(rows)
+        done = min((c + 1) * algo.chunk, algo.epochs)
+        for out in outs:
+            out.status("running", done)
+        progress(done, metrics, force=c == n_chunks - 1)
+    jax.block_until_ready(state)
+    train_s = time.time() - t1
+
+    t2 = time.time()
+    episodes, keep = int(cfg.eval.episodes), int(cfg.eval.log_episodes)
+    evaluate = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, episodes, keep)))
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(members.key)
+    evaluation = jax.device_get(evaluate(state.policy_params, eval_keys))
+    eval_s = time.time() - t2
+    final_lam = np.asarray(state.lagrange.lam)
+    for i, spec in enumerate(specs):
+        ev = _take(evaluation, i)
+        spec.result = {
+            "evaluation": ev,
+            "lam_final": final_lam[i].tolist(),
+            "params": {
+                "policy": _take(state.policy_params, i),
+                "critic": _take(state.critic_params, i),
+            },
+        }
+        spec.out.mcap.log_trajectories(spec.label, spec.seed, ev["trajectories"], algo.epochs)
+        spec.out.rerun.log_trajectories(spec.label, spec.seed, ev["trajectories"])
+    return {"compile_s": compile_s, "train_s": train_s, "eval_s": eval_s}
+
+
+# ------------------------------------------------------------------------ results
+def _flat_key(*parts) -> str:
+    return "::".join(str(p) for p in parts)
+
+
+def save_member_arrays(run_dir: Path, specs: list[MemberSpec]) -> None:
+    params, evaluation = {}, {}
+    for s in specs:
+        for k, v in flatten_dict(s.result["params"], sep="/").items():
+            params[_flat_key(s.label, s.seed, k)] = np.asarray(v)
+        ev = s.result["evaluation"]
+        for k, v in ev["trajectories"].items():
+            evaluation[_flat_key(s.label, s.seed, "traj", k)] = np.asarray(v)
+        evaluation[_flat_key(s.label, s.seed, "sampled_mi_per_t")] = np.asarray(ev["mi_per_t"])
+        if "exact" in ev:
+            for k, v in ev["exact"].items():
+                evaluation[_flat_key(s.label, s.seed, "exact", k)] = np.asarray(v)
+    np.savez(run_dir / "params.npz", **params)
+    np.savez(run_dir / "evaluation.npz", **evaluation)
+
+
+def load_evaluation(run_dir: Path) -> dict:
+    """evaluation.npz as {label: {seed: {name: array}}} (names like 'exact::action_given_u')."""
+    out: dict = {}
+    with np.load(Path(run_dir) / "evaluation.npz") as data:
+        for key in data.files:
+            label, seed, rest = key.split("::", 2)
+            out.setdefault(label, {}).setdefault(int(seed), {})[rest] = data[key]
+    return out
+
+
+def _std(values) -> float:
+    values = np.asarray(values, float)
+    return float(values.std(ddof=1)) if values.size > 1 else 0.0
+
+
+def summarize_arm(specs: list[MemberSpec]) -> dict:
+    """One arm of results.json from its seeds. Exact figures where the env is tabular.
+
+    reward_std / mi_std: sample standard deviation over seeds (0 for one seed).
+    """
+    per_seed = []
+    for s in specs:
+        ev = s.result["evaluation"]
+        row = {
+            "seed": s.seed,
+            "reward_sampled": float(ev["return_mean"]),
+            "reward_sampled_episode_std": float(ev["return_std"]),
+            "mi_sampled_mean": float(np.mean(ev["mi_per_t"])),
+            "mi_sampled_per_t": np.asarray(ev["mi_per_t"]).tolist(),
+            "lam_final": s.result["lam_final"],
+        }
+        if "exact" in ev:
+            row["reward_exact"] = float(ev["exact"]["return"])
+            row["mi_exact_mean"] = float(np.mean(ev["exact"]["mi_per_t"]))
+            row["mi_exact_per_t"] = np.asarray(ev["exact"]["mi_per_t"]).tolist()
+        per_seed.append(row)
+    exact = all("reward_exact" in r for r in per_seed)
+    rew_key, mi_key, mit_key = (
+        ("reward_exact", "mi_exact_mean", "mi_exact_per_t") if exact else ("reward_sampled", "mi_sampled_mean", "mi_sampled_per_t")
+    )
+    arm = {
+        "reward_mean": float(np.mean([r[rew_key] for r in per_seed])),
+        "reward_std": _std([r[rew_key] for r in per_seed]),
+        "mi_mean": float(np.mean([r[mi_key] for r in per_seed])),
+        "mi_std": _std([r[mi_key] for r in per_seed]),
+        "mi_per_t": np.mean([r[mit_key] for r in per_seed], axis=0).tolist(),
+        "source": "exact" if exact else "sampled",
+        "sampled": {
+            "reward_mean": float(np.mean([r["reward_sampled"] for r in per_seed])),
+            "reward_std": _std([r["reward_sampled"] for r in per_seed]),
+            "mi_mean": float(np.mean([r["mi_sampled_mean"] for r in per_seed])),
+            "mi_per_t": np.mean([r["mi_sampled_per_t"] for r in per_seed], axis=0).tolist(),
+            "estimator": "plug-in on evaluation rollouts",
+        },
+        "lam": specs[0].lam if specs[0].eps is None else None,
+        "eps": specs[0].eps,
+        "lam_final": np.mean([r["lam_final"] for r in per_seed], axis=0).tolist(),
+        "seeds": [s.seed for s in specs],
+        "per_seed": per_seed,
+    }
+    return arm
+
+
+def results_table(results: dict) -> str:
+    """The short table a run ends with: what it measured beside the paper's number."""
+    paper = results.get("paper", {})
+    lines = [f"{'arm':<14} {'quantity':<18} {'ours':>18} {'ours (sampled)':>15} {'paper':>14}"]
+    lines.append("-" * len(lines[0]))
+    for label, arm in results["arms"].items():
+        p = paper.get(label, {})
+        src = arm["source"]
+        pr = p.get("reward_mean")
+        pr_s = "-" if pr is None else (f"{pr:.2f}" + (f" ± {p['reward_std']:.2f}" if "reward_std" in p else ""))
+        pm = p.get("mi_mean")
+        lines.append(
+            f"{label:<14} {'reward':<18} {arm['reward_mean']:>9.3f} ± {arm['reward_std']:<6.3f}"
+            f" {arm['sampled']['reward_mean']:>15.3f} {pr_s:>14}"
+        )
+        lines.append(
+            f"{'':<14} {'mean I(a_t;u_t)':<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
+            f" {arm['sampled']['mi_mean']:>15.4f} {('-' if pm is None else f'{pm:.4f}'):>14}"
+        )
+    n_seeds = max(len(a["seeds"]) for a in results["arms"].values())
+    lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = plug-in on evaluation rollouts")
+    return "\n".join(lines)

@@ -1,0 +1,123 @@
+"""``mipriv sweep EXP --eps ... --seeds N``: a grid of budgets x seeds as ONE vmapped program.
+
+Every member is a budget arm (projected dual ascent on lambda, see mipriv.lagrange) with
+eps_t = eps at every t. Each member gets its own run directory ``ROOT/eps=E_seed=S`` with
+the usual contents; ``ROOT/summary.csv`` and ``ROOT/summary.md`` tabulate reward vs MI.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import sys
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from mipriv.errors import UserError
+from mipriv.runner import (
+    RESULTS,
+    MemberSpec,
+    RunOutput,
+    prepare_run_dir,
+    save_member_arrays,
+    summarize_arm,
+    train_members,
+    write_json_atomic,
+)
+
+
+def sweep_defaults(experiment: str) -> dict:
+    """sweeps/EXP.yaml (package data mipriv.sweeps), or {} when there is none."""
+    try:
+        text = resources.files("mipriv.sweeps").joinpath(f"{experiment}.yaml").read_text()
+    except (FileNotFoundError, ModuleNotFoundError):
+        return {}
+    return OmegaConf.to_container(OmegaConf.create(text))
+
+
+def member_config(cfg, label: str, eps: float, seed: int):
+    member = copy.deepcopy(cfg)
+    member.seed = seed
+    member.seeds = 1
+    member.only = []
+    member.arms = {label: {"label": label, "lam": [float(cfg.lagrange.lam_init)], "eps": [float(eps)]}}
+    return member
+
+
+def run_sweep(args, setup, parse_floats, explicit) -> int:
+    module, cfg, env, algo, _, sweep_dir = setup(args.experiment, args.overrides)
+    defaults = sweep_defaults(module.NAME)
+    eps_list = parse_floats(args.eps, "--eps") if args.eps is not None else [float(e) for e in defaults.get("eps", [])]
+    if not eps_list:
+        raise UserError(f"no budgets: pass --eps (no sweeps/{module.NAME}.yaml default)")
+    seeds = args.seeds if args.seeds is not None else int(defaults.get("seeds", 1))
+    if seeds <= 0:
+        raise UserError(f"--seeds must be > 0, got {seeds}")
+    T = env.horizon
+    root = prepare_run_dir(Path(sweep_dir), explicit=explicit(args.overrides, "hydra.sweep.dir"))
+    print(f"[{module.NAME}] sweep of {len(eps_list)} budgets x {seeds} seeds = {len(eps_list) * seeds} members in {root}", file=sys.stderr)
+    specs = []
+    for eps in eps_list:
+        label = f"eps={eps:g}"
+        for k in range(seeds):
+            seed = cfg.seed + k
+            mdir = root / f"{label}_seed={seed}"
+            mdir.mkdir()
+            mcfg = member_config(cfg, label, eps, seed)
+            out = RunOutput(mdir, mcfg, [*args.overrides, f"(sweep member eps={eps:g} seed={seed})"], T, module.NAME)
+            specs.append(MemberSpec(label=label, seed=seed, lam=[float(cfg.lagrange.lam_init)] * T, eps=[eps] * T, out=out))
+    try:
+        timing = train_members(algo, cfg, specs, module.NAME)
+    except BaseException as e:
+        for s in specs:
+            s.out.close()
+            s.out.status("failed", 0, message=f"{type(e).__name__}: {e}")
+        raise
+    rows = []
+    for s in specs:
+        save_member_arrays(s.out.dir, [s])
+        arm = summarize_arm([s])
+        results = {
+            "experiment": module.NAME,
+            "arms": {s.label: arm},
+            "paper": module.paper_block(cfg, [s.label]),
+            "reference": module.reference(cfg),
+            "sweep": {"eps": s.eps[0], "seed": s.seed, "root": str(root)},
+        }
+        write_json_atomic(s.out.dir / RESULTS, results)
+        s.out.close()
+        s.out.status("completed", cfg.train.epochs)
+        rows.append({"eps": s.eps[0], "seed": s.seed, "reward": arm["reward_mean"], "mi_mean": arm["mi_mean"],
+                     "mi_sampled": arm["sampled"]["mi_mean"], "lam_final": float(np.mean(arm["lam_final"])),
+                     "source": arm["source"], "dir": s.out.dir.name})
+    with open(root / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    table = summary_table(rows, module.NAME, timing)
+    (root / "summary.md").write_text(table + "\n")
+    print(table)
+    return 0
+
+
+def summary_table(rows: list[dict], name: str, timing: dict) -> str:
+    lines = [
+        f"# {name} sweep: reward vs mean I(a_t;u_t) per budget ({rows[0]['source']} values, mean ± std over seeds)",
+        "",
+        "| eps | seeds | reward | mean I(a_t;u_t) | max over seeds | final lambda (mean over t) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for eps in dict.fromkeys(r["eps"] for r in rows):
+        group = [r for r in rows if r["eps"] == eps]
+        rew = np.array([r["reward"] for r in group])
+        mi = np.array([r["mi_mean"] for r in group])
+        lam = np.array([r["lam_final"] for r in group])
+        sd = lambda v: v.std(ddof=1) if v.size > 1 else 0.0
+        lines.append(
+            f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f} | {mi.max():.4f} | {lam.mean():.3f} |"
+        )
+    lines += ["", f"compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, evaluate {timing['eval_s']:.1f}s (one program)"]
+    return "\n".join(lines)
