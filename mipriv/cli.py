@@ -211,7 +211,7 @@ def build_parser() -> _Parser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mipriv.errors import UserError
+    from mipriv.errors import RunFailure, UserError
 
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
@@ -227,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(e))
     except UserError as e:
         return _fail(str(e))
+    except RunFailure as e:
+        return _fail(f"run failed: {e}", 1)
     except KeyboardInterrupt:
         return _fail("interrupted", 130)
     except Exception as e:  # never a raw traceback from deep inside JAX

@@ -66,7 +66,11 @@ class EstimatorConfig:
     #   reinforce - plain score function of all earlier actions (unbiased, no model)
     variant: str = "marginal"
     mi_baseline: bool = True  # subtract the leave-one-out batch mean of R_t (unbiased)
-    pseudocount: float = 0.0  # additive smoothing of the tabular discriminator
+    # tabular discriminator: the minibatch's (a_t, u_t) frequency table, with additive
+    # smoothing, and optionally leaving each trajectory's own sample out (see
+    # mipriv/estimators/discriminators.py for why that matters)
+    pseudocount: float = 1.0
+    leave_one_out: bool = False
 
 
 @dataclass
@@ -195,4 +199,6 @@ def validate(cfg) -> None:
         raise UserError(f"lagrange.mi_estimate must be one of {_MI_ESTIMATES}, got {cfg.lagrange.mi_estimate!r}")
     if any(h <= 0 for h in list(cfg.policy.hidden) + list(cfg.policy.critic_hidden)):
         raise UserError("policy.hidden / policy.critic_hidden widths must be > 0")
+    if cfg.estimator.leave_one_out and cfg.estimator.pseudocount <= 0:
+        raise UserError("estimator.leave_one_out needs estimator.pseudocount > 0")
     selected_arms(cfg)

@@ -3,3 +3,7 @@
 
 class UserError(Exception):
     """Bad input from the user (config, arguments, paths): reported in one line, no traceback."""
+
+
+class RunFailure(Exception):
+    """A run that cannot go on (non-finite loss or MI, ...): one line, status 'failed', exit 1."""

@@ -33,7 +33,7 @@ from flax.traverse_util import flatten_dict
 from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
-from mipriv.errors import UserError
+from mipriv.errors import RunFailure, UserError
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows
 
 RESULTS = "results.json"
@@ -165,6 +165,21 @@ class Progress:
         print(f"[{self.name}] it {iteration}/{self.epochs} ({pct:3.0f}%) {now - self.t0:6.1f}s | " + " | ".join(parts), file=sys.stderr, flush=True)
 
 
+FINITE_METRICS = ("loss_policy", "loss_critic", "grad_norm", "mi_batch", "return")
+
+
+def check_finite(metrics: dict, specs: list[MemberSpec]) -> None:
+    """Raise RunFailure naming the first non-finite quantity, its iteration and member."""
+    active = np.asarray(metrics["active"], bool)  # [M, chunk]
+    for name in FINITE_METRICS:
+        v = np.asarray(metrics[name])
+        bad = ~np.isfinite(v.reshape(v.shape[0], v.shape[1], -1)).all(-1) & active
+        if bad.any():
+            m, i = np.argwhere(bad)[0]
+            it = int(metrics["iteration"][m, i])
+            raise RunFailure(f"non-finite {name} at iteration {it} (arm {specs[m].label}, seed {specs[m].seed})")
+
+
 def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     """Train all members as one vmapped program; log each chunk; evaluate; fill ``spec.result``.
 
@@ -181,11 +196,12 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     state = init(members)
     compiled = run_chunk.lower(state, members).compile()
     compile_s = time.time() - t0
-    t1 = time.time()
+    t1 = progress.t0 = time.time()
     for c in range(n_chunks):
         state, metrics, summary = compiled(state, members)
         metrics = jax.device_get(metrics)
         summary = jax.device_get(summary)
+        check_finite(metrics, specs)
         for i, spec in enumerate(specs):
             rows = metric_rows(spec.label, spec.seed, _take(metrics, i), _take(summary, i) if summary else None)
             spec.out.log_rows(rows)

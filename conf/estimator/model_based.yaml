@@ -2,4 +2,5 @@
 kind: model_based
 variant: marginal  # marginal | resampled | paper | reinforce (see mipriv/estimators/model_based.py)
 mi_baseline: true
-pseudocount: 0.0
+pseudocount: 1.0  # Laplace smoothing of the (a_t,u_t) table: without it most constrained seeds stop at "same mirror" (6.25)
+leave_one_out: false

@@ -38,6 +38,7 @@ from mipriv.estimators.model_based import model_based_mi_surrogate, reward_surro
 from mipriv.exact import exact_metrics
 from mipriv.information import joint_counts, mi_from_counts, plugin_mi_per_t
 from mipriv.lagrange import LagrangeState, dual_ascent_update, init_lagrange
+from mipriv.sampling import inverse_cdf_sample
 from mipriv.networks import MLP, Critic, time_features
 
 
@@ -89,16 +90,6 @@ def entropy_schedule(iteration, epochs: int, coef: float, kind: str, until: floa
     raise ValueError(f"unknown entropy schedule {kind!r}")
 
 
-def sample_categorical(log_p: jax.Array, uniform: jax.Array) -> jax.Array:
-    """Inverse-CDF draw from normalised log-probabilities float [..., K] with uniforms float [...].
-
-    One uniform per draw instead of K Gumbel variates: the rollout's main cost on CPU.
-    """
-    cdf = jnp.cumsum(jnp.exp(log_p), axis=-1)
-    k = jnp.sum(cdf < uniform[..., None] * cdf[..., -1:], axis=-1)
-    return jnp.minimum(k, log_p.shape[-1] - 1).astype(jnp.int32)
-
-
 def rollout(env, log_pi_fn, key, n: int) -> Batch:
     """n trajectories of ``env`` under log q(.|s_t) = log_pi_fn(obs [n, O], t) (float [n, A]).
 
@@ -112,7 +103,7 @@ def rollout(env, log_pi_fn, key, n: int) -> Batch:
     def step(s, inp):
         t, k_s, uniform = inp
         obs = jax.vmap(env.observe)(s)
-        a = sample_categorical(log_pi_fn(obs, t), uniform)
+        a = inverse_cdf_sample(jnp.exp(log_pi_fn(obs, t)), uniform)
         s_next, r = jax.vmap(env.step)(jax.random.split(k_s, n), s, a)
         out = (obs, a, r, jax.vmap(env.sensitive)(s), jax.vmap(env.public)(s), jax.vmap(trans_all)(s, s_next))
         return s_next, out
@@ -188,7 +179,9 @@ class ScorePG:
         g = returns_to_go(batch.rewards)
         critic_in = self.critic_input(batch.obs, ts[None, :])
         counts = joint_counts(batch.actions, batch.u, self.A, self.num_u)  # [T, A, U]
-        ratio = tabular_log_ratio(batch.actions, batch.u, self.A, self.num_u, cfg.estimator.pseudocount, counts)
+        ratio = tabular_log_ratio(
+            batch.actions, batch.u, self.A, self.num_u, cfg.estimator.pseudocount, counts, cfg.estimator.leave_one_out
+        )
         beta = entropy_schedule(
             state.iteration, self.epochs, cfg.train.entropy_coef, cfg.train.entropy_schedule, cfg.train.entropy_until
         )

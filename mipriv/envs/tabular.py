@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from mipriv.envs.base import TabularMDP
+from mipriv.sampling import inverse_cdf_sample
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,9 +44,8 @@ class TabularEnv:
 
     def step(self, key, state, action):
         reward = self.mdp.reward[state, action]
-        cdf = jnp.cumsum(self.mdp.transition[state, action])
-        next_state = jnp.sum(cdf < jax.random.uniform(key) * cdf[-1])
-        return jnp.minimum(next_state, self.num_states - 1).astype(jnp.int32), reward
+        next_state = inverse_cdf_sample(self.mdp.transition[state, action], jax.random.uniform(key))
+        return next_state, reward
 
     def transition_log_prob(self, state, action, next_state):
         return jnp.log(self.mdp.transition[state, action, next_state])
