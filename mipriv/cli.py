@@ -35,25 +35,21 @@ def _fail(message: str, code: int = USAGE_ERROR) -> int:
 
 
 # --------------------------------------------------------------------------- config
-def _one_line(exc: BaseException) -> str:
-    """Hydra/OmegaConf errors are multi-line; keep their first lines and the root cause."""
-    parts = []
-    seen = set()
-    e = exc
-    while e is not None:
-        text = str(e).strip()
-        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-        keep = [
-            ln
-            for ln in lines
-            if not ln.startswith(("full_key:", "reference_type", "object_type", "To append", "Set the environment"))
-        ]
-        for ln in keep[:2]:
-            if ln not in seen:
-                seen.add(ln)
+_NOISE = ("full_key:", "reference_type", "object_type", "To append", "Set the environment", "Config search path", "provider=")
+
+
+def _one_line(exc: BaseException, limit: int = 400) -> str:
+    """Hydra/OmegaConf errors are multi-line and chained; join their informative lines."""
+    parts: list[str] = []
+    e, depth = exc, 0
+    while e is not None and depth < 5:
+        for ln in str(e).splitlines():
+            ln = ln.strip().rstrip(":")
+            if ln and not ln.startswith(_NOISE) and "$VALUE" not in ln and not any(ln in p for p in parts):
                 parts.append(ln)
-        e = e.__cause__ or e.__context__
-    return " ".join(parts) or type(exc).__name__
+        e, depth = (e.__cause__ or e.__context__), depth + 1
+    text = "; ".join(parts) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def compose_config(experiment: str, overrides: list[str]):
@@ -220,8 +216,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.command is None:
             parser.print_help()
             return USAGE_ERROR
+        # overrides may come after options (mipriv sweep vpn --eps 0,0.1 seed=3)
+        flags = [e for e in extra if e.startswith("-")]
+        if flags or (extra and not hasattr(args, "overrides")):
+            return _fail(f"unrecognized arguments: {' '.join(flags or extra)}")
         if extra:
-            return _fail(f"unrecognized arguments: {' '.join(extra)}")
+            args.overrides = list(args.overrides) + extra
         return args.func(args)
     except _ArgError as e:
         return _fail(str(e))

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
+from mipriv.config import ArmConfig
 from mipriv.errors import UserError
 from mipriv.runner import (
     RESULTS,
@@ -43,7 +44,7 @@ def member_config(cfg, label: str, eps: float, seed: int):
     member.seed = seed
     member.seeds = 1
     member.only = []
-    member.arms = {label: {"label": label, "lam": [float(cfg.lagrange.lam_init)], "eps": [float(eps)]}}
+    member.arms = {label: ArmConfig(label=label, lam=[float(cfg.lagrange.lam_init)], eps=[float(eps)])}
     return member
 
 
@@ -64,9 +65,9 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
         label = f"eps={eps:g}"
         for k in range(seeds):
             seed = cfg.seed + k
+            mcfg = member_config(cfg, label, eps, seed)
             mdir = root / f"{label}_seed={seed}"
             mdir.mkdir()
-            mcfg = member_config(cfg, label, eps, seed)
             out = RunOutput(mdir, mcfg, [*args.overrides, f"(sweep member eps={eps:g} seed={seed})"], T, module.NAME)
             specs.append(MemberSpec(label=label, seed=seed, lam=[float(cfg.lagrange.lam_init)] * T, eps=[eps] * T, out=out))
     try:

@@ -1,0 +1,66 @@
+"""Config composition and validation: Hydra rejects typos and bad types; mipriv rejects bad values."""
+
+import pytest
+
+from mipriv.cli import compose_config
+from mipriv.config import selected_arms, validate
+from mipriv.errors import UserError
+
+
+def test_default_vpn_config_is_the_papers():
+    cfg, run_dir, sweep_dir = compose_config("vpn", [])
+    assert cfg.name == "vpn"
+    assert (cfg.env.n_mirrors, cfg.env.horizon, cfg.env.r_star, cfg.env.r_minus, cfg.env.r_vpn) == (4, 10, 1.0, 0.5, 0.9)
+    assert (cfg.train.epochs, cfg.train.batch_size, cfg.train.lr) == (5000, 32, 3e-3)
+    arms = selected_arms(cfg)
+    assert list(arms) == ["lambda=0", "lambda=1"]
+    assert arms["lambda=1"]["lam"] == [1.0] * 10 and arms["lambda=1"]["eps"] is None
+    assert run_dir.startswith("outputs/vpn/") and sweep_dir.startswith("outputs/sweeps/vpn/")
+    validate(cfg)
+
+
+def test_overrides_compose():
+    cfg, run_dir, _ = compose_config(
+        "vpn", ["seed=3", "train.epochs=500", "only=[constrained]", "arms.constrained.eps=[0.1]", "hydra.run.dir=/tmp/x"]
+    )
+    assert cfg.seed == 3 and cfg.train.epochs == 500 and run_dir == "/tmp/x"
+    arms = selected_arms(cfg)
+    assert list(arms) == ["lambda=1"] and arms["lambda=1"]["eps"] == [0.1] * 10
+
+
+@pytest.mark.parametrize(
+    "override,fragment",
+    [
+        ("train.epoch=5", "Key 'epoch' not in 'TrainConfig'"),
+        ("train.epochs=abc", "could not be converted to Integer"),
+        ("env.n_mirror=3", "Key 'n_mirror' not in 'VPNEnvConfig'"),
+        ("env=nothere", "Could not find 'env/nothere'"),
+        ("policy.time_input=maybe", "not a valid bool"),
+    ],
+)
+def test_hydra_rejects_bad_overrides(override, fragment):
+    with pytest.raises(UserError) as info:
+        compose_config("vpn", [override])
+    assert fragment in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "override,fragment",
+    [
+        ("arms.constrained.eps=[-0.1]", "must be >= 0"),
+        ("arms.constrained.lam=[1,2,3]", "has 3 entries"),
+        ("arms.constrained.lam=[-1]", "must be >= 0"),
+        ("only=[nope]", "unknown arm"),
+        ("train.epochs=0", "train.epochs must be > 0"),
+        ("seeds=0", "seeds must be > 0"),
+        ("lagrange.mi_ema=1.5", "mi_ema"),
+        ("estimator.variant=nope", "estimator.variant"),
+        ("train.entropy_schedule=cosine", "entropy_schedule"),
+    ],
+)
+def test_validation_rejects_bad_values(override, fragment):
+    cfg, _, _ = compose_config("vpn", [override])
+    with pytest.raises(UserError) as info:
+        validate(cfg)
+    assert fragment in str(info.value)
