@@ -78,6 +78,10 @@ def returns_to_go(rewards: jax.Array) -> jax.Array:
     return jnp.flip(jnp.cumsum(jnp.flip(rewards, 1), 1), 1)
 
 
+def global_norm(tree) -> jax.Array:
+    return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
+
+
 def entropy_schedule(iteration, epochs: int, coef: float, kind: str, until: float):
     i = jnp.asarray(iteration, jnp.float32)
     if kind == "constant":
@@ -246,7 +250,7 @@ class ScorePG:
             "loss_reward": l_reward,
             "loss_mi": l_mi,
             "loss_critic": loss_v,
-            "grad_norm": optax.global_norm(grads_pi),
+            "grad_norm": global_norm(grads_pi),
         }
         return new_state, metrics
 

@@ -1,0 +1,208 @@
+"""End to end: `mipriv run/sweep/plot/list` as a user runs them, the files they write, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mipriv.cli import main
+from mipriv.loggers import read_mcap, read_rrd
+
+SMOKE = [
+    "train.epochs=300",
+    "train.log_every=100",
+    "seeds=2",
+    "eval.episodes=2048",
+    "eval.log_episodes=4",
+    "progress=false",
+]
+
+
+def mipriv(*args, cwd=None, env_extra=None):
+    env = dict(os.environ, **(env_extra or {}))
+    return subprocess.run(
+        [sys.executable, "-m", "mipriv", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600
+    )
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("runs") / "vpn-smoke"
+    proc = mipriv("run", "vpn", *SMOKE, f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    return run_dir, proc
+
+
+def test_run_writes_the_contracted_outputs(smoke_run):
+    run_dir, proc = smoke_run
+    for name in ("config.yaml", "overrides.yaml", "status.json", "results.json", "metrics.csv",
+                 "trajectories.mcap", "recording.rrd", "params.npz", "evaluation.npz"):
+        assert (run_dir / name).is_file(), name
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["experiment"] == "vpn"
+    assert set(results["arms"]) == {"lambda=0", "lambda=1"}
+    for arm in results["arms"].values():
+        for key in ("reward_mean", "reward_std", "mi_mean", "mi_per_t"):
+            assert key in arm
+        assert len(arm["mi_per_t"]) == 10 and arm["source"] == "exact"
+        assert len(arm["per_seed"]) == 2 and arm["seeds"] == [0, 1]
+        assert 0.0 <= arm["mi_mean"] <= np.log(4) + 1e-4
+        assert 0.0 <= arm["reward_mean"] <= 10.0 + 1e-4
+        # exact and sampled figures agree (2048 evaluation episodes)
+        assert abs(arm["reward_mean"] - arm["sampled"]["reward_mean"]) < 0.25
+    assert results["paper"]["lambda=1"]["mi_mean"] == 0.0047
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "completed"
+    # the closing table is printed, paper numbers beside ours
+    assert "lambda=1" in proc.stdout and "0.0047" in proc.stdout
+
+
+def test_metrics_csv_is_tidy(smoke_run):
+    run_dir, _ = smoke_run
+    df = pd.read_csv(run_dir / "metrics.csv")
+    assert len(df) == 2 * 2 * 300  # arms x seeds x iterations
+    assert {"arm", "seed", "iteration", "return", "mi_batch", "lam", "entropy", "exact_mi"} <= set(df.columns)
+    exact_rows = df.dropna(subset=["exact_mi"])
+    assert len(exact_rows) == 2 * 2 * 3  # one per chunk per member
+    assert sorted(df[df.arm == "lambda=1"].lam.unique()) == [1.0]
+
+
+def test_mcap_and_rrd_read_back(smoke_run):
+    run_dir, _ = smoke_run
+    msgs = read_mcap(run_dir / "trajectories.mcap")
+    assert len(msgs["/train/metrics"]) == 2 * 2 * 300
+    steps = msgs["/eval/step"]
+    assert len(steps) == 2 * 2 * 4 * 10  # members x logged episodes x T
+    assert {"t", "u", "x", "a", "r", "arm", "seed", "episode"} <= set(steps[0])
+    # the indexed reader (as Foxglove uses it) sees the same messages
+    from mcap.reader import make_reader
+
+    with open(run_dir / "trajectories.mcap", "rb") as f:
+        reader = make_reader(f)
+        schemas = {s.encoding for s in reader.get_summary().schemas.values()}
+        assert schemas == {"jsonschema"}
+        assert sum(1 for _ in reader.iter_messages()) == len(msgs["/train/metrics"]) + len(steps)
+    rows = read_rrd(run_dir / "recording.rrd")
+    assert rows["/train/return/lambda_1/seed0"] == 300
+    assert rows["/train/exact_mi/lambda_0/seed1"] == 3
+    assert rows["/eval/lambda_0/seed0/a"] == 4 * 10
+
+
+def test_same_seed_same_results(smoke_run, tmp_path):
+    run_dir, _ = smoke_run
+    again = tmp_path / "again"
+    proc = mipriv("run", "vpn", *SMOKE, f"hydra.run.dir={again}")
+    assert proc.returncode == 0, proc.stderr
+    assert (again / "results.json").read_text() == (run_dir / "results.json").read_text()
+
+
+def test_plot_writes_png_and_pdf(smoke_run, tmp_path):
+    run_dir, _ = smoke_run
+    proc = mipriv("plot", "vpn", "--runs", str(run_dir))
+    assert proc.returncode == 0, proc.stderr
+    for ext in ("png", "pdf"):
+        path = run_dir / "figures" / f"vpn_trajectories.{ext}"
+        assert path.is_file() and path.stat().st_size > 5000
+
+
+def test_sweep_is_one_program_with_a_directory_per_member(tmp_path, monkeypatch, capsys):
+    import mipriv.sweep as sweep
+
+    calls = []
+    original = sweep.train_members
+
+    def counting(algo, cfg, specs, name):
+        calls.append(len(specs))
+        return original(algo, cfg, specs, name)
+
+    monkeypatch.setattr(sweep, "train_members", counting)
+    root = tmp_path / "sweep"
+    code = main(["sweep", "vpn", "--eps", "0,1.4", "--seeds", "2", "train.epochs=200", "eval.episodes=512",
+                 "progress=false", f"hydra.sweep.dir={root}"])
+    assert code == 0
+    assert calls == [4]  # the whole grid in one call, i.e. one jit-compiled vmapped program
+    members = sorted(p.name for p in root.iterdir() if p.is_dir())
+    assert members == ["eps=0_seed=0", "eps=0_seed=1", "eps=1.4_seed=0", "eps=1.4_seed=1"]
+    for m in members:
+        res = json.loads((root / m / "results.json").read_text())
+        (label,) = res["arms"]
+        assert res["arms"][label]["eps"] == [float(m.split("_")[0][4:])] * 10
+    summary = pd.read_csv(root / "summary.csv")
+    assert len(summary) == 4 and {"eps", "seed", "reward", "mi_mean"} <= set(summary.columns)
+    assert "| eps |" in capsys.readouterr().out
+
+
+def test_list_names_every_experiment(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("vpn", "dpql-compare", "mirl-compare", "particle", "customer", "snap", "pusher", "ant"):
+        assert name in out
+
+
+BAD_INPUTS = [
+    (["run", "nope"], "unknown experiment"),
+    (["run", "vpn", "train.epoch=5"], "Key 'epoch' not in 'TrainConfig'"),
+    (["run", "vpn", "train.epochs=abc"], "could not be converted"),
+    (["run", "vpn", "arms.constrained.eps=[-0.1]"], "must be >= 0"),
+    (["run", "vpn", "arms.constrained.lam=[1,2,3]"], "has 3 entries"),
+    (["run", "vpn", "seeds=-1"], "seeds must be > 0"),
+    (["run", "vpn", "only=[bogus]"], "unknown arm"),
+    (["sweep", "vpn", "--eps", "a,b"], "comma-separated"),
+    (["sweep", "vpn", "--eps=-0.5"], "must be >= 0"),
+    (["sweep", "vpn", "--seeds", "0"], "--seeds must be > 0"),
+    (["run", "vpn", "--frobnicate"], "unrecognized arguments"),
+    (["frobnicate"], "invalid choice"),
+    (["plot", "vpn", "--runs", "/nonexistent/dir"], "does not exist"),
+]
+
+
+@pytest.mark.parametrize("argv,fragment", BAD_INPUTS)
+def test_bad_input_is_one_line_and_nonzero(argv, fragment, capsys):
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code != 0
+    assert fragment in err
+    assert err.count("\n") == 1 and err.startswith("mipriv: error: ")
+    assert "Traceback" not in err
+
+
+def test_existing_run_dir_is_not_overwritten(tmp_path):
+    run_dir = tmp_path / "taken"
+    run_dir.mkdir()
+    (run_dir / "results.json").write_text("precious")
+    proc = mipriv("run", "vpn", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "already exists and is not empty" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert (run_dir / "results.json").read_text() == "precious"
+    assert sorted(p.name for p in run_dir.iterdir()) == ["results.json"]
+
+
+def test_configs_ship_in_the_wheel(tmp_path):
+    """Build the wheel, install it alone in a fresh venv, and compose configs from pkg://mipriv.conf."""
+    repo = Path(__file__).resolve().parents[1]
+    wheel_dir = tmp_path / "wheel"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
+                    str(wheel_dir), str(repo)], check=True, capture_output=True, timeout=300)
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True, timeout=120)
+    py = venv / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", *map(str, wheel_dir.glob("*.whl"))],
+                   check=True, capture_output=True, timeout=300)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    code = ("import mipriv, sys; from mipriv.cli import compose_config; cfg, _, _ = compose_config('vpn', []); "
+            "print(mipriv.__file__); print(cfg.env.n_mirrors)")
+    proc = subprocess.run([str(py), "-c", code], capture_output=True, text=True, cwd=outside, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    where, n = proc.stdout.split()
+    assert str(venv) in where and n == "4"
+    bad = subprocess.run([str(py), "-m", "mipriv", "run", "vpn", "train.epoch=1"], capture_output=True, text=True,
+                         cwd=outside, timeout=120)
+    assert bad.returncode == 2 and "Key 'epoch' not in 'TrainConfig'" in bad.stderr
