@@ -63,7 +63,6 @@ def main():
     import jax
     import jax.numpy as jnp
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from mipriv.algorithms.score_pg import Member, ScorePG
     from mipriv.cli import compose_config
     from mipriv.envs import make_env

@@ -52,9 +52,21 @@ def _one_line(exc: BaseException, limit: int = 400) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def _config_source():
+    """pkg://mipriv.conf when installed; the checkout's conf/ when run from a source tree."""
+    import importlib.util
+
+    from hydra import initialize_config_dir, initialize_config_module
+
+    if importlib.util.find_spec("mipriv.conf") is not None:
+        return initialize_config_module(config_module="mipriv.conf", version_base="1.3")
+    source = Path(__file__).resolve().parents[1] / "conf"
+    return initialize_config_dir(config_dir=str(source), version_base="1.3")
+
+
 def compose_config(experiment: str, overrides: list[str]):
     """Compose conf/ (package data ``mipriv.conf``) for EXP with the user's overrides."""
-    from hydra import compose, initialize_config_module
+    from hydra import compose
     from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
 
@@ -64,7 +76,7 @@ def compose_config(experiment: str, overrides: list[str]):
     register_configs()
     GlobalHydra.instance().clear()
     try:
-        with initialize_config_module(config_module="mipriv.conf", version_base="1.3"):
+        with _config_source():
             cfg = compose(config_name="config", overrides=[f"experiment={experiment}", *overrides], return_hydra_config=True)
         run_dir = str(cfg.hydra.run.dir)
         sweep_dir = str(cfg.hydra.sweep.dir)

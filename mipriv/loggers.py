@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+import sys
 import warnings
 from pathlib import Path
 from typing import Iterable
@@ -209,16 +210,20 @@ class RerunLogger:
     evaluation rollouts as series of u, x, a, r on the ``eval_step`` timeline."""
 
     def __init__(self, path: Path, run_name: str):
-        import rerun as rr
-
+        try:
+            import rerun as rr
+        except ImportError:  # rerun-sdk is a dependency; a machine without it still trains
+            print(f"mipriv: warning: rerun-sdk is not installed; {path.name} is not written", file=sys.stderr)
+            self.rec = None
+            return
         self.rr = rr
         self.rec = rr.RecordingStream(application_id="mipriv", recording_id=run_name)
         self.rec.save(str(path))
 
     def log_metrics(self, rows: list[dict]) -> None:
-        rr = self.rr
-        if not rows:
+        if self.rec is None or not rows:
             return
+        rr = self.rr
         groups: dict[tuple, list[dict]] = {}
         for row in rows:
             groups.setdefault((row["arm"], row["seed"]), []).append(row)
@@ -243,6 +248,8 @@ class RerunLogger:
         self.rec.flush()
 
     def log_trajectories(self, label: str, seed: int, traj: dict) -> None:
+        if self.rec is None:
+            return
         rr = self.rr
         r = np.asarray(traj["r"])
         episodes, horizon = r.shape[:2]

@@ -34,7 +34,12 @@ def sweep_defaults(experiment: str) -> dict:
     """sweeps/EXP.yaml (package data mipriv.sweeps), or {} when there is none."""
     try:
         text = resources.files("mipriv.sweeps").joinpath(f"{experiment}.yaml").read_text()
-    except (FileNotFoundError, ModuleNotFoundError):
+    except ModuleNotFoundError:  # a source checkout that is not installed
+        path = Path(__file__).resolve().parents[1] / "sweeps" / f"{experiment}.yaml"
+        if not path.exists():
+            return {}
+        text = path.read_text()
+    except FileNotFoundError:
         return {}
     return OmegaConf.to_container(OmegaConf.create(text))
 
