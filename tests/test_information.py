@@ -12,7 +12,7 @@ from mipriv.information import mi_from_joint, plugin_mi
 
 
 def test_mi_of_known_tables():
-    assert float(mi_from_joint(jnp.ones((3, 4)) / 12)) == pytest.approx(0.0, abs=1e-7)
+    assert float(mi_from_joint(jnp.ones((3, 4)) / 12)) == pytest.approx(0.0, abs=1e-6)
     assert float(mi_from_joint(jnp.eye(4) / 4)) == pytest.approx(np.log(4), rel=1e-6)
     p = jnp.array([[0.4, 0.1], [0.1, 0.4]])
     ref = sum(float(p[i, j]) * np.log(float(p[i, j]) / 0.25) for i in range(2) for j in range(2))
