@@ -77,7 +77,7 @@ class EstimatorConfig:
 class LagrangeConfig:
     """Per-timestep Lagrange multipliers (paper eq. 3)."""
 
-    dual_lr: float = 0.5  # step size of projected dual ascent on lambda
+    dual_lr: float = 0.05  # step size of projected dual ascent on lambda (0.5 over-shoots: eps=0 seeds then stall at 6.25)
     dual_every: int = 1  # iterations between dual steps
     lam_init: float = 0.0  # initial lambda of budget (eps) arms
     lam_max: float = 100.0  # cap for dual ascent

@@ -97,7 +97,7 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
         s.out.close()
         s.out.status("completed", cfg.train.epochs)
         rows.append({"eps": s.eps[0], "seed": s.seed, "reward": arm["reward_mean"], "mi_mean": arm["mi_mean"],
-                     "mi_sampled": arm["sampled"]["mi_mean"], "lam_final": float(np.mean(arm["lam_final"])),
+                     "mi_max_t": float(np.max(arm["mi_per_t"])), "mi_sampled": arm["sampled"]["mi_mean"], "lam_final": float(np.mean(arm["lam_final"])),
                      "source": arm["source"], "dir": s.out.dir.name})
     with open(root / "summary.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -113,7 +113,7 @@ def summary_table(rows: list[dict], name: str, timing: dict) -> str:
     lines = [
         f"# {name} sweep: reward vs mean I(a_t;u_t) per budget ({rows[0]['source']} values, mean ± std over seeds)",
         "",
-        "| eps | seeds | reward | mean I(a_t;u_t) | max over seeds | final lambda (mean over t) |",
+        "| eps | seeds | reward | mean_t I(a_t;u_t) | max_t I(a_t;u_t) (worst seed) | final lambda (mean over t) |",
         "|---:|---:|---:|---:|---:|---:|",
     ]
     for eps in dict.fromkeys(r["eps"] for r in rows):
@@ -121,9 +121,10 @@ def summary_table(rows: list[dict], name: str, timing: dict) -> str:
         rew = np.array([r["reward"] for r in group])
         mi = np.array([r["mi_mean"] for r in group])
         lam = np.array([r["lam_final"] for r in group])
+        worst = max(r["mi_max_t"] for r in group)
         sd = lambda v: v.std(ddof=1) if v.size > 1 else 0.0
         lines.append(
-            f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f} | {mi.max():.4f} | {lam.mean():.3f} |"
+            f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f} | {worst:.4f} | {lam.mean():.3f} |"
         )
     lines += ["", f"compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, evaluate {timing['eval_s']:.1f}s (one program)"]
     return "\n".join(lines)
