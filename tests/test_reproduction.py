@@ -1,0 +1,21 @@
+"""`mipriv run vpn` in the paper's configuration reproduces section 5.1 (about 35 s on 2 cores)."""
+
+import json
+
+from tests.test_cli import mipriv
+
+
+def test_default_vpn_run_reproduces_the_paper(tmp_path):
+    run_dir = tmp_path / "vpn"
+    proc = mipriv("run", "vpn", "progress=false", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    arms = json.loads((run_dir / "results.json").read_text())["arms"]
+    free, private = arms["lambda=0"], arms["lambda=1"]
+    # unconstrained: always the IP's own mirror, T r* = 10 and I = log 4 = 1.386 (paper: 1.38)
+    assert free["reward_mean"] > 9.9 and free["mi_mean"] > 1.37
+    # constrained: VPN first, then one mirror: (T-1) r_VPN = 8.1 and I ~ 0 (paper: 8.10 +- 0.01, 0.0047)
+    assert abs(private["reward_mean"] - 8.1) < 0.02 and private["mi_mean"] <= 0.01
+    for arm in (free, private):
+        for seed in arm["per_seed"]:  # every seed, exact and sampled
+            assert abs(seed["reward_exact"] - seed["reward_sampled"]) < 0.05
+    assert all(s["reward_exact"] > 8.05 for s in private["per_seed"])
