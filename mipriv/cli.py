@@ -121,12 +121,64 @@ def _setup(experiment: str, overrides: list[str]):
 
 
 def cmd_run(args) -> int:
+    from mipriv.errors import UserError
+    from mipriv.runner import prepare_run_dir
+
+    if args.resume:
+        return _resume(args)
+    if args.experiment is None:
+        raise UserError("run needs an experiment name (see `mipriv list`) or --resume RUN_DIR")
+    module, cfg, env, algo, run_dir, _ = _setup(args.experiment, args.overrides)
+    run_dir = prepare_run_dir(Path(run_dir), explicit=_explicit(args.overrides, "hydra.run.dir"))
+    return _execute(module, cfg, env, algo, run_dir, args.overrides, resume_iteration=None)
+
+
+def _resume(args) -> int:
+    from omegaconf import OmegaConf
+
+    from mipriv.checkpoint import checkpoint_iteration
+    from mipriv.config import typed_config, validate
+    from mipriv.errors import UserError
+    from mipriv.experiments import load_experiment
+    from mipriv.runner import RESULTS, results_table, run_state
+
+    run_dir = Path(args.resume)
+    if not (run_dir / "config.yaml").is_file():
+        raise UserError(f"--resume {run_dir}: not a run directory (no config.yaml)")
+    if args.overrides:
+        raise UserError("--resume takes no overrides: the run continues with its saved config.yaml")
+    try:
+        plain = OmegaConf.load(run_dir / "config.yaml")
+        overrides = list(OmegaConf.load(run_dir / "overrides.yaml")) if (run_dir / "overrides.yaml").exists() else []
+    except Exception as e:
+        raise UserError(f"--resume {run_dir}: config.yaml cannot be read: {_one_line(e)}") from None
+    cfg = typed_config(plain)
+    if args.experiment and args.experiment != cfg.name:
+        raise UserError(f"--resume {run_dir} is a {cfg.name!r} run, not {args.experiment!r}")
+    state = run_state(run_dir)
+    if state == "completed":
+        print(f"[{cfg.name}] {run_dir} is already completed; nothing to resume", file=sys.stderr)
+        import json
+
+        print(results_table(json.loads((run_dir / RESULTS).read_text())))
+        return 0
+    if state == "running":
+        raise UserError(f"--resume {run_dir}: the run is still going (its process is alive)")
+    module = load_experiment(cfg.name)
+    validate(cfg)
+    env, algo = module.build(cfg)
+    iteration = checkpoint_iteration(run_dir)
+    where = f"from the checkpoint at iteration {iteration}" if iteration is not None else "from the start (no checkpoint yet)"
+    print(f"[{module.NAME}] resuming {run_dir} {where}", file=sys.stderr)
+    return _execute(module, cfg, env, algo, run_dir, overrides, resume_iteration=iteration)
+
+
+def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration) -> int:
     from mipriv.config import selected_arms
     from mipriv.runner import (
         RESULTS,
         MemberSpec,
         RunOutput,
-        prepare_run_dir,
         results_table,
         save_member_arrays,
         summarize_arm,
@@ -134,10 +186,8 @@ def cmd_run(args) -> int:
         write_json_atomic,
     )
 
-    module, cfg, env, algo, run_dir, _ = _setup(args.experiment, args.overrides)
     arms = selected_arms(cfg)
-    run_dir = prepare_run_dir(Path(run_dir), explicit=_explicit(args.overrides, "hydra.run.dir"))
-    out = RunOutput(run_dir, cfg, args.overrides, env.horizon, module.NAME)
+    out = RunOutput(run_dir, cfg, overrides, env.horizon, module.NAME, resume_iteration=resume_iteration)
     print(f"[{module.NAME}] run directory: {run_dir}", file=sys.stderr)
     specs = [
         MemberSpec(label=label, seed=cfg.seed + k, lam=arm["lam"], eps=arm["eps"], out=out)
@@ -158,7 +208,9 @@ def cmd_run(args) -> int:
         out.status("completed", cfg.train.epochs, message=_timing_text(timing))
     except BaseException as e:
         out.close()
-        out.status("failed", 0, message=f"{type(e).__name__}: {e}")
+        interrupted = isinstance(e, KeyboardInterrupt)
+        out.status("interrupted" if interrupted else "failed", out.iteration,
+                   message="interrupted; resume with mipriv run --resume" if interrupted else f"{type(e).__name__}: {e}")
         raise
     print(results_table(results))
     print(f"[{module.NAME}] {_timing_text(timing)}; outputs in {run_dir}", file=sys.stderr)
@@ -200,8 +252,10 @@ def build_parser() -> _Parser:
     p = _Parser(prog="mipriv", description="Privacy-constrained RL via mutual-information regularised policy gradients.")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     r = sub.add_parser("run", help="train an experiment's policies into one run directory")
-    r.add_argument("experiment")
+    r.add_argument("experiment", nargs="?", default=None)
     r.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. seed=3 train.epochs=500 hydra.run.dir=PATH")
+    r.add_argument("--resume", metavar="RUN_DIR", default=None,
+                   help="continue an interrupted run from its last checkpoint (with its saved config)")
     r.set_defaults(func=cmd_run)
     s = sub.add_parser("sweep", help="sweep budgets eps (x seeds) as one vmapped program")
     s.add_argument("experiment")
@@ -218,11 +272,24 @@ def build_parser() -> _Parser:
     return p
 
 
+def _sigterm_as_interrupt() -> None:
+    """SIGTERM ends a run like Ctrl-C: status 'interrupted', logs closed, resumable."""
+    import signal
+    import threading
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     from mipriv.errors import RunFailure, UserError
 
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
+    _sigterm_as_interrupt()
     try:
         args, extra = parser.parse_known_args(argv)
         if args.command is None:

@@ -103,6 +103,13 @@ class EvalConfig:
 
 
 @dataclass
+class DebugConfig:
+    """Fault injection for the tests of the failure path."""
+
+    nan_at_iteration: int = -1  # >= 0: the policy loss becomes NaN at this iteration
+
+
+@dataclass
 class Config:
     name: str = MISSING  # experiment name (set by conf/experiment/*.yaml)
     seed: int = 0
@@ -116,6 +123,24 @@ class Config:
     arms: Dict[str, ArmConfig] = field(default_factory=dict)
     only: List[str] = field(default_factory=list)  # train only these arms (keys); [] = all
     progress: bool = True  # periodic progress line on stderr
+    checkpoint_every: int = 500  # iterations between full-state checkpoints (rounded up to train.log_every)
+    debug: DebugConfig = field(default_factory=DebugConfig)
+
+
+ENV_SCHEMAS = {"vpn": VPNEnvConfig}
+
+
+def typed_config(plain):
+    """A saved (resolved) config re-typed by the schemas, e.g. a run's config.yaml for --resume."""
+    from omegaconf import OmegaConf
+
+    kind = OmegaConf.select(plain, "env.kind")
+    if kind not in ENV_SCHEMAS:
+        raise UserError(f"config has unknown env.kind {kind!r}")
+    try:
+        return OmegaConf.merge(OmegaConf.structured(Config(env=ENV_SCHEMAS[kind]())), plain)
+    except Exception as e:
+        raise UserError(f"saved config does not match this version's schema: {str(e).splitlines()[0]}") from None
 
 
 def register_configs() -> None:
@@ -171,6 +196,7 @@ def validate(cfg) -> None:
         "eval.episodes": cfg.eval.episodes,
         "env.horizon": cfg.env.horizon,
         "lagrange.dual_every": cfg.lagrange.dual_every,
+        "checkpoint_every": cfg.checkpoint_every,
     }
     for key, value in positive.items():
         if value <= 0:

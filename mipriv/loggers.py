@@ -51,6 +51,23 @@ def metric_rows(label: str, seed: int, metrics: dict, summary: dict | None) -> l
     return rows
 
 
+def read_metric_rows(path: Path) -> list[dict]:
+    """Rows of a metrics.csv as written by :class:`MetricsCSV` (empty cells dropped)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    with open(path, newline="") as f:
+        for raw in csv.DictReader(f):
+            try:
+                row = {"arm": raw["arm"], "seed": int(raw["seed"]), "iteration": int(raw["iteration"])}
+                row.update({k: float(v) for k, v in raw.items() if k not in row and v not in ("", None)})
+            except (KeyError, TypeError, ValueError):
+                break  # a torn last line of a killed run
+            rows.append(row)
+    return rows
+
+
 class MetricsCSV:
     """``metrics.csv``: one row per (arm, seed, iteration); readable with ``pandas.read_csv``."""
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -34,7 +35,8 @@ from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError
-from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows
+from mipriv.checkpoint import load_checkpoint, save_checkpoint
+from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
 STATUS = "status.json"
@@ -52,20 +54,26 @@ def write_json_atomic(path: Path, obj) -> None:
 
 
 def prepare_run_dir(path: Path, explicit: bool) -> Path:
-    """Create a fresh run directory. An explicit one must not exist with contents; an automatic
-    (timestamped) one that happens to exist gets a numeric suffix."""
+    """Create a fresh run directory. An explicit one must be new or empty; an automatic
+    (timestamped) one that exists already, e.g. made by a concurrent run in the same
+    microsecond, gets a numeric suffix (mkdir is the atomic claim)."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise UserError(f"run directory {path} exists and is not a directory")
-    if path.exists() and any(path.iterdir()):
-        if explicit:
-            raise UserError(f"run directory {path} already exists and is not empty; choose another hydra.run.dir")
-        n = 1
-        while (path.parent / f"{path.name}-{n}").exists():
-            n += 1
-        path = path.parent / f"{path.name}-{n}"
+    if explicit and path.exists() and any(path.iterdir()):
+        raise UserError(f"run directory {path} already exists and is not empty; choose another, or --resume it")
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        if explicit:
+            path.mkdir(parents=True, exist_ok=True)
+        else:
+            base, n = path, 0
+            while True:
+                try:
+                    path.mkdir(parents=True, exist_ok=False)
+                    break
+                except FileExistsError:
+                    n += 1
+                    path = base.parent / f"{base.name}-{n}"
         probe = path / ".write-test"
         probe.write_text("")
         probe.unlink()
@@ -74,22 +82,47 @@ def prepare_run_dir(path: Path, explicit: bool) -> Path:
     return path
 
 
-class RunOutput:
-    """The files of one run directory, opened for writing."""
+def run_state(run_dir: Path) -> str:
+    """completed / failed / running / interrupted (a 'running' run whose process is gone) / unknown."""
+    try:
+        status = json.loads((Path(run_dir) / STATUS).read_text())
+    except (OSError, json.JSONDecodeError):
+        return "unknown"
+    state = status.get("state", "unknown")
+    if state == "running" and status.get("host") == socket.gethostname():
+        try:
+            os.kill(int(status.get("pid", -1)), 0)
+        except (OSError, ValueError):
+            return "interrupted"
+    return state
 
-    def __init__(self, run_dir: Path, cfg, overrides: list[str], horizon: int, experiment: str):
+
+class RunOutput:
+    """The files of one run directory, opened for writing (or re-opened to resume)."""
+
+    def __init__(self, run_dir: Path, cfg, overrides: list[str], horizon: int, experiment: str,
+                 resume_iteration: int | None = None):
         self.dir = Path(run_dir)
         self.experiment = experiment
         self.epochs = int(cfg.train.epochs)
-        OmegaConf.save(cfg, self.dir / "config.yaml", resolve=True)
-        OmegaConf.save(OmegaConf.create(list(overrides)), self.dir / "overrides.yaml")
+        self.resume_iteration = resume_iteration
+        self.iteration = resume_iteration or 0
         self.started = time.time()
-        self.status("running", 0)
+        if resume_iteration is None:
+            OmegaConf.save(cfg, self.dir / "config.yaml", resolve=True)
+            OmegaConf.save(OmegaConf.create(list(overrides)), self.dir / "overrides.yaml")
+            kept = []
+        else:  # metrics.csv is the source of truth: keep what precedes the checkpoint
+            kept = [r for r in read_metric_rows(self.dir / "metrics.csv") if r["iteration"] < resume_iteration]
+        self.status("running", resume_iteration or 0)
         self.metrics = MetricsCSV(self.dir / "metrics.csv", horizon)
         self.mcap = McapLogger(self.dir / "trajectories.mcap")
         self.rerun = RerunLogger(self.dir / "recording.rrd", run_name=f"{experiment}:{self.dir.name}")
+        if kept:
+            self.log_rows(kept)
 
     def status(self, state: str, iteration: int, message: str = "") -> None:
+        self.iteration = int(iteration)
         write_json_atomic(
             self.dir / STATUS,
             {
@@ -99,6 +132,8 @@ class RunOutput:
                 "epochs": self.epochs,
                 "started": self.started,
                 "updated": time.time(),
+                "pid": os.getpid(),
+                "host": socket.gethostname(),
                 "message": message,
             },
         )
@@ -180,35 +215,56 @@ def check_finite(metrics: dict, specs: list[MemberSpec]) -> None:
             raise RunFailure(f"non-finite {name} at iteration {it} (arm {specs[m].label}, seed {specs[m].seed})")
 
 
-def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
-    """Train all members as one vmapped program; log each chunk; evaluate; fill ``spec.result``.
+def _gather(tree, idx):
+    return jax.tree.map(lambda x: x[np.asarray(idx)], tree)
 
-    Returns timings {"compile_s", "train_s", "eval_s"}.
+
+def _scatter(tree, idx, part):
+    return jax.tree.map(lambda x, p: x.at[np.asarray(idx)].set(p), tree, part)
+
+
+def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
+    """Train all members as one vmapped program; log each chunk; checkpoint; evaluate.
+
+    Members whose run directory is being resumed start from its checkpoint (the others from
+    scratch); members that reach ``train.epochs`` idle while the rest finish. Fills
+    ``spec.result``; returns timings {"compile_s", "train_s", "eval_s"}.
     """
     members = stack_members(specs, cfg.lagrange.dual_lr)
     init = jax.jit(jax.vmap(algo.init))
     run_chunk = jax.jit(jax.vmap(algo.run_chunk))
-    n_chunks = -(-algo.epochs // algo.chunk)
     progress = Progress(name, specs, algo.epochs, cfg.progress)
     outs = list(dict.fromkeys(s.out for s in specs))
+    index = {id(out): [i for i, s in enumerate(specs) if s.out is out] for out in outs}
+    every = max(1, -(-int(cfg.checkpoint_every) // algo.chunk)) * algo.chunk
 
     t0 = time.time()
     state = init(members)
+    for out in outs:
+        if out.resume_iteration is not None:
+            part, it, _ = load_checkpoint(out.dir, _gather(state, index[id(out)]))
+            state = _scatter(state, index[id(out)], part)
+    start = int(np.min(np.asarray(state.iteration)))
     compiled = run_chunk.lower(state, members).compile()
     compile_s = time.time() - t0
     t1 = progress.t0 = time.time()
+    n_chunks = -(-(algo.epochs - start) // algo.chunk)
     for c in range(n_chunks):
         state, metrics, summary = compiled(state, members)
         metrics = jax.device_get(metrics)
         summary = jax.device_get(summary)
-        check_finite(metrics, specs)
+        check_finite(metrics, specs)  # before anything is saved: the last checkpoint stays good
         for i, spec in enumerate(specs):
             rows = metric_rows(spec.label, spec.seed, _take(metrics, i), _take(summary, i) if summary else None)
             spec.out.log_rows(rows)
-        done = min((c + 1) * algo.chunk, algo.epochs)
+        iterations = np.asarray(state.iteration)
         for out in outs:
+            done = int(iterations[index[id(out)]].max())
+            if done % every == 0 or done >= algo.epochs:
+                save_checkpoint(out.dir, _gather(state, index[id(out)]), done, {"members": [
+                    {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
             out.status("running", done)
-        progress(done, metrics, force=c == n_chunks - 1)
+        progress(int(iterations.max()), metrics, force=c == n_chunks - 1)
     jax.block_until_ready(state)
     train_s = time.time() - t1
 

@@ -207,7 +207,9 @@ class ScorePG:
                 key=k_est,
             )
             entropy = -jnp.mean(jnp.sum(jnp.exp(log_pi) * log_pi, -1))
-            return l_reward + l_mi - beta * entropy, (entropy, l_reward, l_mi)
+            loss = l_reward + l_mi - beta * entropy
+            loss = jnp.where(state.iteration == cfg.debug.nan_at_iteration, jnp.nan, 1.0) * loss  # fault injection
+            return loss, (entropy, l_reward, l_mi)
 
         def critic_loss(vp):
             return jnp.mean((self.critic_net.apply(vp, critic_in) - g) ** 2)

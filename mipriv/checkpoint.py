@@ -1,0 +1,121 @@
+"""Full-state checkpoints: every array of a training state (parameters, optimizer states,
+Lagrange state, PRNG key, iteration counter) in one NumPy ``.npz`` (loaded with
+``allow_pickle=False``: no pickle anywhere), written atomically.
+
+Layout of ``RUN/checkpoint/``:
+  state-ITERATION.npz   the arrays, keyed leaf_00000.. in tree order
+  LATEST.json           the completion marker: iteration, file, sha256 of the file, the leaves'
+                        tree paths, shapes and dtypes. Written (tmp + rename) only after the
+                        .npz is complete on disk, so a checkpoint without a marker that matches
+                        it never counts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mipriv.errors import UserError
+
+CHECKPOINT_DIR = "checkpoint"
+MARKER = "LATEST.json"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save_checkpoint(run_dir: Path, state, iteration: int, meta: dict | None = None) -> Path:
+    """Write ``state`` (a pytree of arrays) as the run's newest checkpoint; drop older ones."""
+    ckpt = Path(run_dir) / CHECKPOINT_DIR
+    ckpt.mkdir(exist_ok=True)
+    leaves_with_paths = jax.tree_util.tree_flatten_with_path(state)[0]
+    arrays = {f"leaf_{i:05d}": np.asarray(leaf) for i, (_, leaf) in enumerate(leaves_with_paths)}
+    name = f"state-{iteration:09d}.npz"
+    tmp = ckpt / (name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, ckpt / name)
+    marker = {
+        "iteration": int(iteration),
+        "file": name,
+        "sha256": _sha256(ckpt / name),
+        "leaves": [
+            {"path": jax.tree_util.keystr(p), "shape": list(np.shape(leaf)), "dtype": str(np.asarray(leaf).dtype)}
+            for p, leaf in leaves_with_paths
+        ],
+        "meta": meta or {},
+    }
+    tmp_marker = ckpt / (MARKER + ".tmp")
+    tmp_marker.write_text(json.dumps(marker))
+    with open(tmp_marker, "rb+") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp_marker, ckpt / MARKER)
+    _fsync_dir(ckpt)
+    for old in ckpt.glob("state-*.npz*"):
+        if old.name != name:
+            old.unlink(missing_ok=True)
+    return ckpt / name
+
+
+def checkpoint_iteration(run_dir: Path) -> int | None:
+    """Iteration of the run's complete checkpoint, or None when it has none."""
+    marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
+    if not marker.exists():
+        return None
+    try:
+        return int(json.loads(marker.read_text())["iteration"])
+    except (ValueError, KeyError, json.JSONDecodeError):
+        raise UserError(f"checkpoint marker {marker} is corrupted") from None
+
+
+def load_checkpoint(run_dir: Path, template):
+    """Restore a state with the structure of ``template``; (state, iteration, meta).
+
+    A missing, truncated, altered or mismatched checkpoint raises UserError (one line).
+    """
+    ckpt = Path(run_dir) / CHECKPOINT_DIR
+    marker_path = ckpt / MARKER
+    if not marker_path.exists():
+        raise UserError(f"{run_dir} has no complete checkpoint to resume from")
+    try:
+        marker = json.loads(marker_path.read_text())
+        path = ckpt / marker["file"]
+    except (ValueError, KeyError, TypeError, json.JSONDecodeError):
+        raise UserError(f"checkpoint marker {marker_path} is corrupted") from None
+    if not path.exists() or _sha256(path) != marker["sha256"]:
+        raise UserError(f"checkpoint {path} is missing or corrupted (checksum mismatch)")
+    leaves_with_paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+    expected = [jax.tree_util.keystr(p) for p, _ in leaves_with_paths]
+    if [leaf["path"] for leaf in marker["leaves"]] != expected:
+        raise UserError(f"checkpoint {path} does not match this run's configuration (different state structure)")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            leaves = [data[f"leaf_{i:05d}"] for i in range(len(expected))]
+    except Exception as e:
+        raise UserError(f"checkpoint {path} cannot be read: {type(e).__name__}") from None
+    for (p, ref), leaf in zip(leaves_with_paths, leaves):
+        if np.shape(ref) != leaf.shape or np.asarray(ref).dtype != leaf.dtype:
+            raise UserError(
+                f"checkpoint {path} does not match this run's configuration at {jax.tree_util.keystr(p)}"
+            )
+    return jax.tree_util.tree_unflatten(treedef, leaves), int(marker["iteration"]), marker.get("meta", {})
