@@ -124,6 +124,9 @@ def cmd_run(args) -> int:
     from mipriv.errors import UserError
     from mipriv.runner import prepare_run_dir
 
+    if args.experiment and "=" in args.experiment:  # `run --resume DIR key=value`: an override, not a name
+        args.overrides = [args.experiment, *args.overrides]
+        args.experiment = None
     if args.resume:
         return _resume(args)
     if args.experiment is None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import json
 import sys
 from importlib import resources
 from pathlib import Path
@@ -18,11 +19,13 @@ from omegaconf import OmegaConf
 
 from mipriv.config import ArmConfig
 from mipriv.errors import UserError
+from mipriv.checkpoint import checkpoint_iteration
 from mipriv.runner import (
     RESULTS,
     MemberSpec,
     RunOutput,
     prepare_run_dir,
+    run_state,
     save_member_arrays,
     summarize_arm,
     train_members,
@@ -53,6 +56,31 @@ def member_config(cfg, label: str, eps: float, seed: int):
     return member
 
 
+SWEEP_MARKER = "sweep.json"
+
+
+def _open_root(root: Path, grid: dict, explicit: bool) -> tuple[Path, bool]:
+    """A new sweep directory, or (re-running the same sweep into it) the existing one."""
+    marker = root / SWEEP_MARKER
+    if explicit and marker.exists():
+        try:
+            previous = json.loads(marker.read_text())
+        except json.JSONDecodeError:
+            raise UserError(f"{marker} is corrupted") from None
+        if previous != grid:
+            raise UserError(f"{root} holds a different sweep ({SWEEP_MARKER} differs); choose another hydra.sweep.dir")
+        return root, True
+    root = prepare_run_dir(root, explicit=explicit)
+    write_json_atomic(marker, grid)
+    return root, False
+
+
+def _member_row(arm: dict, eps: float, seed: int, dirname: str) -> dict:
+    return {"eps": eps, "seed": seed, "reward": arm["reward_mean"], "mi_mean": arm["mi_mean"],
+            "mi_max_t": float(np.max(arm["mi_per_t"])), "mi_sampled": arm["sampled"]["mi_mean"],
+            "lam_final": float(np.mean(arm["lam_final"])), "source": arm["source"], "dir": dirname}
+
+
 def run_sweep(args, setup, parse_floats, explicit) -> int:
     module, cfg, env, algo, _, sweep_dir = setup(args.experiment, args.overrides)
     defaults = sweep_defaults(module.NAME)
@@ -63,26 +91,42 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
     if seeds <= 0:
         raise UserError(f"--seeds must be > 0, got {seeds}")
     T = env.horizon
-    root = prepare_run_dir(Path(sweep_dir), explicit=explicit(args.overrides, "hydra.sweep.dir"))
-    print(f"[{module.NAME}] sweep of {len(eps_list)} budgets x {seeds} seeds = {len(eps_list) * seeds} members in {root}", file=sys.stderr)
-    specs = []
+    overrides = [o for o in args.overrides if not o.startswith("hydra.sweep.dir=")]
+    grid = {"experiment": module.NAME, "eps": eps_list, "seeds": seeds, "seed": int(cfg.seed), "overrides": overrides}
+    root, again = _open_root(Path(sweep_dir), grid, explicit(args.overrides, "hydra.sweep.dir"))
+    specs, rows = [], {}
     for eps in eps_list:
         label = f"eps={eps:g}"
         for k in range(seeds):
             seed = cfg.seed + k
-            mcfg = member_config(cfg, label, eps, seed)
             mdir = root / f"{label}_seed={seed}"
-            mdir.mkdir()
-            out = RunOutput(mdir, mcfg, [*args.overrides, f"(sweep member eps={eps:g} seed={seed})"], T, module.NAME)
+            state = run_state(mdir) if again and mdir.exists() else "new"
+            if state == "completed":  # finished by an earlier invocation: skip
+                arm = json.loads((mdir / RESULTS).read_text())["arms"][label]
+                rows[(eps, seed)] = _member_row(arm, eps, seed, mdir.name)
+                continue
+            if state == "running":
+                raise UserError(f"sweep member {mdir} is still running (its process is alive)")
+            resume = checkpoint_iteration(mdir) if state != "new" else None
+            mcfg = member_config(cfg, label, eps, seed)
+            mdir.mkdir(exist_ok=True)
+            out = RunOutput(mdir, mcfg, [*overrides, f"(sweep member eps={eps:g} seed={seed})"], T, module.NAME,
+                            resume_iteration=resume)
             specs.append(MemberSpec(label=label, seed=seed, lam=[float(cfg.lagrange.lam_init)] * T, eps=[eps] * T, out=out))
-    try:
-        timing = train_members(algo, cfg, specs, module.NAME)
-    except BaseException as e:
-        for s in specs:
-            s.out.close()
-            s.out.status("failed", 0, message=f"{type(e).__name__}: {e}")
-        raise
-    rows = []
+    done_before = len(rows)
+    verb = "resuming" if again else "running"
+    print(f"[{module.NAME}] sweep of {len(eps_list)} budgets x {seeds} seeds in {root}: {verb} {len(specs)} member(s)"
+          + (f", {done_before} already completed" if done_before else ""), file=sys.stderr)
+    timing = {"compile_s": 0.0, "train_s": 0.0, "eval_s": 0.0}
+    if specs:
+        try:
+            timing = train_members(algo, cfg, specs, module.NAME)
+        except BaseException as e:
+            interrupted = isinstance(e, KeyboardInterrupt)
+            for s in specs:
+                s.out.close()
+                s.out.status("interrupted" if interrupted else "failed", s.out.iteration, message=f"{type(e).__name__}: {e}")
+            raise
     for s in specs:
         save_member_arrays(s.out.dir, [s])
         arm = summarize_arm([s])
@@ -96,14 +140,13 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
         write_json_atomic(s.out.dir / RESULTS, results)
         s.out.close()
         s.out.status("completed", cfg.train.epochs)
-        rows.append({"eps": s.eps[0], "seed": s.seed, "reward": arm["reward_mean"], "mi_mean": arm["mi_mean"],
-                     "mi_max_t": float(np.max(arm["mi_per_t"])), "mi_sampled": arm["sampled"]["mi_mean"], "lam_final": float(np.mean(arm["lam_final"])),
-                     "source": arm["source"], "dir": s.out.dir.name})
+        rows[(s.eps[0], s.seed)] = _member_row(arm, s.eps[0], s.seed, s.out.dir.name)
+    ordered = [rows[(eps, cfg.seed + k)] for eps in eps_list for k in range(seeds)]
     with open(root / "summary.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w = csv.DictWriter(f, fieldnames=list(ordered[0]))
         w.writeheader()
-        w.writerows(rows)
-    table = summary_table(rows, module.NAME, timing)
+        w.writerows(ordered)
+    table = summary_table(ordered, module.NAME, timing)
     (root / "summary.md").write_text(table + "\n")
     print(table)
     return 0
@@ -126,5 +169,6 @@ def summary_table(rows: list[dict], name: str, timing: dict) -> str:
         lines.append(
             f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f} | {worst:.4f} | {lam.mean():.3f} |"
         )
-    lines += ["", f"compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, evaluate {timing['eval_s']:.1f}s (one program)"]
+    lines += ["", f"this invocation: compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, "
+              f"evaluate {timing['eval_s']:.1f}s (one program)"]
     return "\n".join(lines)

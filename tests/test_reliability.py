@@ -1,0 +1,200 @@
+"""Checkpoints, --resume, killed runs, the failure path, concurrent runs, and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mipriv.checkpoint import CHECKPOINT_DIR, MARKER, checkpoint_iteration
+from mipriv.cli import main
+from mipriv.loggers import read_mcap, read_metric_rows, read_rrd
+from mipriv.runner import run_state
+from tests.test_cli import mipriv
+
+RUN = ["train.epochs=5000", "train.log_every=100", "checkpoint_every=300", "seeds=1", "eval.episodes=1024",
+       "eval.log_episodes=2", "progress=false"]
+
+
+def _popen(*args, cwd=None):
+    return subprocess.Popen([sys.executable, "-m", "mipriv", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=cwd)
+
+
+def _kill_after_checkpoint(proc, run_dirs, minimum=300, timeout=300):
+    """SIGKILL proc as soon as every dir in run_dirs has a checkpoint at >= minimum."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        its = [checkpoint_iteration(d) if (d / CHECKPOINT_DIR / MARKER).exists() else None for d in run_dirs]
+        if all(i is not None and i >= minimum for i in its):
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            return its
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.02)
+    raise AssertionError("no checkpoint appeared")
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("ref") / "run"
+    proc = mipriv("run", "vpn", *RUN, f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    return run_dir
+
+
+def test_sigkilled_run_resumes_to_identical_results(uninterrupted, tmp_path):
+    run_dir = tmp_path / "killed"
+    proc = _popen("run", "vpn", *RUN, f"hydra.run.dir={run_dir}")
+    (it,) = _kill_after_checkpoint(proc, [run_dir])
+    assert it < 5000
+    # recognisably unfinished, and its logs are readable as they are
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "running"
+    assert run_state(run_dir) == "interrupted"
+    assert not (run_dir / "results.json").exists()
+    logged = read_mcap(run_dir / "trajectories.mcap")["/train/metrics"]
+    assert len(logged) >= 2 * it  # two arms, at least everything up to the checkpoint
+    assert read_rrd(run_dir / "recording.rrd")["/train/return/lambda_1/seed0"] >= it
+    # plot skips it
+    assert main(["plot", "vpn", "--runs", str(run_dir)]) == 2
+
+    resumed = mipriv("run", "--resume", str(run_dir))
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"from the checkpoint at iteration {it}" in resumed.stderr
+    assert (run_dir / "results.json").read_text() == (uninterrupted / "results.json").read_text()
+    assert (run_dir / "metrics.csv").read_text() == (uninterrupted / "metrics.csv").read_text()
+    assert read_mcap(run_dir / "trajectories.mcap") == read_mcap(uninterrupted / "trajectories.mcap")
+    assert read_rrd(run_dir / "recording.rrd") == read_rrd(uninterrupted / "recording.rrd")
+    assert run_state(run_dir) == "completed"
+    # resuming a completed run is a no-op
+    again = mipriv("run", "--resume", str(run_dir))
+    assert again.returncode == 0 and "already completed" in again.stderr
+
+
+def test_killed_sweep_resumes_and_then_skips_finished_members(tmp_path):
+    args = ["sweep", "vpn", "--eps", "0,1.4", "--seeds", "1", "train.epochs=3000", "checkpoint_every=200",
+            "eval.episodes=512", "progress=false"]
+    ref = tmp_path / "ref"
+    assert mipriv(*args, f"hydra.sweep.dir={ref}").returncode == 0
+    root = tmp_path / "sweep"
+    proc = _popen(*args, f"hydra.sweep.dir={root}")
+    members = [root / "eps=0_seed=0", root / "eps=1.4_seed=0"]
+    _kill_after_checkpoint(proc, members, minimum=200)
+    assert all(run_state(m) == "interrupted" for m in members)
+    resumed = mipriv(*args, f"hydra.sweep.dir={root}")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming 2 member(s)" in resumed.stderr
+    # same members in the program as the uninterrupted sweep: bit-identical results
+    # (a member's floats may differ in the last bits when vmapped beside other members)
+    def results(path):
+        res = json.loads(path.read_text())
+        res["sweep"].pop("root")
+        return res
+
+    for m in members:
+        assert results(m / "results.json") == results(ref / m.name / "results.json")
+    assert (root / "summary.csv").read_text() == (ref / "summary.csv").read_text()
+    before = {m: (m / "results.json").stat().st_mtime_ns for m in members}
+    again = mipriv(*args, f"hydra.sweep.dir={root}")
+    assert again.returncode == 0 and "resuming 0 member(s), 2 already completed" in again.stderr
+    assert all((m / "results.json").stat().st_mtime_ns == before[m] for m in members)
+    assert (root / "summary.csv").read_text() == (ref / "summary.csv").read_text()
+    # a different grid into the same directory is refused
+    other = mipriv("sweep", "vpn", "--eps", "0.5", "--seeds", "1", f"hydra.sweep.dir={root}")
+    assert other.returncode == 2 and "holds a different sweep" in other.stderr
+
+
+def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    run_dir = tmp_path / "nan"
+    proc = mipriv("run", "vpn", "train.epochs=1000", "train.log_every=50", "checkpoint_every=100", "seeds=1",
+                  "debug.nan_at_iteration=250", "progress=false", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 1
+    assert proc.stderr.count("\n") == 2  # the run-directory line and the one error line
+    err = proc.stderr.splitlines()[-1]
+    assert err.startswith("mipriv: error: run failed: non-finite loss_policy at iteration 250")
+    assert "Traceback" not in proc.stderr
+    status = json.loads((run_dir / "status.json").read_text())
+    assert status["state"] == "failed" and "iteration 250" in status["message"]
+    assert not (run_dir / "results.json").exists()
+    assert checkpoint_iteration(run_dir) == 200
+    with np.load(next((run_dir / CHECKPOINT_DIR).glob("state-*.npz")), allow_pickle=False) as data:
+        assert all(np.all(np.isfinite(data[k])) for k in data.files if data[k].dtype.kind == "f")
+    # everything logged before the failure is there
+    rows = read_metric_rows(run_dir / "metrics.csv")
+    assert max(r["iteration"] for r in rows) >= 249
+
+
+def test_concurrent_runs_share_nothing(tmp_path):
+    small = ["train.epochs=200", "seeds=1", "eval.episodes=256", "progress=false"]
+    procs = [_popen("run", "vpn", *small, f"seed={i}", cwd=tmp_path) for i in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    runs = sorted((tmp_path / "outputs" / "vpn").iterdir())
+    assert len(runs) == 2
+    seeds = set()
+    for run in runs:
+        assert run_state(run) == "completed"
+        res = json.loads((run / "results.json").read_text())
+        seeds.add(res["arms"]["lambda=0"]["seeds"][0])
+        assert len(read_metric_rows(run / "metrics.csv")) == 2 * 200
+    assert seeds == {0, 1}
+
+
+def _corrupt_checkpoint(tmp_path) -> Path:
+    run_dir = tmp_path / "corrupt"
+    proc = mipriv("run", "vpn", "train.epochs=200", "checkpoint_every=100", "seeds=1", "progress=false",
+                  f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0
+    status = json.loads((run_dir / "status.json").read_text())
+    status["state"] = "failed"
+    (run_dir / "status.json").write_text(json.dumps(status))
+    npz = next((run_dir / CHECKPOINT_DIR).glob("state-*.npz"))
+    data = bytearray(npz.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    npz.write_bytes(data)
+    return run_dir
+
+
+def test_bad_inputs(tmp_path, capsys):
+    """At least 15 bad inputs, each one line on stderr, non-zero, no traceback."""
+    corrupt = _corrupt_checkpoint(tmp_path)
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    cases = [
+        (["run"], "needs an experiment name"),
+        (["run", "nope"], "unknown experiment"),
+        (["run", "particle"], "not implemented yet"),
+        (["run", "vpn", "train.epoch=5"], "Key 'epoch' not in 'TrainConfig'"),
+        (["run", "vpn", "train.batch_size=many"], "could not be converted"),
+        (["run", "vpn", "train.epochs=-3"], "train.epochs must be > 0"),
+        (["run", "vpn", "checkpoint_every=0"], "checkpoint_every must be > 0"),
+        (["run", "vpn", "arms.constrained.eps=[-1]"], "must be >= 0"),
+        (["run", "vpn", "arms.unconstrained.lam=[1,1]"], "has 2 entries"),
+        (["run", "vpn", "env.n_mirrors=1"], "n_mirrors must be >= 2"),
+        (["run", "vpn", "estimator.leave_one_out=true", "estimator.pseudocount=0"], "needs estimator.pseudocount"),
+        (["run", "vpn", "'seed=[1'"], "invalid override"),
+        (["run", "vpn", f"hydra.run.dir={a_file}"], "exists and is not a directory"),
+        (["run", "vpn", f"hydra.run.dir={a_file}/sub"], "cannot write to run directory"),
+        (["run", "--resume", str(tmp_path / "missing")], "not a run directory"),
+        (["run", "--resume", str(corrupt)], "corrupted"),
+        (["run", "--resume", str(corrupt), "seed=2"], "takes no overrides"),
+        (["run", "dpql-compare", "--resume", str(corrupt)], "is a 'vpn' run"),
+        (["sweep", "vpn", "--eps", "x"], "comma-separated"),
+        (["sweep", "vpn", "--seeds", "-2"], "--seeds must be > 0"),
+        (["plot", "vpn", "--runs", str(tmp_path / "none")], "does not exist"),
+        (["plot", "vpn", "--runs", str(tmp_path)], "no completed vpn run"),
+    ]
+    for argv, fragment in cases:
+        code = main(argv)
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if ln.startswith("mipriv: error")]
+        assert code != 0, argv
+        assert len(lines) == 1 and fragment in lines[0], (argv, err)
+        assert "Traceback" not in err, argv
