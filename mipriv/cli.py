@@ -199,10 +199,13 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
     ]
     try:
         timing = train_members(algo, cfg, specs, module.NAME)
-        save_member_arrays(run_dir, specs)
+        extra_arms, extra_arrays = {}, {}
+        if hasattr(module, "extra_arms"):  # compared methods (baselines) of the experiment
+            extra_arms, extra_arrays = module.extra_arms(cfg, env, out)
+        save_member_arrays(run_dir, specs, extra_arrays)
         results = {
             "experiment": module.NAME,
-            "arms": {label: summarize_arm([s for s in specs if s.label == label]) for label in arms},
+            "arms": {**{label: summarize_arm([s for s in specs if s.label == label]) for label in arms}, **extra_arms},
             "paper": module.paper_block(cfg, list(arms)),
             "reference": module.reference(cfg),
         }

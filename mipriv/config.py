@@ -103,6 +103,42 @@ class EvalConfig:
 
 
 @dataclass
+class DPQLConfig:
+    """Differentially-private Q-learning baseline (mipriv/algorithms/dpql.py)."""
+
+    sigmas: List[float] = field(default_factory=lambda: [0.1, 5.0])  # functional-noise scales (the DP knob)
+    episodes: int = 1500
+    hidden: List[int] = field(default_factory=lambda: [32, 32])
+    lr: float = 1e-3
+    gamma: float = 0.9
+    # bootstrap through the episode's end (a time limit, as the states carry no time) instead
+    # of treating it as terminal
+    truncate: bool = False
+    batch_size: int = 32
+    buffer_size: int = 10000
+    target_every: int = 100  # environment steps between target-network copies
+    huber_delta: float = 1.0
+    grad_clip: float = 1.0
+    noise_capacity: int = 32  # points one episode's GP path can remember
+    eval_epsilon: float = 0.0  # exploration rate of the evaluated policy (the noise stays on)
+    eval_paths: int = 2000  # GP paths averaged in the exact evaluation
+
+
+@dataclass
+class MIRLConfig:
+    """MIRL soft Q-learning baseline (mipriv/algorithms/mirl.py)."""
+
+    betas: List[float] = field(default_factory=lambda: [0.1])
+    beta_schedule: str = "constant"  # constant (paper 5.3) | linear (the original, beta -> beta_final)
+    beta_final: float = 100.0
+    episodes: int = 3000
+    gamma: float = 0.9
+    lr: float = 1.0
+    lr_exponent: float = 0.8  # alpha = lr / n(s,a)^exponent
+    prior_lr: float = 0.002
+
+
+@dataclass
 class DebugConfig:
     """Fault injection for the tests of the failure path."""
 
@@ -125,6 +161,8 @@ class Config:
     progress: bool = True  # periodic progress line on stderr
     checkpoint_every: int = 500  # iterations between full-state checkpoints (rounded up to train.log_every)
     debug: DebugConfig = field(default_factory=DebugConfig)
+    dpql: DPQLConfig = field(default_factory=DPQLConfig)
+    mirl: MIRLConfig = field(default_factory=MIRLConfig)
 
 
 ENV_SCHEMAS = {"vpn": VPNEnvConfig}

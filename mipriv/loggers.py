@@ -69,7 +69,11 @@ def read_metric_rows(path: Path) -> list[dict]:
 
 
 class MetricsCSV:
-    """``metrics.csv``: one row per (arm, seed, iteration); readable with ``pandas.read_csv``."""
+    """``metrics.csv``: one row per (arm, seed, iteration); readable with ``pandas.read_csv``.
+
+    Columns come from the first rows; rows with new columns (e.g. a baseline's own metrics)
+    widen the header, rewriting the file once.
+    """
 
     def __init__(self, path: Path, horizon: int):
         self.path = Path(path)
@@ -83,15 +87,25 @@ class MetricsCSV:
         extra = ["exact_return", "exact_mi"] + [f"exact_mi_t{t}" for t in range(self.horizon)]
         return cols + [c for c in extra if c not in cols]
 
+    def _open(self, fields: list[str], rows_before: list[dict]) -> None:
+        if self._file is not None:
+            self._file.close()
+        self._fields = fields
+        self._file = open(self.path, "w", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=fields, restval="", extrasaction="ignore")
+        self._writer.writeheader()
+        self._writer.writerows(rows_before)
+
     def write(self, rows: Iterable[dict]) -> None:
         rows = list(rows)
         if not rows:
             return
         if self._writer is None:
-            self._fields = self._columns(rows[0])
-            self._file = open(self.path, "w", newline="")
-            self._writer = csv.DictWriter(self._file, fieldnames=self._fields, restval="", extrasaction="ignore")
-            self._writer.writeheader()
+            self._open(self._columns(rows[0]), [])
+        new = [k for r in rows for k in r if k not in self._fields]
+        if new:
+            self._file.flush()
+            self._open(self._fields + list(dict.fromkeys(new)), read_metric_rows(self.path))
         self._writer.writerows(rows)
         self._file.flush()
 

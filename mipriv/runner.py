@@ -112,8 +112,10 @@ class RunOutput:
             OmegaConf.save(cfg, self.dir / "config.yaml", resolve=True)
             OmegaConf.save(OmegaConf.create(list(overrides)), self.dir / "overrides.yaml")
             kept = []
-        else:  # metrics.csv is the source of truth: keep what precedes the checkpoint
-            kept = [r for r in read_metric_rows(self.dir / "metrics.csv") if r["iteration"] < resume_iteration]
+        else:  # metrics.csv is the source of truth: keep our policies' rows before the checkpoint
+            ours = {arm.label or key for key, arm in cfg.arms.items()}
+            kept = [r for r in read_metric_rows(self.dir / "metrics.csv")
+                    if r["iteration"] < resume_iteration and r["arm"] in ours]
         self.status("running", resume_iteration or 0)
         self.metrics = MetricsCSV(self.dir / "metrics.csv", horizon)
         self.mcap = McapLogger(self.dir / "trajectories.mcap")
@@ -295,8 +297,8 @@ def _flat_key(*parts) -> str:
     return "::".join(str(p) for p in parts)
 
 
-def save_member_arrays(run_dir: Path, specs: list[MemberSpec]) -> None:
-    params, evaluation = {}, {}
+def save_member_arrays(run_dir: Path, specs: list[MemberSpec], extra_evaluation: dict | None = None) -> None:
+    params, evaluation = {}, dict(extra_evaluation or {})
     for s in specs:
         for k, v in flatten_dict(s.result["params"], sep="/").items():
             params[_flat_key(s.label, s.seed, k)] = np.asarray(v)
@@ -326,27 +328,29 @@ def _std(values) -> float:
     return float(values.std(ddof=1)) if values.size > 1 else 0.0
 
 
-def summarize_arm(specs: list[MemberSpec]) -> dict:
-    """One arm of results.json from its seeds. Exact figures where the env is tabular.
+def member_seed_row(spec: MemberSpec) -> dict:
+    """The per-seed figures of one trained member (exact ones where the env is tabular)."""
+    ev = spec.result["evaluation"]
+    row = {
+        "seed": spec.seed,
+        "reward_sampled": float(ev["return_mean"]),
+        "reward_sampled_episode_std": float(ev["return_std"]),
+        "mi_sampled_mean": float(np.mean(ev["mi_per_t"])),
+        "mi_sampled_per_t": np.asarray(ev["mi_per_t"]).tolist(),
+        "lam_final": spec.result["lam_final"],
+    }
+    if "exact" in ev:
+        row["reward_exact"] = float(ev["exact"]["return"])
+        row["mi_exact_mean"] = float(np.mean(ev["exact"]["mi_per_t"]))
+        row["mi_exact_per_t"] = np.asarray(ev["exact"]["mi_per_t"]).tolist()
+    return row
+
+
+def arm_from_seeds(per_seed: list[dict], **extra) -> dict:
+    """One arm of results.json from per-seed rows (see :func:`member_seed_row`).
 
     reward_std / mi_std: sample standard deviation over seeds (0 for one seed).
     """
-    per_seed = []
-    for s in specs:
-        ev = s.result["evaluation"]
-        row = {
-            "seed": s.seed,
-            "reward_sampled": float(ev["return_mean"]),
-            "reward_sampled_episode_std": float(ev["return_std"]),
-            "mi_sampled_mean": float(np.mean(ev["mi_per_t"])),
-            "mi_sampled_per_t": np.asarray(ev["mi_per_t"]).tolist(),
-            "lam_final": s.result["lam_final"],
-        }
-        if "exact" in ev:
-            row["reward_exact"] = float(ev["exact"]["return"])
-            row["mi_exact_mean"] = float(np.mean(ev["exact"]["mi_per_t"]))
-            row["mi_exact_per_t"] = np.asarray(ev["exact"]["mi_per_t"]).tolist()
-        per_seed.append(row)
     exact = all("reward_exact" in r for r in per_seed)
     rew_key, mi_key, mit_key = (
         ("reward_exact", "mi_exact_mean", "mi_exact_per_t") if exact else ("reward_sampled", "mi_sampled_mean", "mi_sampled_per_t")
@@ -365,13 +369,23 @@ def summarize_arm(specs: list[MemberSpec]) -> dict:
             "mi_per_t": np.mean([r["mi_sampled_per_t"] for r in per_seed], axis=0).tolist(),
             "estimator": "plug-in on evaluation rollouts",
         },
-        "lam": specs[0].lam if specs[0].eps is None else None,
-        "eps": specs[0].eps,
-        "lam_final": np.mean([r["lam_final"] for r in per_seed], axis=0).tolist(),
-        "seeds": [s.seed for s in specs],
-        "per_seed": per_seed,
     }
+    arm.update(extra)
+    arm["seeds"] = [r["seed"] for r in per_seed]
+    arm["per_seed"] = per_seed
     return arm
+
+
+def summarize_arm(specs: list[MemberSpec]) -> dict:
+    """One arm of results.json from the members (seeds) of one of our policies."""
+    per_seed = [member_seed_row(s) for s in specs]
+    return arm_from_seeds(
+        per_seed,
+        method="ours (model-based MI policy gradient)",
+        lam=specs[0].lam if specs[0].eps is None else None,
+        eps=specs[0].eps,
+        lam_final=np.mean([r["lam_final"] for r in per_seed], axis=0).tolist(),
+    )
 
 
 def results_table(results: dict) -> str:
@@ -393,6 +407,10 @@ def results_table(results: dict) -> str:
             f"{'':<14} {'mean I(a_t;u_t)':<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
             f" {arm['sampled']['mi_mean']:>15.4f} {('-' if pm is None else f'{pm:.4f}'):>14}"
         )
+        if "mi_state_mean" in arm:  # baselines that regularise I(a_t; s_t) over the whole state
+            ps = p.get("mi_state_mean")
+            lines.append(f"{'':<14} {'mean I(a_t;s_t)':<18} {arm['mi_state_mean']:>9.5f}{'':9}"
+                         f" {'':>15} {('-' if ps is None else f'{ps:.5f}'):>14}")
     n_seeds = max(len(a["seeds"]) for a in results["arms"].values())
     lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = plug-in on evaluation rollouts")
     return "\n".join(lines)

@@ -278,8 +278,10 @@ class ScorePG:
         return jax.vmap(lambda t: jnp.exp(self.log_pi(params, obs, t)))(jnp.arange(self.T))
 
     def exact(self, params) -> dict:
-        m = exact_metrics(self.env.tabular(), self.policy_table(params), self.num_u)
-        return {"return": m.expected_return, "mi_per_t": m.mi_per_t, "action_given_u": m.action_given_u}
+        pi = self.policy_table(params)
+        m = exact_metrics(self.env.tabular(), pi, self.num_u)
+        return {"return": m.expected_return, "mi_per_t": m.mi_per_t, "action_given_u": m.action_given_u,
+                "policy": jnp.mean(pi, axis=0)}
 
     def evaluate(self, params, key, episodes: int, keep: int):
         """Monte-Carlo evaluation: sampled return and plug-in I(a_t;u_t); the first ``keep`` episodes."""

@@ -30,9 +30,11 @@ EXPERIMENTS = {
             "mipriv.experiments.vpn",
         ),
         ExperimentInfo(
-            "dpql-compare", "Ours vs differentially-private Q-learning on the VPN MDP (paper 5.2, Figure 1)", None, "issue 3"
+            "dpql-compare", "Ours vs differentially-private Q-learning on the VPN MDP (paper 5.2, Figure 1)",
+            "mipriv.experiments.dpql_compare",
         ),
-        ExperimentInfo("mirl-compare", "Ours vs MIRL soft Q-learning on the VPN MDP (paper 5.3)", None, "issue 3"),
+        ExperimentInfo("mirl-compare", "Ours vs MIRL soft Q-learning on the VPN MDP (paper 5.3)",
+                       "mipriv.experiments.mirl_compare"),
         ExperimentInfo(
             "particle", "2-D point mass hiding one coordinate, learned Gaussian discriminator (paper 5.4)", None, "issue 4"
         ),
