@@ -63,67 +63,64 @@ def _finish_arm(out, cfg, label, seeds, exact, sampled, trajs, policy, **extra):
     return arm, arrays
 
 
-def dpql_arms(cfg, env, out) -> tuple[dict, dict]:
-    """Arms ``dpql_sigma=S`` for S in cfg.dpql.sigmas."""
-    algo = DPQL(env, cfg.dpql)
+def _baseline_arms(cfg, env, out, name, values, train, evaluate, episodes, describe) -> tuple[dict, dict]:
+    """Train one baseline at each setting in ``values`` (all seeds vmapped), evaluate, log.
+
+    train(keys, value) -> (state, per-episode metrics); evaluate(state, keys, value) ->
+    (exact metrics, trajectories, policy [S, A]); describe(value, state) -> extra arm fields.
+    """
     seeds = [cfg.seed + k for k in range(cfg.seeds)]
     keys = _keys(seeds)
-    train = jax.jit(jax.vmap(algo.train, in_axes=(0, None)))
-    d = cfg.dpql
-    evaluate = jax.jit(jax.vmap(
-        lambda p, k, sigma: (
-            tabular_policy_metrics(env, algo.exact_joint(p, k, sigma, d.eval_paths, d.eval_epsilon)),
-            algo.rollouts(p, jax.random.fold_in(k, 1), sigma, int(cfg.eval.episodes), d.eval_epsilon),
-            algo.noise_policy(p, k, sigma, d.eval_paths, d.eval_epsilon),
-        ),
-        in_axes=(0, 0, None),
-    ))
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
     arms, arrays = {}, {}
-    for sigma in d.sigmas:
-        label = f"dpql_sigma={float(sigma)}"
+    for value in values:
+        label = f"{name}={float(value)}"
         t0 = time.time()
-        state, metrics = train(keys, float(sigma))
+        state, metrics = train(keys, float(value))
         _log_training(out, label, seeds, metrics)
-        exact, trajs, policy = evaluate(state.params, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys), float(sigma))
+        exact, trajs, policy = evaluate(state, eval_keys, float(value))
         sampled = jax.vmap(lambda tr: sampled_metrics(env, tr))(trajs)
-        arm, arr = _finish_arm(out, cfg, label, seeds, exact, sampled, trajs, policy,
-                               method="DPQL (Wang & Hegde 2019), functional noise", sigma=float(sigma),
-                               privacy="sigma is the DP knob; (epsilon, delta) accounting not implemented")
-        arms[label], _ = arm, arrays.update(arr)
-        print(f"[{cfg.name}] {label}: {d.episodes} episodes x {len(seeds)} seeds in {time.time() - t0:.1f}s", file=sys.stderr)
+        arm, arr = _finish_arm(out, cfg, label, seeds, exact, sampled, trajs, policy, **describe(float(value), state))
+        arms[label] = arm
+        arrays.update(arr)
+        print(f"[{cfg.name}] {label}: {episodes} episodes x {len(seeds)} seeds in {time.time() - t0:.1f}s", file=sys.stderr)
     return arms, arrays
+
+
+def dpql_arms(cfg, env, out) -> tuple[dict, dict]:
+    """Arms ``dpql_sigma=S`` for S in cfg.dpql.sigmas."""
+    algo, d = DPQL(env, cfg.dpql), cfg.dpql
+
+    def evaluate(st, k, sigma):
+        return (
+            tabular_policy_metrics(env, algo.exact_joint(st.params, k, sigma, d.eval_paths, d.eval_epsilon)),
+            algo.rollouts(st.params, jax.random.fold_in(k, 1), sigma, int(cfg.eval.episodes), d.eval_epsilon),
+            algo.noise_policy(st.params, k, sigma, d.eval_paths, d.eval_epsilon),
+        )
+
+    def describe(sigma, state):
+        return {"method": "DPQL (Wang & Hegde 2019), functional noise", "sigma": sigma,
+                "privacy": "sigma is the DP knob; (epsilon, delta) accounting not implemented"}
+
+    return _baseline_arms(cfg, env, out, "dpql_sigma", d.sigmas, jax.jit(jax.vmap(algo.train, in_axes=(0, None))),
+                          jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None))), d.episodes, describe)
 
 
 def mirl_arms(cfg, env, out) -> tuple[dict, dict]:
     """Arms ``mirl_beta=B`` for B in cfg.mirl.betas."""
-    algo = MIRL(env, cfg.mirl)
-    seeds = [cfg.seed + k for k in range(cfg.seeds)]
-    keys = _keys(seeds)
-    train = jax.jit(jax.vmap(algo.train, in_axes=(0, None)))
-    mdp = env.tabular()
+    algo, mdp = MIRL(env, cfg.mirl), env.tabular()
 
     def evaluate(st, k, beta):
         pi = algo.policy_table(st, beta)
         exact = tabular_policy_metrics(env, state_action_distribution(mdp, pi))
-        trajs = _tabular_rollouts(env, pi, k, int(cfg.eval.episodes))
-        return exact, trajs, pi[0]
+        return exact, _tabular_rollouts(env, pi, k, int(cfg.eval.episodes)), pi[0]
 
-    evaluate = jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None)))
-    arms, arrays = {}, {}
-    for beta in cfg.mirl.betas:
-        label = f"mirl_beta={float(beta)}"
-        t0 = time.time()
-        state, metrics = train(keys, float(beta))
-        _log_training(out, label, seeds, metrics)
-        exact, trajs, policy = evaluate(state, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys), float(beta))
-        sampled = jax.vmap(lambda tr: sampled_metrics(env, tr))(trajs)
-        arm, arr = _finish_arm(out, cfg, label, seeds, exact, sampled, trajs, policy,
-                               method="MIRL (Grau-Moya et al. 2019), soft Q-learning with a learned prior",
-                               beta=float(beta), beta_schedule=cfg.mirl.beta_schedule)
-        arm["prior"] = np.exp(np.asarray(state.log_rho)).mean(0).tolist()
-        arms[label], _ = arm, arrays.update(arr)
-        print(f"[{cfg.name}] {label}: {cfg.mirl.episodes} episodes x {len(seeds)} seeds in {time.time() - t0:.1f}s", file=sys.stderr)
-    return arms, arrays
+    def describe(beta, state):
+        return {"method": "MIRL (Grau-Moya et al. 2019), soft Q-learning with a learned prior", "beta": beta,
+                "beta_schedule": cfg.mirl.beta_schedule, "prior": np.exp(np.asarray(state.log_rho)).mean(0).tolist()}
+
+    return _baseline_arms(cfg, env, out, "mirl_beta", cfg.mirl.betas, jax.jit(jax.vmap(algo.train, in_axes=(0, None))),
+                          jax.jit(jax.vmap(evaluate, in_axes=(0, 0, None))), cfg.mirl.episodes, describe)
 
 
 def _tabular_rollouts(env, pi, key, episodes: int):
