@@ -247,6 +247,12 @@ def cmd_sweep(args) -> int:
     return run_sweep(args, _setup, _parse_floats, _explicit)
 
 
+def cmd_audit(args) -> int:
+    from mipriv.audit import audit_command
+
+    return audit_command(args)
+
+
 def cmd_plot(args) -> int:
     from mipriv.plots import plot_command
 
@@ -273,6 +279,12 @@ def build_parser() -> _Parser:
     pl.add_argument("experiment", nargs="?", default=None)
     pl.add_argument("--runs", default="outputs", help="a run directory or a folder of runs (default: outputs)")
     pl.set_defaults(func=cmd_plot)
+    au = sub.add_parser("audit", help="measure a run's leakage afresh with independent estimators")
+    au.add_argument("run_dir")
+    au.add_argument("--threat", default="a_t", help="a_t | a_1:t | tau_a | tau_a,tau_x (default a_t)")
+    au.add_argument("--n", type=int, default=20000, help="fresh evaluation episodes per policy")
+    au.add_argument("--seed", type=int, default=12345, help="seed of the fresh rollouts")
+    au.set_defaults(func=cmd_audit)
     ls = sub.add_parser("list", help="list the experiments")
     ls.set_defaults(func=cmd_list)
     return p

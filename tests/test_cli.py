@@ -159,6 +159,9 @@ BAD_INPUTS = [
     (["run", "vpn", "--frobnicate"], "unrecognized arguments"),
     (["frobnicate"], "invalid choice"),
     (["plot", "vpn", "--runs", "/nonexistent/dir"], "does not exist"),
+    (["audit", "/nonexistent/run"], "not a completed run"),
+    (["audit", "/nonexistent/run", "--threat", "u_t"], "--threat must be one of"),
+    (["audit", "/nonexistent/run", "--n", "5"], "--n must be >= 100"),
 ]
 
 

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 from tests.test_cli import mipriv
 
 
@@ -19,3 +21,22 @@ def test_default_vpn_run_reproduces_the_paper(tmp_path):
         for seed in arm["per_seed"]:  # every seed, exact and sampled
             assert abs(seed["reward_exact"] - seed["reward_sampled"]) < 0.05
     assert all(s["reward_exact"] > 8.05 for s in private["per_seed"])
+
+    # and an independent audit with fresh rollouts agrees (issue: audit)
+    audit = mipriv("audit", str(run_dir), "--n", "20000")
+    assert audit.returncode == 0, audit.stderr
+    report = json.loads((run_dir / "audit.json").read_text())
+    for entry in report["arms"]["lambda=1"]:
+        m = entry["mean"]
+        assert abs(m["plugin_mm"] - m["exact"]) < 0.01 and m["plugin_mm"] < 0.01
+        assert abs(m["adversary_accuracy"] - 0.25) < 0.03 and abs(m["base_rate"] - 0.25) < 0.03
+    for entry in report["arms"]["lambda=0"]:
+        m = entry["mean"]
+        assert abs(m["plugin_mm"] - np.log(4)) < 0.02 and m["adversary_accuracy"] > 0.99
+    for threat in ("a_1:t", "tau_a", "tau_a,tau_x"):
+        other = mipriv("audit", str(run_dir), "--threat", threat, "--n", "4000")
+        assert other.returncode == 0, other.stderr
+        rep = json.loads((run_dir / "audit.json").read_text())
+        assert rep["threat"] == threat
+        # the constrained policy hides u from any view of its actions; the public VPN state does not reveal it
+        assert all(e["mean"]["plugin_mm"] < 0.02 for e in rep["arms"]["lambda=1"])
