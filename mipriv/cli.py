@@ -253,6 +253,12 @@ def cmd_audit(args) -> int:
     return audit_command(args)
 
 
+def cmd_report(args) -> int:
+    from mipriv.report import report_command
+
+    return report_command(args)
+
+
 def cmd_plot(args) -> int:
     from mipriv.plots import plot_command
 
@@ -285,6 +291,9 @@ def build_parser() -> _Parser:
     au.add_argument("--n", type=int, default=20000, help="fresh evaluation episodes per policy")
     au.add_argument("--seed", type=int, default=12345, help="seed of the fresh rollouts")
     au.set_defaults(func=cmd_audit)
+    rp = sub.add_parser("report", help="paper results beside ours, with verdicts, into RUNS/report.md")
+    rp.add_argument("--runs", default="outputs", help="folder of runs (default: outputs)")
+    rp.set_defaults(func=cmd_report)
     ls = sub.add_parser("list", help="list the experiments")
     ls.set_defaults(func=cmd_list)
     return p

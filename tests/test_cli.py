@@ -209,3 +209,27 @@ def test_configs_ship_in_the_wheel(tmp_path):
     bad = subprocess.run([str(py), "-m", "mipriv", "run", "vpn", "train.epoch=1"], capture_output=True, text=True,
                          cwd=outside, timeout=120)
     assert bad.returncode == 2 and "Key 'epoch' not in 'TrainConfig'" in bad.stderr
+
+
+def test_report_and_every_figure_from_smoke_runs(smoke_run, tmp_path):
+    run_dir, _ = smoke_run
+    runs = run_dir.parent
+    proc = mipriv("plot", "--runs", str(runs))
+    assert proc.returncode == 0, proc.stderr
+    index = (runs / "figures" / "index.md").read_text()
+    assert "![vpn_trajectories](vpn_trajectories.png)" in index
+    assert "**missing**: no completed particle run" in index and "mipriv run particle" in index
+    assert (runs / "figures" / "vpn_trajectories.pdf").is_file()
+    proc = mipriv("report", "--runs", str(runs))
+    assert proc.returncode == 0, proc.stderr
+    report = (runs / "report.md").read_text()
+    assert report == proc.stdout
+    rows = [ln for ln in report.splitlines() if ln.startswith("| vpn |")]
+    assert len(rows) == 4 and all(("reproduced" in r) or ("differs" in r) for r in rows)
+    # a 300-iteration smoke run has not converged: the report must not claim the unconstrained optimum
+    free_reward = next(r for r in rows if "lambda=0: reward" in r)
+    results = json.loads((run_dir / "results.json").read_text())
+    expected = "reproduced" if abs(results["arms"]["lambda=0"]["reward_mean"] - 10) <= 0.05 else "differs"
+    assert f"| {expected} |" in free_reward
+    assert "| dpql-compare |" in report and "not run (`mipriv run dpql-compare`)" in report
+    assert "not run (`mipriv run snap` is planned: issue 4)" in report

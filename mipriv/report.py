@@ -1,0 +1,121 @@
+"""``mipriv report``: one table of the paper's results, ours beside them, with a verdict each.
+
+For every quantitative result of the paper a row: claim, the paper's value, ours (from the
+newest completed run of that experiment under --runs), and a verdict: ``reproduced`` (within
+the stated tolerance), ``differs`` (a value was measured and missed it) or ``not run`` (no
+completed run; the row says which command makes one). Tolerances are part of each row.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+from mipriv.experiments import EXPERIMENTS
+from mipriv.plots import FIGURE_DIR, completed_runs
+
+
+@dataclass(frozen=True)
+class Claim:
+    experiment: str
+    claim: str
+    paper: str
+    value: Optional[Callable[[dict], Optional[float]]]  # results.json -> our number (None: not measured)
+    check: Optional[Callable[[float], bool]]
+    tolerance: str
+    figure: str = ""
+
+
+def _arm(label: str, key: str):
+    def get(results: dict):
+        arm = results["arms"].get(label)
+        return None if arm is None or key not in arm else float(arm[key])
+
+    return get
+
+
+CLAIMS = [
+    Claim("vpn", "VPN, lambda=0: mean I(a_t;u_t)", "1.38", _arm("lambda=0", "mi_mean"), lambda v: abs(v - 1.38) <= 0.02, "±0.02", "vpn_trajectories"),
+    Claim("vpn", "VPN, lambda=0: reward", "10", _arm("lambda=0", "reward_mean"), lambda v: abs(v - 10.0) <= 0.05, "±0.05", "vpn_trajectories"),
+    Claim("vpn", "VPN, lambda=1: mean I(a_t;u_t)", "0.0047", _arm("lambda=1", "mi_mean"), lambda v: v <= 0.01, "<= 0.01", "vpn_trajectories"),
+    Claim("vpn", "VPN, lambda=1: reward (VPN first, then one mirror)", "8.1", _arm("lambda=1", "reward_mean"), lambda v: abs(v - 8.1) <= 0.05, "±0.05", "vpn_trajectories"),
+    Claim("dpql-compare", "DPQL sigma=5: mean I(a_t;u_t)", "0.11", _arm("dpql_sigma=5.0", "mi_mean"), lambda v: abs(v - 0.11) <= 0.05, "±0.05", "dpql_actions"),
+    Claim("dpql-compare", "DPQL sigma=5: reward", "7.5 ± 0.3", _arm("dpql_sigma=5.0", "reward_mean"), lambda v: abs(v - 7.5) <= 0.6, "±0.6 (2 sd)", "dpql_actions"),
+    Claim("dpql-compare", "ours (lambda=1) beside DPQL: mean I(a_t;u_t)", "0.004", _arm("ours_lambda=1", "mi_mean"), lambda v: v <= 0.01, "<= 0.01", "dpql_actions"),
+    Claim("dpql-compare", "ours (lambda=1) beside DPQL: reward", "8.10 ± 0.01", _arm("ours_lambda=1", "reward_mean"), lambda v: abs(v - 8.1) <= 0.05, "±0.05", "dpql_actions"),
+    Claim("mirl-compare", "MIRL beta=0.1: reward", "6.3 ± 0.2", _arm("mirl_beta=0.1", "reward_mean"), lambda v: abs(v - 6.3) <= 0.4, "±0.4 (2 sd)", "mirl_actions"),
+    Claim("mirl-compare", "MIRL beta=0.1: mean I(a_t;s_t)", "0.00049 ± 0.0001", _arm("mirl_beta=0.1", "mi_state_mean"), lambda v: v <= 0.005, "<= 0.005 (~0)", "mirl_actions"),
+    Claim("customer", "customer service, model-free: I(u; tau_a, tau_x) constrained vs unconstrained", "0.35 vs 0.45", None, None, "", "customer_model_free"),
+    Claim("customer", "customer service: lambda vectors control I(a_t;u) per timestep (appendix figure)", "qualitative", None, None, "", "customer_timesteps"),
+    Claim("snap", "SNAP: ACS DC records (RAC1P 1, 2) total / White / Black", "5,304 / 2,933 / 2,371", None, None, "", "snap_income"),
+    Claim("snap", "SNAP: constrained MI ~0, final income distribution not unduly changed", "qualitative", None, None, "", "snap_income"),
+    Claim("particle", "Figure 2: constrained MI ~0 (Gaussian discriminator), more u-variance", "qualitative", None, None, "", "particle_trajectories"),
+    Claim("pusher", "Figures 3-4, multi-pusher: constrained moves both balls; low MI, small reward drop", "qualitative", None, None, "", "robotics_mi_reward"),
+    Claim("ant", "Figures 3-4, turning-ant: constrained moves diagonally; MI/reward trade-off", "qualitative", None, None, "", "robotics_mi_reward"),
+]
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4f}" if abs(v) < 0.1 else f"{v:.3f}"
+
+
+def build_report(runs: Path) -> str:
+    runs = Path(runs)
+    newest = {}
+    for name in EXPERIMENTS:
+        if EXPERIMENTS[name].implemented and runs.exists():
+            found = completed_runs(runs, name)
+            newest[name] = found[0] if found else None
+    lines = [
+        "# mipriv reproduction report",
+        "",
+        f"Newest completed run of each experiment under `{runs}`. Verdicts: **reproduced** (within the tolerance "
+        "given), **differs** (measured and missed), **not run** (no completed run: the command makes one).",
+        "",
+        "| experiment | claim | paper | ours | tolerance | verdict | figure |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    counts = {"reproduced": 0, "differs": 0, "not run": 0}
+    for c in CLAIMS:
+        info = EXPERIMENTS[c.experiment]
+        run = newest.get(c.experiment)
+        fig = ""
+        if run is not None:
+            for folder in (runs / FIGURE_DIR, run / FIGURE_DIR):
+                if (folder / f"{c.figure}.png").exists():
+                    fig = f"[{c.figure}]({os.path.relpath(folder / (c.figure + '.png'), runs)})"
+                    break
+        if not info.implemented:
+            ours, verdict = "-", f"not run (`mipriv run {c.experiment}` is planned: {info.planned_in})"
+        elif run is None:
+            ours, verdict = "-", f"not run (`mipriv run {c.experiment}`)"
+        else:
+            results = json.loads((run / "results.json").read_text())
+            value = c.value(results) if c.value else None
+            if value is None:
+                ours, verdict = "-", "not run (this run has no such arm)"
+            else:
+                ours = _fmt(value)
+                verdict = "reproduced" if c.check(value) else "differs"
+        counts["not run" if verdict.startswith("not run") else verdict] += 1
+        lines.append(f"| {c.experiment} | {c.claim} | {c.paper} | {ours} | {c.tolerance} | {verdict} | {fig} |")
+    lines += ["", f"{counts['reproduced']} reproduced, {counts['differs']} differ, {counts['not run']} not run.", "",
+              "Runs used:"]
+    for name, run in newest.items():
+        lines.append(f"- {name}: {run if run is not None else 'none'}")
+    return "\n".join(lines)
+
+
+def report_command(args) -> int:
+    from mipriv.errors import UserError
+
+    runs = Path(args.runs)
+    if not runs.exists():
+        raise UserError(f"--runs {runs} does not exist")
+    text = build_report(runs)
+    (runs / "report.md").write_text(text + "\n")
+    print(text)
+    return 0
