@@ -43,12 +43,21 @@ def su_matrix(mdp: TabularMDP, num_u: int) -> jax.Array:
 
 def exact_metrics(mdp: TabularMDP, pi: jax.Array, num_u: int) -> ExactMetrics:
     q = state_action_distribution(mdp, pi)
-    expected_return = jnp.sum(q * mdp.reward[None])
+    m = joint_metrics(mdp, q, num_u)
+    return ExactMetrics(m["return"], m["mi_per_t"], m["action_given_u"], q)
+
+
+def joint_metrics(mdp: TabularMDP, q: jax.Array, num_u: int) -> dict:
+    """Exact figures of a state-action distribution q_t(s, a) float [T, S, A] (any policy,
+    e.g. one averaged over noise paths): return, I(a_t;u_t), I(a_t;s_t) per t, q(a_t|u_t)."""
     joint_au = jnp.einsum("tsa,su->tau", q, su_matrix(mdp, num_u))  # [T, A, U]
-    mi = mi_from_joint(joint_au)
     pu = jnp.sum(joint_au, axis=1)  # [T, U]
-    action_given_u = jnp.swapaxes(joint_au, 1, 2) / jnp.where(pu > 0, pu, 1.0)[..., None]
-    return ExactMetrics(expected_return, mi, action_given_u, q)
+    return {
+        "return": jnp.sum(q * mdp.reward[None]),
+        "mi_per_t": mi_from_joint(joint_au),
+        "mi_state_per_t": mi_from_joint(jnp.swapaxes(q, 1, 2)),
+        "action_given_u": jnp.swapaxes(joint_au, 1, 2) / jnp.where(pu > 0, pu, 1.0)[..., None],
+    }
 
 
 def exact_log_ratio(mdp: TabularMDP, pi: jax.Array, num_u: int) -> jax.Array:

@@ -10,10 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mipriv.algorithms.dpql import DPQL, gp_noise_init, gp_noise_query, gp_noise_query_many, tabular_policy_metrics
+from mipriv.algorithms.dpql import DPQL, gp_noise_init, gp_noise_query, gp_noise_query_many
 from mipriv.algorithms.mirl import MIRL
 from mipriv.envs import make_env
-from mipriv.exact import state_action_distribution
+from mipriv.exact import joint_metrics, state_action_distribution
 from tests.helpers import vpn_cfg
 from tests.test_cli import mipriv
 
@@ -61,7 +61,7 @@ def test_mirl_prior_converges_to_the_policy_marginal():
     joint = state_action_distribution(env.tabular(), pi)  # [T, S, A]
     marginal = np.asarray(joint.sum((0, 1)) / env.horizon)
     np.testing.assert_allclose(np.exp(np.asarray(state.log_rho)), marginal, atol=0.03)
-    m = tabular_policy_metrics(env, joint)
+    m = joint_metrics(env.tabular(), joint, env.num_u)
     # beta = 0.1: one state-independent distribution over mirrors (analytic reward 6.25, MI 0)
     assert float(m["return"]) == pytest.approx(6.25, abs=0.15)
     assert float(np.mean(m["mi_state_per_t"])) < 0.005
@@ -74,7 +74,7 @@ def test_mirl_without_regularisation_finds_the_unconstrained_optimum():
     states, _ = jax.jit(jax.vmap(algo.train, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), 2), 0.1)
     for i in range(2):
         st = jax.tree.map(lambda x: x[i], states)
-        m = tabular_policy_metrics(env, state_action_distribution(env.tabular(), algo.policy_table(st, 0.1)))
+        m = joint_metrics(env.tabular(), state_action_distribution(env.tabular(), algo.policy_table(st, 0.1)), env.num_u)
         assert float(m["return"]) > 9.9 and float(np.mean(m["mi_per_t"])) > 1.37
 
 
@@ -85,7 +85,7 @@ def test_dpql_without_noise_finds_the_unconstrained_optimum():
     states, metrics = jax.jit(jax.vmap(algo.train, in_axes=(0, None)))(jax.random.split(jax.random.PRNGKey(0), 2), 0.0)
     for i in range(2):
         params = jax.tree.map(lambda x: x[i], states.params)
-        m = tabular_policy_metrics(env, algo.exact_joint(params, jax.random.PRNGKey(1), 0.0, 16, 0.0))
+        m = joint_metrics(env.tabular(), algo.exact_joint(params, jax.random.PRNGKey(1), 0.0, 16, 0.0), env.num_u)
         assert float(m["return"]) > 9.9 and float(np.mean(m["mi_per_t"])) > 1.37
     # the exploration schedule of the reference code: 0.9 at the start, 0.05 in the end
     assert float(metrics["epsilon"][0, -1]) == pytest.approx(0.05, abs=1e-3)

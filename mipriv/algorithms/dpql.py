@@ -27,7 +27,6 @@ import jax.numpy as jnp
 import optax
 
 from mipriv.exact import state_action_distribution
-from mipriv.information import mi_from_joint, plugin_mi_per_t
 from mipriv.networks import MLP
 
 
@@ -274,26 +273,3 @@ class DPQL:
 
         a, u, x, r = jax.vmap(one)(jax.random.split(key, episodes))
         return {"a": a, "u": u, "x": x, "r": r}
-
-
-def tabular_policy_metrics(env, joint):
-    """Exact return, I(a_t;u_t) and I(a_t;s_t) per t from q_t(s, a) float [T, S, A]."""
-    mdp = env.tabular()
-    su = jax.nn.one_hot(mdp.u, env.num_u)
-    joint_au = jnp.einsum("tsa,su->tau", joint, su)
-    pu = jnp.sum(joint_au, axis=1)
-    return {
-        "return": jnp.sum(joint * mdp.reward[None]),
-        "mi_per_t": mi_from_joint(joint_au),
-        "mi_state_per_t": mi_from_joint(jnp.swapaxes(joint, 1, 2)),
-        "action_given_u": jnp.swapaxes(joint_au, 1, 2) / jnp.where(pu > 0, pu, 1.0)[..., None],
-        "action_given_state": joint.sum(0) / jnp.maximum(joint.sum((0, 2))[:, None], 1e-12),
-    }
-
-
-def sampled_metrics(env, traj):
-    return {
-        "return_mean": jnp.mean(jnp.sum(traj["r"], 1)),
-        "return_std": jnp.std(jnp.sum(traj["r"], 1)),
-        "mi_per_t": plugin_mi_per_t(traj["a"], traj["u"], env.num_actions, env.num_u),
-    }

@@ -12,12 +12,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mipriv.algorithms.dpql import DPQL, sampled_metrics, tabular_policy_metrics
+from mipriv.algorithms.dpql import DPQL
 from mipriv.algorithms.mirl import MIRL
-from mipriv.exact import state_action_distribution
+from mipriv.exact import joint_metrics, state_action_distribution
+from mipriv.information import plugin_mi_per_t
 from mipriv.runner import _flat_key, arm_from_seeds
 
 BASELINE_KEY_OFFSET = 1_000_003  # baseline seeds draw from other streams than our policies'
+
+
+def sampled_metrics(env, traj):
+    """Monte-Carlo return and plug-in I(a_t;u_t) of rollouts (dict of [E, T] arrays)."""
+    ret = jnp.sum(traj["r"], 1)
+    return {"return_mean": jnp.mean(ret), "return_std": jnp.std(ret),
+            "mi_per_t": plugin_mi_per_t(traj["a"], traj["u"], env.num_actions, env.num_u)}
 
 
 def _keys(seeds):
@@ -93,7 +101,7 @@ def dpql_arms(cfg, env, out) -> tuple[dict, dict]:
 
     def evaluate(st, k, sigma):
         return (
-            tabular_policy_metrics(env, algo.exact_joint(st.params, k, sigma, d.eval_paths, d.eval_epsilon)),
+            joint_metrics(env.tabular(), algo.exact_joint(st.params, k, sigma, d.eval_paths, d.eval_epsilon), env.num_u),
             algo.rollouts(st.params, jax.random.fold_in(k, 1), sigma, int(cfg.eval.episodes), d.eval_epsilon),
             algo.noise_policy(st.params, k, sigma, d.eval_paths, d.eval_epsilon),
         )
@@ -112,7 +120,7 @@ def mirl_arms(cfg, env, out) -> tuple[dict, dict]:
 
     def evaluate(st, k, beta):
         pi = algo.policy_table(st, beta)
-        exact = tabular_policy_metrics(env, state_action_distribution(mdp, pi))
+        exact = joint_metrics(mdp, state_action_distribution(mdp, pi), env.num_u)
         return exact, _tabular_rollouts(env, pi, k, int(cfg.eval.episodes)), pi[0]
 
     def describe(beta, state):
