@@ -30,6 +30,18 @@ class VPNEnvConfig:
     r_vpn: float = 0.9  # any mirror once the VPN is bought
 
 
+@dataclass
+class CustomerEnvConfig:
+    """Customer service (paper appendix and its hyperparameter table)."""
+
+    kind: str = "customer"
+    horizon: int = 6
+    separation: float = 2.0  # x_1 ~ N(separation * u, init_std^2)
+    init_std: float = 0.5
+    noise_std: float = 0.5  # dynamics noise, variance 1/4
+    alpha: float = 0.0  # u also drives the dynamics (+ alpha u); the paper's variant uses 0.3
+
+
 # ----------------------------------------------------------------------- other groups
 @dataclass
 class PolicyConfig:
@@ -165,7 +177,7 @@ class Config:
     mirl: MIRLConfig = field(default_factory=MIRLConfig)
 
 
-ENV_SCHEMAS = {"vpn": VPNEnvConfig}
+ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig}
 
 
 def typed_config(plain):
@@ -185,6 +197,7 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
     cs.store(group="env", name="vpn_schema", node=VPNEnvConfig)
+    cs.store(group="env", name="customer_schema", node=CustomerEnvConfig)
 
 
 # ------------------------------------------------------------------------ validation

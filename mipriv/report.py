@@ -37,6 +37,22 @@ def _arm(label: str, key: str):
     return get
 
 
+def _customer_mi(results):
+    first = results["arms"].get("lambda=(10,0,...,0)")
+    later = results["arms"].get("lambda=(0,10,...,10)")
+    return None if first is None or later is None else (first["mi_per_t"], later["mi_per_t"])
+
+
+def _constrained_max(results):
+    mi = _customer_mi(results)
+    return None if mi is None else float(max(mi[0][0], max(mi[1][1:])))
+
+
+def _released_min(results):
+    mi = _customer_mi(results)
+    return None if mi is None else float(min(mi[0][1], mi[1][0]))
+
+
 CLAIMS = [
     Claim("vpn", "VPN, lambda=0: mean I(a_t;u_t)", "1.38", _arm("lambda=0", "mi_mean"), lambda v: abs(v - 1.38) <= 0.02, "±0.02", "vpn_trajectories"),
     Claim("vpn", "VPN, lambda=0: reward", "10", _arm("lambda=0", "reward_mean"), lambda v: abs(v - 10.0) <= 0.05, "±0.05", "vpn_trajectories"),
@@ -49,7 +65,10 @@ CLAIMS = [
     Claim("mirl-compare", "MIRL beta=0.1: reward", "6.3 ± 0.2", _arm("mirl_beta=0.1", "reward_mean"), lambda v: abs(v - 6.3) <= 0.4, "±0.4 (2 sd)", "mirl_actions"),
     Claim("mirl-compare", "MIRL beta=0.1: mean I(a_t;s_t)", "0.00049 ± 0.0001", _arm("mirl_beta=0.1", "mi_state_mean"), lambda v: v <= 0.005, "<= 0.005 (~0)", "mirl_actions"),
     Claim("customer", "customer service, model-free: I(u; tau_a, tau_x) constrained vs unconstrained", "0.35 vs 0.45", None, None, "", "customer_model_free"),
-    Claim("customer", "customer service: lambda vectors control I(a_t;u) per timestep (appendix figure)", "qualitative", None, None, "", "customer_timesteps"),
+    Claim("customer", "customer service: lambda_t = 10 zeroes I(a_t;u) at the constrained timesteps (max over them, both vectors)",
+          "~0 (figure)", lambda r: _constrained_max(r), lambda v: v <= 0.02, "<= 0.02", "customer_timesteps"),
+    Claim("customer", "customer service: lifting the constraint exposes u (I(a_2;u) for (10,0,...,0), I(a_1;u) for (0,10,...,10))",
+          "large (figure)", lambda r: _released_min(r), lambda v: v >= 0.1, ">= 0.1", "customer_timesteps"),
     Claim("snap", "SNAP: ACS DC records (RAC1P 1, 2) total / White / Black", "5,304 / 2,933 / 2,371", None, None, "", "snap_income"),
     Claim("snap", "SNAP: constrained MI ~0, final income distribution not unduly changed", "qualitative", None, None, "", "snap_income"),
     Claim("particle", "Figure 2: constrained MI ~0 (Gaussian discriminator), more u-variance", "qualitative", None, None, "", "particle_trajectories"),

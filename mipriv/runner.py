@@ -391,7 +391,8 @@ def summarize_arm(specs: list[MemberSpec]) -> dict:
 def results_table(results: dict) -> str:
     """The short table a run ends with: what it measured beside the paper's number."""
     paper = results.get("paper", {})
-    lines = [f"{'arm':<14} {'quantity':<18} {'ours':>18} {'ours (sampled)':>15} {'paper':>14}"]
+    w = max([14] + [len(label) for label in results["arms"]])
+    lines = [f"{'arm':<{w}} {'quantity':<18} {'ours':>18} {'ours (sampled)':>15} {'paper':>14}"]
     lines.append("-" * len(lines[0]))
     for label, arm in results["arms"].items():
         p = paper.get(label, {})
@@ -400,16 +401,16 @@ def results_table(results: dict) -> str:
         pr_s = "-" if pr is None else (f"{pr:.2f}" + (f" ± {p['reward_std']:.2f}" if "reward_std" in p else ""))
         pm = p.get("mi_mean")
         lines.append(
-            f"{label:<14} {'reward':<18} {arm['reward_mean']:>9.3f} ± {arm['reward_std']:<6.3f}"
+            f"{label:<{w}} {'reward':<18} {arm['reward_mean']:>9.3f} ± {arm['reward_std']:<6.3f}"
             f" {arm['sampled']['reward_mean']:>15.3f} {pr_s:>14}"
         )
         lines.append(
-            f"{'':<14} {'mean I(a_t;u_t)':<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
+            f"{'':<{w}} {'mean I(a_t;u_t)':<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
             f" {arm['sampled']['mi_mean']:>15.4f} {('-' if pm is None else f'{pm:.4f}'):>14}"
         )
         if "mi_state_mean" in arm:  # baselines that regularise I(a_t; s_t) over the whole state
             ps = p.get("mi_state_mean")
-            lines.append(f"{'':<14} {'mean I(a_t;s_t)':<18} {arm['mi_state_mean']:>9.5f}{'':9}"
+            lines.append(f"{'':<{w}} {'mean I(a_t;s_t)':<18} {arm['mi_state_mean']:>9.5f}{'':9}"
                          f" {'':>15} {('-' if ps is None else f'{ps:.5f}'):>14}")
     n_seeds = max(len(a["seeds"]) for a in results["arms"].values())
     lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = plug-in on evaluation rollouts")

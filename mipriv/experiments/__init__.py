@@ -39,7 +39,8 @@ EXPERIMENTS = {
             "particle", "2-D point mass hiding one coordinate, learned Gaussian discriminator (paper 5.4)", None, "issue 4"
         ),
         ExperimentInfo(
-            "customer", "Customer service: per-timestep lambda control and the model-free estimator (appendix)", None, "issue 4"
+            "customer", "Customer service: per-timestep lambda vectors control I(a_t;u) (appendix; model-free part: issue 4)",
+            "mipriv.experiments.customer",
         ),
         ExperimentInfo("snap", "SNAP benefit allocation on ACS income data, race protected (appendix)", None, "issue 4"),
         ExperimentInfo("pusher", "multi-pusher on MJX: reparameterised MI-constrained PPO (paper 5.5)", None, "issue 5"),
