@@ -27,6 +27,7 @@ class Claim:
     check: Optional[Callable[[float], bool]]
     tolerance: str
     figure: str = ""
+    planned: str = ""  # the part of the experiment that would measure it is not implemented yet
 
 
 def _arm(label: str, key: str):
@@ -64,7 +65,8 @@ CLAIMS = [
     Claim("dpql-compare", "ours (lambda=1) beside DPQL: reward", "8.10 ± 0.01", _arm("ours_lambda=1", "reward_mean"), lambda v: abs(v - 8.1) <= 0.05, "±0.05", "dpql_actions"),
     Claim("mirl-compare", "MIRL beta=0.1: reward", "6.3 ± 0.2", _arm("mirl_beta=0.1", "reward_mean"), lambda v: abs(v - 6.3) <= 0.4, "±0.4 (2 sd)", "mirl_actions"),
     Claim("mirl-compare", "MIRL beta=0.1: mean I(a_t;s_t)", "0.00049 ± 0.0001", _arm("mirl_beta=0.1", "mi_state_mean"), lambda v: v <= 0.005, "<= 0.005 (~0)", "mirl_actions"),
-    Claim("customer", "customer service, model-free: I(u; tau_a, tau_x) constrained vs unconstrained", "0.35 vs 0.45", None, None, "", "customer_model_free"),
+    Claim("customer", "customer service, model-free: I(u; tau_a, tau_x) constrained vs unconstrained", "0.35 vs 0.45", None, None, "", "customer_model_free",
+          planned="the model-free estimator (Algorithm 2) is planned: issue 4"),
     Claim("customer", "customer service: lambda_t = 10 zeroes I(a_t;u) at the constrained timesteps (max over them, both vectors)",
           "~0 (figure)", lambda r: _constrained_max(r), lambda v: v <= 0.02, "<= 0.02", "customer_timesteps"),
     Claim("customer", "customer service: lifting the constraint exposes u (I(a_2;u) for (10,0,...,0), I(a_1;u) for (0,10,...,10))",
@@ -107,7 +109,9 @@ def build_report(runs: Path) -> str:
                 if (folder / f"{c.figure}.png").exists():
                     fig = f"[{c.figure}]({os.path.relpath(folder / (c.figure + '.png'), runs)})"
                     break
-        if not info.implemented:
+        if c.planned:
+            ours, verdict = "-", f"not run ({c.planned})"
+        elif not info.implemented:
             ours, verdict = "-", f"not run (`mipriv run {c.experiment}` is planned: {info.planned_in})"
         elif run is None:
             ours, verdict = "-", f"not run (`mipriv run {c.experiment}`)"
