@@ -49,7 +49,25 @@ def count_classifier(x: np.ndarray, u: np.ndarray, seed: int = 0, alpha: float =
             "base_rate": float(prior.max()), "losses": -np.log(p_test), "hits": hits, "h_u": h_u}
 
 
+def _estimate_continuous(x, u, n_boot=200, seed=0) -> dict:
+    """Continuous observations: Ross kNN estimate (bootstrap CI) and an MLP classifier bound."""
+    from mipriv.mi_estimators import classifier_mi_bound, fold_ci, knn_mi_discrete
+
+    x = np.asarray(x, float).reshape(len(x), -1)
+    us = _symbols(u)
+    out = {"knn": knn_mi_discrete(x, us)}
+    out["knn_ci"] = list(fold_ci(knn_mi_discrete, x, us, seed=seed))
+    clf = classifier_mi_bound(x, us, seed=seed)
+    lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), clf["test_losses"], n_boot=n_boot, seed=seed)
+    out.update({"classifier_bound": clf["mi"], "classifier_bound_ci": [clf["h_u"] - hi, clf["h_u"] - lo],
+                "adversary_accuracy": clf["accuracy"], "base_rate": clf["base_rate"]})
+    out["plugin_mm"], out["plugin_mm_ci"] = out["knn"], out["knn_ci"]  # the table's column: nonparametric
+    return out
+
+
 def _estimate(x, u, exact=None, n_boot=200, seed=0) -> dict:
+    if np.asarray(x).dtype.kind == "f":
+        return _estimate_continuous(x, u, n_boot, seed)
     out = {"plugin_mm": plugin_mi_mm(x, u)}
     out["plugin_mm_ci"] = list(bootstrap_ci(plugin_mi_mm, x, u, n_boot=n_boot, seed=seed))
     clf = count_classifier(x, u, seed=seed)
@@ -75,7 +93,10 @@ def _views(threat: str, traj: dict):
     seq_u = u.reshape(len(u), -1)
     if threat == "tau_a":
         return [("tau", a.reshape(len(a), -1), seq_u)]
-    return [("tau", np.hstack([a.reshape(len(a), -1), x.reshape(len(x), -1)]), seq_u)]
+    xs = x.reshape(len(x), -1)
+    if xs.dtype.kind == "f":  # continuous public state: actions as numbers beside it
+        return [("tau", np.hstack([a.reshape(len(a), -1).astype(float), xs]), seq_u)]
+    return [("tau", np.hstack([a.reshape(len(a), -1), xs]), seq_u)]
 
 
 def load_policies(run_dir: Path, algo) -> dict:
@@ -134,7 +155,7 @@ def audit_table(report: dict) -> str:
     lines = [f"audit of {report['run']} ({report['experiment']}), threat {report['threat']}, "
              f"{report['n']} fresh episodes, seed {report['seed']}; mean over t" if report["threat"] in ("a_t", "a_1:t")
              else f"audit of {report['run']} ({report['experiment']}), threat {report['threat']}, {report['n']} episodes"]
-    head = f"{'arm':<16} {'seed':>4} {'exact':>8} {'plug-in MM':>11} {'95% CI (worst t)':>20} {'CE bound':>9} {'adversary':>9} {'base':>6}"
+    head = f"{'arm':<16} {'seed':>4} {'exact':>8} {'plug-in/kNN':>11} {'95% CI (worst t)':>20} {'CE bound':>9} {'adversary':>9} {'base':>6}"
     lines += [head, "-" * len(head)]
     for label, seeds in report["arms"].items():
         for entry in seeds:

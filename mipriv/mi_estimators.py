@@ -156,6 +156,19 @@ def classifier_mi_bound(x: np.ndarray, u: np.ndarray, seed: int = 0, steps: int 
             "h_u": h_u, "test_losses": losses, "test_hits": hits}
 
 
+def fold_ci(stat, *arrays, folds: int = 5, level_z: float = 1.96, seed: int = 0):
+    """Interval for estimators that cannot be bootstrapped (kNN: resampled duplicates sit at
+    distance 0): the full-sample estimate +- z * sd(fold estimates) / sqrt(folds), from
+    disjoint folds (an estimate's sd scales as 1/sqrt(n)); (lo, hi)."""
+    rng = np.random.default_rng(seed)
+    n = len(arrays[0])
+    perm = rng.permutation(n)
+    vals = [stat(*(a[idx] for a in arrays)) for idx in np.array_split(perm, folds)]
+    est = stat(*arrays)
+    half = level_z * float(np.std(vals, ddof=1)) / np.sqrt(folds)
+    return est - half, est + half
+
+
 def bootstrap_ci(stat, *arrays, n_boot: int = 200, level: float = 0.95, seed: int = 0):
     """Percentile bootstrap interval of stat(*arrays) resampling rows jointly; (lo, hi)."""
     rng = np.random.default_rng(seed)

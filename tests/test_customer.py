@@ -46,6 +46,15 @@ def test_per_timestep_lambdas_control_the_mi(tmp_path):
     assert all(a["source"] == "sampled" for a in arms.values())
     plot = mipriv("plot", "customer", "--runs", str(run_dir))
     assert plot.returncode == 0 and (run_dir / "figures" / "customer_timesteps.pdf").is_file()
+    # u-shielded (alpha = 0): I(tau_a, tau_x; u) >= I(x_1; u) ~ 0.62 for every policy, however
+    # well its actions hide u (the appendix lemma: the model-free bound is loose here)
+    audit = mipriv("audit", str(run_dir), "--threat", "tau_a,tau_x", "--n", "4000")
+    assert audit.returncode == 0, audit.stderr
+    report = json.loads((run_dir / "audit.json").read_text())
+    for entries in report["arms"].values():
+        m = entries[0]["mean"]
+        assert 0.55 < m["knn"] < 0.72 and 0.5 < m["classifier_bound"] <= m["knn"] + 0.05
+        assert m["adversary_accuracy"] > 0.95
 
 
 def test_customer_budget_sweep_runs(tmp_path):

@@ -7,6 +7,7 @@ from mipriv.mi_estimators import (
     bootstrap_ci,
     classifier_mi_bound,
     entropy_plugin,
+    fold_ci,
     knn_mi_discrete,
     ksg_mi,
     plugin_mi_mm,
@@ -59,6 +60,8 @@ def _mixture(n, mu):
 def test_ross_knn_on_a_gaussian_mixture():
     x, u, truth = _mixture(6000, 1.0)
     assert knn_mi_discrete(x, u) == pytest.approx(truth, abs=0.03)
+    lo, hi = fold_ci(knn_mi_discrete, x, u)
+    assert lo - 0.02 <= truth <= hi + 0.02 and hi - lo < 0.1
 
 
 def test_classifier_bound_is_a_tight_lower_bound_and_an_adversary():
