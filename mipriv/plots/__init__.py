@@ -11,6 +11,31 @@ from mipriv.errors import UserError
 FIGURE_DIR = "figures"
 
 
+def figure_inputs(run_dir: Path, out_dir: Path):
+    """(pyplot, results.json, evaluation.npz by arm/seed) for a figure of a run; out_dir made."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mipriv.runner import load_evaluation
+
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    results = json.loads((Path(run_dir) / "results.json").read_text())
+    return plt, results, load_evaluation(run_dir)
+
+
+def save_figure(fig, out_dir: Path, stem: str) -> list[Path]:
+    """Write the figure as STEM.png and STEM.pdf; close it."""
+    import matplotlib.pyplot as plt
+
+    paths = [Path(out_dir) / f"{stem}.png", Path(out_dir) / f"{stem}.pdf"]
+    for p in paths:
+        fig.savefig(p, dpi=150)
+    plt.close(fig)
+    return paths
+
+
 def completed_runs(root: Path, experiment: str | None = None) -> list[Path]:
     """Completed run directories under ``root`` (or ``root`` itself), newest first."""
     root = Path(root)

@@ -7,24 +7,15 @@ as in the paper); bars: q(a | state), averaged over seeds (for DPQL also over no
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from mipriv.runner import load_evaluation
+from mipriv.plots import figure_inputs, save_figure
 
 
 def plot_action_distributions(run_dir: Path, out_dir: Path, name: str) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    run_dir, out_dir = Path(run_dir), Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    results = json.loads((run_dir / "results.json").read_text())
-    evaluation = load_evaluation(run_dir)
+    plt, results, evaluation = figure_inputs(run_dir, out_dir)
     labels = [lab for lab in results["arms"] if lab in evaluation]
     first = next(iter(evaluation[labels[0]].values()))
     S, A = first["exact::policy"].shape
@@ -48,8 +39,4 @@ def plot_action_distributions(run_dir: Path, out_dir: Path, name: str) -> list[P
                 ax.set_ylabel(f"{label}\nR={arm['reward_mean']:.2f}\nI={arm['mi_mean']:.3f}", fontsize=8)
     fig.suptitle("q(a | state) in four VPN states (mean over seeds)", fontsize=10)
     fig.tight_layout()
-    paths = [out_dir / f"{name}.png", out_dir / f"{name}.pdf"]
-    for p in paths:
-        fig.savefig(p, dpi=150)
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out_dir, name)

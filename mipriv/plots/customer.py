@@ -3,24 +3,15 @@ vector, x over t (mean ± std per group u) and I(a_t;u) per t."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from mipriv.runner import load_evaluation
+from mipriv.plots import figure_inputs, save_figure
 
 
 def plot_customer(run_dir: Path, out_dir: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    run_dir, out_dir = Path(run_dir), Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    results = json.loads((run_dir / "results.json").read_text())
-    evaluation = load_evaluation(run_dir)
+    plt, results, evaluation = figure_inputs(run_dir, out_dir)
     labels = list(results["arms"])
     fig, axes = plt.subplots(2, len(labels), figsize=(4 * len(labels), 5), squeeze=False,
                              gridspec_kw={"height_ratios": [2, 1]}, sharey="row")
@@ -47,8 +38,4 @@ def plot_customer(run_dir: Path, out_dir: Path) -> list[Path]:
         if j == 0:
             ax.set_ylabel("I(a_t; u)")
     fig.tight_layout()
-    paths = [out_dir / "customer_timesteps.png", out_dir / "customer_timesteps.pdf"]
-    for p in paths:
-        fig.savefig(p, dpi=150)
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out_dir, "customer_timesteps")

@@ -7,24 +7,15 @@ I(a_t;u_t) per t (exact, with the sampled plug-in estimate as dots).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from mipriv.runner import load_evaluation
+from mipriv.plots import figure_inputs, save_figure
 
 
 def plot_vpn(run_dir: Path, out_dir: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    run_dir, out_dir = Path(run_dir), Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    results = json.loads((run_dir / "results.json").read_text())
-    evaluation = load_evaluation(run_dir)
+    plt, results, evaluation = figure_inputs(run_dir, out_dir)
     labels = list(results["arms"])
     first = evaluation[labels[0]][min(evaluation[labels[0]])]
     T, U, A = first["exact::action_given_u"].shape
@@ -63,8 +54,4 @@ def plot_vpn(run_dir: Path, out_dir: Path) -> list[Path]:
             ax.legend(fontsize=7, loc="center right")
     fig.suptitle(f"VPN: q(a_t | u) per timestep (seed {seed0}) and I(a_t;u_t)", fontsize=10)
     fig.tight_layout()
-    paths = [out_dir / "vpn_trajectories.png", out_dir / "vpn_trajectories.pdf"]
-    for p in paths:
-        fig.savefig(p, dpi=150)
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out_dir, "vpn_trajectories")
