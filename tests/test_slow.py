@@ -1,0 +1,38 @@
+"""Full-configuration checks, run on purpose: `python3 -m pytest -m slow` (about 4 minutes on 2 cores)."""
+
+import json
+
+import pandas as pd
+import pytest
+
+from tests.test_cli import mipriv
+
+pytestmark = pytest.mark.slow
+
+
+def test_default_vpn_budget_sweep_is_monotone_and_meets_its_budgets(tmp_path):
+    root = tmp_path / "sweep"
+    proc = mipriv("sweep", "vpn", "progress=false", f"hydra.sweep.dir={root}")
+    assert proc.returncode == 0, proc.stderr
+    df = pd.read_csv(root / "summary.csv")
+    by_eps = df.groupby("eps").reward.mean()
+    assert (by_eps.diff().dropna() >= -0.01).all()  # non-decreasing in the budget, up to float noise
+    assert by_eps.loc[0.0] == pytest.approx(8.1, abs=0.02) and by_eps.loc[1.4] == pytest.approx(10.0, abs=0.02)
+    assert (df.mi_max_t <= df.eps + 0.05).all()  # per-timestep budgets, up to dual-ascent slack
+
+
+def test_full_comparisons(tmp_path):
+    for experiment in ("dpql-compare", "mirl-compare"):
+        run_dir = tmp_path / experiment
+        proc = mipriv("run", experiment, "progress=false", f"hydra.run.dir={run_dir}")
+        assert proc.returncode == 0, proc.stderr
+        arms = json.loads((run_dir / "results.json").read_text())["arms"]
+        ours = arms["ours_lambda=1"]
+        assert ours["reward_mean"] == pytest.approx(8.1, abs=0.02) and ours["mi_mean"] < 0.01
+        if experiment == "mirl-compare":
+            mirl = arms["mirl_beta=0.1"]
+            assert mirl["reward_mean"] == pytest.approx(6.3, abs=0.4) and mirl["mi_state_mean"] < 0.005
+        else:  # DPQL: more noise, less MI and less reward (the paper's sigma=5 point is not reached)
+            lo, hi = arms["dpql_sigma=0.1"], arms["dpql_sigma=5.0"]
+            assert lo["mi_mean"] > hi["mi_mean"] and lo["reward_mean"] > hi["reward_mean"]
+            assert ours["reward_mean"] > hi["reward_mean"] and ours["mi_mean"] <= hi["mi_mean"] + 0.01
