@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 USAGE_ERROR = 2
@@ -68,7 +67,7 @@ def compose_config(experiment: str, overrides: list[str]):
     """Compose conf/ (package data ``mipriv.conf``) for EXP with the user's overrides."""
     from hydra import compose
     from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
+    from omegaconf import OmegaConf, open_dict
 
     from mipriv.config import register_configs
     from mipriv.errors import UserError
@@ -85,7 +84,7 @@ def compose_config(experiment: str, overrides: list[str]):
     finally:
         GlobalHydra.instance().clear()
     OmegaConf.set_readonly(cfg, False)
-    with __import__("omegaconf").open_dict(cfg):
+    with open_dict(cfg):
         del cfg["hydra"]
     try:
         OmegaConf.resolve(cfg)

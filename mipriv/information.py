@@ -44,10 +44,11 @@ def mi_from_counts(counts: jax.Array, miller_madow: bool = False) -> jax.Array:
 
 
 def plugin_mi(a: jax.Array, u: jax.Array, num_a: int, num_u: int, miller_madow: bool = False) -> jax.Array:
-    """Plug-in estimate of I(A;U) from paired samples int [N] (see :func:`mi_from_counts`)."""
+    """Plug-in estimate of I(A;U) from paired samples int [N, ...] along axis 0 (see
+    :func:`mi_from_counts`); trailing axes (e.g. time) give one estimate each."""
     return mi_from_counts(joint_counts(a, u, num_a, num_u), miller_madow)
 
 
 def plugin_mi_per_t(a: jax.Array, u: jax.Array, num_a: int, num_u: int, miller_madow: bool = False) -> jax.Array:
     """float [T]: plug-in I(a_t;u_t) per timestep from int [N, T] samples."""
-    return mi_from_counts(joint_counts(a, u, num_a, num_u), miller_madow)
+    return plugin_mi(a, u, num_a, num_u, miller_madow)

@@ -5,7 +5,6 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from mipriv.envs import Env
 from mipriv.envs.customer import CustomerEnv
