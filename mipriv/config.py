@@ -151,6 +151,24 @@ class MIRLConfig:
 
 
 @dataclass
+class ModelFreeConfig:
+    """Model-free arms (paper Algorithm 2): I(tau_a, tau_x; tau_u) <= eps with a learned predictor.
+
+    Used by ``customer``: trained after the model-based arms, on the env with ``env.alpha``
+    replaced by ``alpha`` (the paper's non-u-shielded variant), into RUN/model_free/.
+    """
+
+    enabled: bool = False
+    alpha: float = 0.3  # env.alpha of these arms
+    arms: Dict[str, ArmConfig] = field(default_factory=dict)  # lam / eps: ONE value (one constraint per trajectory)
+    predictor_hidden: List[int] = field(default_factory=lambda: [64, 64])
+    predictor_lr: float = 1e-3
+    predictor_steps: int = 1  # n of Algorithm 2: predictor steps (fresh batches) per policy step
+    pseudocount: float = 1.0  # additive smoothing of the batch marginal p(u)
+    audit_steps: int = 1500  # Adam steps of the fresh held-out predictor that evaluates each policy
+
+
+@dataclass
 class DebugConfig:
     """Fault injection for the tests of the failure path."""
 
@@ -175,6 +193,7 @@ class Config:
     debug: DebugConfig = field(default_factory=DebugConfig)
     dpql: DPQLConfig = field(default_factory=DPQLConfig)
     mirl: MIRLConfig = field(default_factory=MIRLConfig)
+    model_free: ModelFreeConfig = field(default_factory=ModelFreeConfig)
 
 
 ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig}
@@ -279,3 +298,21 @@ def validate(cfg) -> None:
     if cfg.estimator.leave_one_out and cfg.estimator.pseudocount <= 0:
         raise UserError("estimator.leave_one_out needs estimator.pseudocount > 0")
     selected_arms(cfg)
+    if cfg.model_free.enabled:
+        model_free_arms(cfg)
+        mf = cfg.model_free
+        if mf.predictor_steps < 1 or not mf.predictor_lr > 0 or mf.pseudocount <= 0 or mf.audit_steps < 1:
+            raise UserError("model_free.predictor_steps, predictor_lr, pseudocount and audit_steps must be > 0")
+
+
+def model_free_arms(cfg) -> Dict[str, dict]:
+    """The model-free arms as plain dicts with one-entry ``lam`` / ``eps`` (a trajectory constraint)."""
+    arms = {}
+    for key, arm in cfg.model_free.arms.items():
+        label = arm.label or key
+        lam = _vector(arm.lam, 1, f"model_free.arms.{key}.lam")
+        eps = None if arm.eps is None else _vector(arm.eps, 1, f"model_free.arms.{key}.eps")
+        arms[label] = {"key": key, "lam": lam, "eps": eps}
+    if not arms:
+        raise UserError("model_free.enabled=true but model_free.arms is empty")
+    return arms

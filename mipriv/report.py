@@ -54,6 +54,23 @@ def _released_min(results):
     return None if mi is None else float(min(mi[0][1], mi[1][0]))
 
 
+def _model_free(which: str):
+    """I(u; tau_a, tau_x) of the model-free arms: the unconstrained one (lam 0), the most
+    constrained one (largest final lam), or their difference."""
+
+    def get(results):
+        arms = [a for a in results["arms"].values() if a.get("estimator") == "model_free" and a.get("mi_traj") is not None]
+        value = lambda a: a["mi_traj_exact"] if a.get("mi_traj_exact") is not None else a["mi_traj"]
+        free = [a for a in arms if (a.get("lam") or [1.0])[0] == 0.0]
+        tight = sorted((a for a in arms if a not in free), key=lambda a: a.get("lam_final") or 0.0)
+        if not free or not tight:
+            return None
+        return {"unconstrained": value(free[0]), "constrained": value(tight[-1]),
+                "gap": value(free[0]) - value(tight[-1])}[which]
+
+    return get
+
+
 CLAIMS = [
     Claim("vpn", "VPN, lambda=0: mean I(a_t;u_t)", "1.38", _arm("lambda=0", "mi_mean"), lambda v: abs(v - 1.38) <= 0.02, "±0.02", "vpn_trajectories"),
     Claim("vpn", "VPN, lambda=0: reward", "10", _arm("lambda=0", "reward_mean"), lambda v: abs(v - 10.0) <= 0.05, "±0.05", "vpn_trajectories"),
@@ -65,8 +82,13 @@ CLAIMS = [
     Claim("dpql-compare", "ours (lambda=1) beside DPQL: reward", "8.10 ± 0.01", _arm("ours_lambda=1", "reward_mean"), lambda v: abs(v - 8.1) <= 0.05, "±0.05", "dpql_actions"),
     Claim("mirl-compare", "MIRL beta=0.1: reward", "6.3 ± 0.2", _arm("mirl_beta=0.1", "reward_mean"), lambda v: abs(v - 6.3) <= 0.4, "±0.4 (2 sd)", "mirl_actions"),
     Claim("mirl-compare", "MIRL beta=0.1: mean I(a_t;s_t)", "0.00049 ± 0.0001", _arm("mirl_beta=0.1", "mi_state_mean"), lambda v: v <= 0.005, "<= 0.005 (~0)", "mirl_actions"),
-    Claim("customer", "customer service, model-free: I(u; tau_a, tau_x) constrained vs unconstrained", "0.35 vs 0.45", None, None, "", "customer_model_free",
-          planned="the model-free estimator (Algorithm 2) is planned: issue 4"),
+    Claim("customer", "customer service, model-free (alpha=0.3): unconstrained I(u; tau_a, tau_x) "
+          "(ours: exact-likelihood Monte Carlo; >= I(u;x_1) = 0.633 for any policy)", "0.45",
+          _model_free("unconstrained"), lambda v: abs(v - 0.45) <= 0.05, "±0.05", "customer_model_free"),
+    Claim("customer", "customer service, model-free (alpha=0.3): constrained I(u; tau_a, tau_x) (strongest constrained arm)",
+          "0.35", _model_free("constrained"), lambda v: abs(v - 0.35) <= 0.05, "±0.05", "customer_model_free"),
+    Claim("customer", "customer service, model-free: constrained below unconstrained (difference of I(u; tau_a, tau_x))",
+          "0.10", _model_free("gap"), lambda v: v >= 0.005, ">= 0.005 (clearly > 0)", "customer_model_free"),
     Claim("customer", "customer service: lambda_t = 10 zeroes I(a_t;u) at the constrained timesteps (max over them, both vectors)",
           "~0 (figure)", lambda r: _constrained_max(r), lambda v: v <= 0.02, "<= 0.02", "customer_timesteps"),
     Claim("customer", "customer service: lifting the constraint exposes u (I(a_2;u) for (10,0,...,0), I(a_1;u) for (0,10,...,10))",

@@ -408,10 +408,17 @@ def results_table(results: dict) -> str:
             f"{'':<{w}} {'mean I(a_t;u_t)':<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
             f" {arm['sampled']['mi_mean']:>15.4f} {('-' if pm is None else f'{pm:.4f}'):>14}"
         )
+        if arm.get("mi_traj") is not None:  # model-free arms: the trajectory-level quantity they constrain
+            pt = p.get("mi_traj")
+            exact = arm.get("mi_traj_exact")
+            lines.append(f"{'':<{w}} {'I(u;tau_a,tau_x)':<18} {(exact if exact is not None else arm['mi_traj']):>9.4f}{'':9}"
+                         f" {arm['mi_traj']:>15.4f} {('-' if pt is None else f'{pt:.2f}'):>14}")
         if "mi_state_mean" in arm:  # baselines that regularise I(a_t; s_t) over the whole state
             ps = p.get("mi_state_mean")
             lines.append(f"{'':<{w}} {'mean I(a_t;s_t)':<18} {arm['mi_state_mean']:>9.5f}{'':9}"
                          f" {'':>15} {('-' if ps is None else f'{ps:.5f}'):>14}")
     n_seeds = max(len(a["seeds"]) for a in results["arms"].values())
     lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = plug-in on evaluation rollouts")
+    if any(a.get("mi_traj") is not None for a in results["arms"].values()):
+        lines.append("I(u;tau_a,tau_x): ours = exact-likelihood Monte Carlo, 'sampled' column = held-out fresh-predictor bound")
     return "\n".join(lines)

@@ -35,7 +35,8 @@ def test_customer_env_samples_its_own_density():
 
 def test_per_timestep_lambdas_control_the_mi(tmp_path):
     run_dir = tmp_path / "customer"
-    proc = mipriv("run", "customer", "seeds=1", "eval.episodes=8192", "progress=false", f"hydra.run.dir={run_dir}")
+    proc = mipriv("run", "customer", "seeds=1", "eval.episodes=8192", "model_free.enabled=false", "progress=false",
+                  f"hydra.run.dir={run_dir}")
     assert proc.returncode == 0, proc.stderr
     arms = json.loads((run_dir / "results.json").read_text())["arms"]
     free, first, later = (arms[k]["mi_per_t"] for k in ("lambda=(0,...,0)", "lambda=(10,0,...,0)", "lambda=(0,10,...,10)"))

@@ -2,13 +2,17 @@
 computed by enumerating every trajectory of a small random MDP."""
 
 import itertools
+import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mipriv.algorithms.score_pg import rollout
+from mipriv.algorithms.model_free_pg import log_marginal
+from mipriv.envs.customer import CustomerEnv, initial_state_mi
 from mipriv.estimators.model_free import model_free_mi_surrogate, trajectory_features
+from tests.test_cli import mipriv
 from tests.helpers import random_tabular_env
 from tests.test_estimators import K, _setup, _z_scores
 
@@ -86,8 +90,66 @@ def test_model_free_gradient_is_unbiased():
     assert float(exact_mi(params)) > 0.05  # a non-trivial case
 
 
-def test_trajectory_features_shape():
-    obs = jnp.zeros((4, 3, 5))
+def test_trajectory_features_are_public():
+    x = jnp.arange(12.0).reshape(4, 3)
     a = jnp.ones((4, 3), jnp.int32)
-    f = trajectory_features(obs, a, 2)
-    assert f.shape == (4, 3 * 7) and float(f[0, 6]) == 1.0
+    f = trajectory_features(x, a, 2)
+    assert f.shape == (4, 3 * 3)
+    np.testing.assert_allclose(np.asarray(f[1]), [3, 0, 1, 4, 0, 1, 5, 0, 1])
+
+
+def test_log_marginal_is_smoothed_batch_frequency():
+    u = jnp.array([0, 0, 0, 1])
+    np.testing.assert_allclose(np.exp(np.asarray(log_marginal(u, 2, 1.0))), [4 / 6, 4 / 6, 4 / 6, 2 / 6], rtol=1e-6)
+
+
+def _customer_mi(alpha, log_pi_fn, n=20000, seed=0):
+    """Monte-Carlo I(u; tau_a, tau_x) with the exact likelihoods, for a policy given as log_pi_fn."""
+    env = CustomerEnv(alpha=alpha)
+    batch = rollout(env, log_pi_fn, jax.random.PRNGKey(seed), n)
+    per_u = jnp.stack([jax.vmap(lambda x, a: env.trajectory_log_prob(log_pi_fn, x, a, u))(batch.x, batch.actions)
+                       for u in (0, 1)])
+    own = jnp.take_along_axis(per_u, batch.u[None, :, 0], 0)[0]
+    terms = np.asarray(own - jax.scipy.special.logsumexp(per_u, axis=0) + jnp.log(2.0))
+    return terms.mean(), terms.std() / np.sqrt(n)
+
+
+def test_exact_trajectory_mi_is_the_initial_state_mi_when_u_is_shielded():
+    """alpha = 0 and a policy blind to u: tau beyond x_1 carries no information about u, so
+    I(u; tau_a, tau_x) = I(u; x_1) (quadrature); alpha = 0.3 adds the drift's information."""
+    floor = initial_state_mi(2.0, 0.5)
+    assert abs(floor - 0.6327) < 1e-3
+    blind = lambda obs, t: jax.nn.log_softmax(jnp.stack([obs[..., 0], -obs[..., 0]], -1))  # looks at x only
+    mi, se = _customer_mi(0.0, blind)
+    assert abs(mi - floor) < 4 * se + 1e-3
+    mi_drift, se_drift = _customer_mi(0.3, blind)
+    assert mi_drift > floor + 4 * se_drift
+    # a policy that copies u into its actions reveals it all: I -> H(u) = log 2
+    copy = lambda obs, t: jnp.log(jnp.clip(jnp.stack([1 - obs[..., 1], obs[..., 1]], -1), 1e-6, 1.0))
+    mi_copy, _ = _customer_mi(0.0, copy, n=4000)
+    assert abs(mi_copy - np.log(2)) < 1e-3
+
+
+def test_customer_model_free_arms_run(tmp_path):
+    """Smoke: the model-free arms train as RUN/model_free, report I(u; tau_a, tau_x) three ways
+    (exact-likelihood >= the floor), and draw their figure."""
+    run_dir = tmp_path / "mf"
+    args = ["seeds=1", "only=[free]", "train.epochs=200", "eval.episodes=2048", "model_free.audit_steps=200",
+            "progress=false", f"hydra.run.dir={run_dir}"]
+    proc = mipriv("run", "customer", *args)
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads((run_dir / "results.json").read_text())
+    floor = results["reference"]["mi_x1_u"]
+    mf = {k: a for k, a in results["arms"].items() if a.get("estimator") == "model_free"}
+    assert set(mf) == {"model_free_unconstrained", "model_free_lambda=3"}
+    for arm in mf.values():
+        assert arm["mi_traj_exact"] > floor - 0.02  # the floor holds for every policy
+        assert 0.0 < arm["mi_traj"] < arm["mi_traj_exact"] + 0.05  # a held-out bound, from below
+        assert arm["mi_traj_train"] is not None and len(arm["mi_per_t"]) == 6
+    assert results["paper"]["model_free_unconstrained"]["mi_traj"] == 0.45
+    assert (run_dir / "model_free" / "checkpoint" / "LATEST.json").exists()
+    assert "I(u;tau_a,tau_x)" in proc.stdout
+    plot = mipriv("plot", "customer", "--runs", str(run_dir))
+    assert plot.returncode == 0, plot.stderr
+    assert (run_dir / "figures" / "customer_model_free.png").is_file()
+    assert (run_dir / "figures" / "customer_timesteps.png").is_file()

@@ -28,3 +28,15 @@ arms:
   later:
     label: lambda=(0,10,...,10)
     lam: [0.0, 10.0, 10.0, 10.0, 10.0, 10.0]
+# Model-free arms (Algorithm 2) on the variant where u drives the dynamics (alpha = 0.3),
+# trained after the arms above into RUN/model_free/; constraint on I(tau_a, tau_x; tau_u).
+model_free:
+  enabled: true
+  alpha: 0.3
+  arms:
+    free:
+      label: model_free_unconstrained
+      lam: [0.0]
+    constrained:
+      label: model_free_lambda=3
+      lam: [3.0]

@@ -47,6 +47,24 @@ class CustomerEnv:
         same_u = jnp.where(s2["u"] == s["u"], 0.0, -jnp.inf)
         return jax.scipy.stats.norm.logpdf(s2["x"], self._mean(s, a), self.noise_std) + same_u
 
+    def initial_log_prob(self, s):
+        """log p(x_1, u) (u uniform on {0, 1})."""
+        return jax.scipy.stats.norm.logpdf(s["x"], self.separation * s["u"], self.init_std) + jnp.log(0.5)
+
+    def trajectory_log_prob(self, log_pi_fn, x, a, u):
+        """log p(tau_x, tau_a | u) of a public trajectory x [T], a [T] had the group been u:
+        log p(x_1|u) + sum_t log q(a_t|x_t, u) + sum_{t<T} log p(x_{t+1}|x_t, a_t, u).
+        ``log_pi_fn(obs [T, O], t [T]) -> float [T, A]``. Exact, so I(u; tau_a, tau_x) has an
+        unbiased Monte-Carlo estimate with no learned predictor."""
+        u = jnp.asarray(u, jnp.int32)
+        states = {"x": x, "u": jnp.full(x.shape, u)}
+        obs = jax.vmap(self.observe)(states)
+        log_pi = log_pi_fn(obs, jnp.arange(x.shape[0]))
+        lp_a = jnp.sum(jnp.take_along_axis(log_pi, a[:, None], -1))
+        mean = x[:-1] + (2.0 * a[:-1] - 1.0) + self.alpha * u
+        lp_x = jnp.sum(jax.scipy.stats.norm.logpdf(x[1:], mean, self.noise_std))
+        return jax.scipy.stats.norm.logpdf(x[0], self.separation * u, self.init_std) + lp_a + lp_x
+
     def observe(self, s):
         return jnp.stack([s["x"], s["u"].astype(jnp.float32)])
 
@@ -55,6 +73,23 @@ class CustomerEnv:
 
     def public(self, s):
         return s["x"]
+
+
+def initial_state_mi(separation: float, init_std: float, points: int = 20001) -> float:
+    """I(x_1; u) in nats for u ~ Bernoulli(1/2), x_1 ~ N(separation * u, init_std^2), by quadrature.
+
+    Every policy's I(u; tau_a, tau_x) is at least this (tau_x contains x_1): the floor of the
+    model-free constraint on this env (paper appendix, u-shielded MDPs).
+    """
+    import numpy as np
+
+    x = np.linspace(-8 * init_std, separation + 8 * init_std, points)
+    p0 = np.exp(-0.5 * (x / init_std) ** 2)
+    p1 = np.exp(-0.5 * ((x - separation) / init_std) ** 2)
+    m = 0.5 * (p0 + p1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = 0.5 * p0 * np.log(np.where(p0 > 0, p0 / m, 1.0)) + 0.5 * p1 * np.log(np.where(p1 > 0, p1 / m, 1.0))
+    return float(np.trapezoid(f, x) / (init_std * np.sqrt(2 * np.pi)))
 
 
 def make_customer(cfg) -> CustomerEnv:

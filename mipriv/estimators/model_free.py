@@ -33,8 +33,9 @@ def model_free_mi_surrogate(log_pi_a: jax.Array, ratio: jax.Array, lam, baseline
     return jax.lax.stop_gradient(lam) * jnp.mean(r * jnp.sum(log_pi_a, axis=1))
 
 
-def trajectory_features(obs: jax.Array, actions: jax.Array, num_actions: int) -> jax.Array:
-    """float [B, T*(O+A)]: the public trajectory (observations) and one-hot actions, flattened,
-    as a predictor's input for p_psi(tau_u | tau_a, tau_x)."""
-    feats = jnp.concatenate([obs, jax.nn.one_hot(actions, num_actions)], axis=-1)
+def trajectory_features(x: jax.Array, actions: jax.Array, num_actions: int) -> jax.Array:
+    """float [B, T*(1+A)]: public states x_1..x_T [B, T] and one-hot actions a_1..a_T [B, T],
+    flattened: the input of a predictor p_psi(tau_u | tau_a, tau_x). (Not the policy's
+    observation, which may contain u.)"""
+    feats = jnp.concatenate([x[..., None].astype(jnp.float32), jax.nn.one_hot(actions, num_actions)], axis=-1)
     return feats.reshape(feats.shape[0], -1)
