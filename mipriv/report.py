@@ -65,8 +65,10 @@ def _model_free(which: str):
         tight = sorted((a for a in arms if a not in free), key=lambda a: a.get("lam_final") or 0.0)
         if not free or not tight:
             return None
+        floor = results.get("reference", {}).get("mi_traj_u_blind")
         return {"unconstrained": value(free[0]), "constrained": value(tight[-1]),
-                "gap": value(free[0]) - value(tight[-1])}[which]
+                "gap": value(free[0]) - value(tight[-1]),
+                "above_floor": None if floor is None else value(tight[-1]) - floor}[which]
 
     return get
 
@@ -89,6 +91,9 @@ CLAIMS = [
           "0.35", _model_free("constrained"), lambda v: abs(v - 0.35) <= 0.05, "±0.05", "customer_model_free"),
     Claim("customer", "customer service, model-free: constrained below unconstrained (difference of I(u; tau_a, tau_x))",
           "0.10", _model_free("gap"), lambda v: v >= 0.005, ">= 0.005 (clearly > 0)", "customer_model_free"),
+    Claim("customer", "customer service, model-free: constrained I(u; tau_a, tau_x) minus the least any u-blind policy "
+          "has (not in the paper: our reference)", "-", _model_free("above_floor"), lambda v: v <= 0.005, "<= 0.005",
+          "customer_model_free"),
     Claim("customer", "customer service: lambda_t = 10 zeroes I(a_t;u) at the constrained timesteps (max over them, both vectors)",
           "~0 (figure)", lambda r: _constrained_max(r), lambda v: v <= 0.02, "<= 0.02", "customer_timesteps"),
     Claim("customer", "customer service: lifting the constraint exposes u (I(a_2;u) for (10,0,...,0), I(a_1;u) for (0,10,...,10))",

@@ -10,7 +10,7 @@ import numpy as np
 
 from mipriv.algorithms.score_pg import rollout
 from mipriv.algorithms.model_free_pg import log_marginal
-from mipriv.envs.customer import CustomerEnv, initial_state_mi
+from mipriv.envs.customer import CustomerEnv, initial_state_mi, u_blind_trajectory_mi
 from mipriv.estimators.model_free import model_free_mi_surrogate, trajectory_features
 from tests.test_cli import mipriv
 from tests.helpers import random_tabular_env
@@ -124,6 +124,7 @@ def test_exact_trajectory_mi_is_the_initial_state_mi_when_u_is_shielded():
     assert abs(mi - floor) < 4 * se + 1e-3
     mi_drift, se_drift = _customer_mi(0.3, blind)
     assert mi_drift > floor + 4 * se_drift
+    assert abs(mi_drift - u_blind_trajectory_mi(2.0, 0.5, 0.3, 0.5, 6)) < 4 * se_drift + 1e-3
     # a policy that copies u into its actions reveals it all: I -> H(u) = log 2
     copy = lambda obs, t: jnp.log(jnp.clip(jnp.stack([1 - obs[..., 1], obs[..., 1]], -1), 1e-6, 1.0))
     mi_copy, _ = _customer_mi(0.0, copy, n=4000)
@@ -141,7 +142,7 @@ def test_customer_model_free_arms_run(tmp_path):
     results = json.loads((run_dir / "results.json").read_text())
     floor = results["reference"]["mi_x1_u"]
     mf = {k: a for k, a in results["arms"].items() if a.get("estimator") == "model_free"}
-    assert set(mf) == {"model_free_unconstrained", "model_free_lambda=3"}
+    assert set(mf) == {"model_free_unconstrained", "model_free_lambda=10"}
     for arm in mf.values():
         assert arm["mi_traj_exact"] > floor - 0.02  # the floor holds for every policy
         assert 0.0 < arm["mi_traj"] < arm["mi_traj_exact"] + 0.05  # a held-out bound, from below

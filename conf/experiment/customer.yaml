@@ -38,5 +38,5 @@ model_free:
       label: model_free_unconstrained
       lam: [0.0]
     constrained:
-      label: model_free_lambda=3
-      lam: [3.0]
+      label: model_free_lambda=10
+      lam: [10.0]

@@ -92,6 +92,19 @@ def initial_state_mi(separation: float, init_std: float, points: int = 20001) ->
     return float(np.trapezoid(f, x) / (init_std * np.sqrt(2 * np.pi)))
 
 
+def u_blind_trajectory_mi(separation: float, init_std: float, alpha: float, noise_std: float, horizon: int) -> float:
+    """I(u; tau_a, tau_x) of every policy that does not look at u (nats), tau_x = x_1..x_T.
+
+    Given the actions, each increment x_{t+1} - x_t - (2a_t - 1) = alpha u + noise is an
+    independent Gaussian look at u whatever the (u-blind) policy did, as is x_1; the log
+    likelihood ratio is then Gaussian with d'^2 = (separation/init_std)^2 + (T-1)(alpha/noise_std)^2,
+    so the value is the two-Gaussian MI at unit scale and separation d'. It is the least
+    I(u; tau_a, tau_x) a policy can be expected to reach on this env (alpha = 0: = I(x_1; u)).
+    """
+    d = ((separation / init_std) ** 2 + (horizon - 1) * (alpha / noise_std) ** 2) ** 0.5
+    return initial_state_mi(d, 1.0)
+
+
 def make_customer(cfg) -> CustomerEnv:
     if cfg.horizon < 1:
         raise UserError(f"env.horizon must be >= 1, got {cfg.horizon}")

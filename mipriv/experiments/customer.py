@@ -50,10 +50,15 @@ def paper_block(cfg, arm_labels) -> dict:
 
 
 def reference(cfg) -> dict:
-    from mipriv.envs.customer import initial_state_mi
+    from mipriv.envs.customer import initial_state_mi, u_blind_trajectory_mi
 
-    ref = {"mi_x1_u": initial_state_mi(cfg.env.separation, cfg.env.init_std),
+    e = cfg.env
+    ref = {"mi_x1_u": initial_state_mi(e.separation, e.init_std),
            "note": "I(x_1; u) (quadrature): a floor of I(u; tau_a, tau_x) for every policy (u-shielded appendix)"}
+    if cfg.model_free.enabled:
+        ref["mi_traj_u_blind"] = u_blind_trajectory_mi(e.separation, e.init_std, cfg.model_free.alpha, e.noise_std, e.horizon)
+        ref["mi_traj_u_blind_note"] = ("I(u; tau_a, tau_x) of any policy blind to u at alpha=model_free.alpha: "
+                                       "x_1 and each increment are Gaussian looks at u whatever the actions")
     return ref
 
 
