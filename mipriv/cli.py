@@ -223,7 +223,8 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
 
 
 def _timing_text(timing: dict) -> str:
-    return f"compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, evaluate {timing['eval_s']:.1f}s"
+    on = f" on {timing['devices']} devices" if timing.get("devices", 1) > 1 else ""
+    return f"compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, evaluate {timing['eval_s']:.1f}s{on}"
 
 
 def _parse_floats(text: str, what: str) -> list[float]:

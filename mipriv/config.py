@@ -165,7 +165,7 @@ class ModelFreeConfig:
     predictor_lr: float = 1e-3
     predictor_steps: int = 1  # n of Algorithm 2: predictor steps (fresh batches) per policy step
     pseudocount: float = 1.0  # additive smoothing of the batch marginal p(u)
-    audit_steps: int = 1500  # Adam steps of the fresh held-out predictor that evaluates each policy
+    audit_steps: int = 600  # Adam steps of the fresh held-out predictor that evaluates each policy
 
 
 @dataclass
@@ -190,6 +190,7 @@ class Config:
     only: List[str] = field(default_factory=list)  # train only these arms (keys); [] = all
     progress: bool = True  # periodic progress line on stderr
     checkpoint_every: int = 500  # iterations between full-state checkpoints (rounded up to train.log_every)
+    devices: int = 0  # local devices (GPUs) the members are spread over: 0 = all, 1 = the first only
     debug: DebugConfig = field(default_factory=DebugConfig)
     dpql: DPQLConfig = field(default_factory=DPQLConfig)
     mirl: MIRLConfig = field(default_factory=MIRLConfig)

@@ -225,14 +225,43 @@ def _scatter(tree, idx, part):
     return jax.tree.map(lambda x, p: x.at[np.asarray(idx)].set(p), tree, part)
 
 
+def member_devices(requested: int) -> list:
+    """The local devices the member axis is spread over: all of them for ``devices=0``."""
+    available = jax.local_devices()
+    if requested < 0 or requested > len(available):
+        raise UserError(f"devices={requested}: this machine has {len(available)} local device(s) "
+                        f"({available[0].platform}); use 0 (all) or 1..{len(available)}")
+    return available[: requested or len(available)]
+
+
+def place_members(members: Member, devices: list) -> tuple[Member, object]:
+    """Pad the member axis to a multiple of len(devices) (repeating the last member; the
+    copies train but are never reported) and lay it out across the devices, so that the
+    jitted vmap runs each device's members on that device (members share nothing). One
+    device: unchanged, no sharding."""
+    if len(devices) <= 1:
+        return members, None
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    n = members.key.shape[0]
+    pad = (-n) % len(devices)
+    if pad:
+        members = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), members)
+    sharding = NamedSharding(Mesh(np.array(devices), ("members",)), PartitionSpec("members"))
+    return jax.device_put(members, sharding), sharding
+
+
 def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     """Train all members as one vmapped program; log each chunk; checkpoint; evaluate.
 
     Members whose run directory is being resumed start from its checkpoint (the others from
-    scratch); members that reach ``train.epochs`` idle while the rest finish. Fills
-    ``spec.result``; returns timings {"compile_s", "train_s", "eval_s"}.
+    scratch); members that reach ``train.epochs`` idle while the rest finish. With several
+    local devices (GPUs) the member axis is spread over them (``devices``; see
+    :func:`place_members`). Fills ``spec.result``; returns timings {"compile_s", "train_s",
+    "eval_s", "devices"}.
     """
-    members = stack_members(specs, cfg.lagrange.dual_lr)
+    devices = member_devices(int(cfg.devices))
+    members, sharding = place_members(stack_members(specs, cfg.lagrange.dual_lr), devices)
     init = jax.jit(jax.vmap(algo.init))
     run_chunk = jax.jit(jax.vmap(algo.run_chunk))
     progress = Progress(name, specs, algo.epochs, cfg.progress)
@@ -246,6 +275,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         if out.resume_iteration is not None:
             part, it, _ = load_checkpoint(out.dir, _gather(state, index[id(out)]))
             state = _scatter(state, index[id(out)], part)
+    if sharding is not None:  # (a checkpoint restored on the host) back onto the devices
+        state = jax.device_put(state, sharding)
     start = int(np.min(np.asarray(state.iteration)))
     compiled = run_chunk.lower(state, members).compile()
     compile_s = time.time() - t0
@@ -289,7 +320,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         }
         spec.out.mcap.log_trajectories(spec.label, spec.seed, ev["trajectories"], algo.epochs)
         spec.out.rerun.log_trajectories(spec.label, spec.seed, ev["trajectories"])
-    return {"compile_s": compile_s, "train_s": train_s, "eval_s": eval_s}
+    return {"compile_s": compile_s, "train_s": train_s, "eval_s": eval_s, "devices": len(devices)}
 
 
 # ------------------------------------------------------------------------ results

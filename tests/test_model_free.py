@@ -148,6 +148,7 @@ def test_customer_model_free_arms_run(tmp_path):
         assert 0.0 < arm["mi_traj"] < arm["mi_traj_exact"] + 0.05  # a held-out bound, from below
         assert arm["mi_traj_train"] is not None and len(arm["mi_per_t"]) == 6
     assert results["paper"]["model_free_unconstrained"]["mi_traj"] == 0.45
+    assert mf["model_free_unconstrained"]["lam"] == [0.0] and mf["model_free_lambda=10"]["lam"] == [10.0]
     assert (run_dir / "model_free" / "checkpoint" / "LATEST.json").exists()
     assert "I(u;tau_a,tau_x)" in proc.stdout
     plot = mipriv("plot", "customer", "--runs", str(run_dir))

@@ -91,7 +91,7 @@ def model_free_arms(cfg, out, subdir: str) -> tuple[dict, dict]:
             arrays[_flat_key(label, spec.seed, "sampled_mi_per_t")] = np.asarray(spec.result["evaluation"]["mi_per_t"])
         arm = arm_from_seeds(
             per_seed, method="ours, model-free (Algorithm 2, learned predictor)", estimator="model_free",
-            alpha=float(scfg.env.alpha), lam=specs[0].lam if arms[label]["eps"] is None else None, eps=arms[label]["eps"],
+            alpha=float(scfg.env.alpha), lam=arms[label]["lam"] if arms[label]["eps"] is None else None, eps=arms[label]["eps"],
             lam_final=float(np.mean([r["lam_final"][0] for r in per_seed])),
         )
         for key in ("mi_traj_exact", "mi_traj", "mi_actions", "mi_traj_train"):

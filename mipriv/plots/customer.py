@@ -62,8 +62,10 @@ def plot_customer_model_free(run_dir: Path, out_dir: Path) -> list[Path]:
         return f"{label} (alpha={arm.get('alpha', 0):g})\nreward {arm['reward_mean']:.2f}, {mi}"
 
     fig = _panels(plt, results, evaluation, labels, title)
-    floor = results.get("reference", {}).get("mi_x1_u")
-    if floor is not None:
-        fig.suptitle(f"model-free constraint (Algorithm 2); floor I(u; x_1) = {floor:.3f} for every policy", fontsize=9)
+    ref = results.get("reference", {})
+    if "mi_x1_u" in ref:
+        blind = f", any u-blind policy {ref['mi_traj_u_blind']:.3f}" if "mi_traj_u_blind" in ref else ""
+        fig.suptitle(f"model-free constraint (Algorithm 2): I(u;tau_a,tau_x) >= I(u;x_1) = {ref['mi_x1_u']:.3f} "
+                     f"for every policy{blind}", fontsize=9)
         fig.tight_layout()
     return save_figure(fig, out_dir, "customer_model_free")
