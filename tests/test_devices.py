@@ -1,0 +1,34 @@
+"""Members spread over several local devices (issue 8), on CPU with fake devices:
+XLA_FLAGS=--xla_force_host_platform_device_count=4 makes the host look like 4 devices."""
+
+import csv
+
+from tests.test_cli import mipriv
+
+FAKE4 = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+SMALL = ["seeds=3", "train.epochs=10", "train.log_every=10", "eval.episodes=256", "progress=false"]
+
+
+def _losses(run_dir):
+    rows = list(csv.DictReader(open(run_dir / "metrics.csv")))
+    return {(r["arm"], r["seed"], r["iteration"]): float(r["loss_policy"]) for r in rows}
+
+
+def test_members_on_four_devices_match_one_device(tmp_path):
+    """6 members (padded to 8) over 4 devices: the same per-member losses as on one device, up
+    to floating-point reduction order, and the padding copies are never reported."""
+    one, four = tmp_path / "one", tmp_path / "four"
+    p1 = mipriv("run", "vpn", *SMALL, "devices=1", f"hydra.run.dir={one}", env_extra=FAKE4)
+    p4 = mipriv("run", "vpn", *SMALL, "devices=0", f"hydra.run.dir={four}", env_extra=FAKE4)
+    assert p1.returncode == 0 and p4.returncode == 0, p1.stderr + p4.stderr
+    assert "on 4 devices" in p4.stderr and "on 4 devices" not in p1.stderr
+    l1, l4 = _losses(one), _losses(four)
+    assert set(l1) == set(l4) and len(l1) == 6 * 10  # 2 arms x 3 seeds x 10 iterations, no padding rows
+    for key, v in l1.items():
+        assert abs(v - l4[key]) <= 1e-4 * max(1.0, abs(v)), key
+
+
+def test_too_many_devices_is_a_clear_error(tmp_path):
+    proc = mipriv("run", "vpn", *SMALL, "devices=9", f"hydra.run.dir={tmp_path / 'x'}", env_extra=FAKE4)
+    assert proc.returncode == 2
+    assert "devices=9: this machine has 4 local device(s)" in proc.stderr and "Traceback" not in proc.stderr
