@@ -4,6 +4,7 @@ defaults:
   - base_config
   - env: vpn
   - estimator: model_based
+  - launcher: inline
   - experiment: vpn
   - _self_
 

@@ -244,6 +244,8 @@ def _parse_floats(text: str, what: str) -> list[float]:
 def cmd_sweep(args) -> int:
     from mipriv.sweep import run_sweep
 
+    # Hydra's spelling of a launcher choice selects ours (conf/launcher/*.yaml)
+    args.overrides = [("launcher=" + o.split("=", 1)[1]) if o.startswith("hydra/launcher=") else o for o in args.overrides]
     return run_sweep(args, _setup, _parse_floats, _explicit)
 
 
@@ -279,7 +281,10 @@ def build_parser() -> _Parser:
     s.add_argument("experiment")
     s.add_argument("--eps", default=None, help="comma-separated budgets, e.g. 0,0.05,0.2 (default: sweeps/EXP.yaml)")
     s.add_argument("--seeds", type=int, default=None, help="seeds per budget (default: sweeps/EXP.yaml)")
-    s.add_argument("overrides", nargs="*", help="Hydra overrides; hydra.sweep.dir=PATH sets the sweep directory")
+    s.add_argument("--force", action="store_true",
+                   help="resume members still marked running (their process or cluster job is known to be gone)")
+    s.add_argument("overrides", nargs="*", help="Hydra overrides; hydra.sweep.dir=PATH sets the sweep directory; "
+                   "launcher=submitit_slurm (or hydra/launcher=submitit_slurm) runs members as cluster jobs")
     s.set_defaults(func=cmd_sweep)
     pl = sub.add_parser("plot", help="regenerate an experiment's paper figures from saved runs")
     pl.add_argument("experiment", nargs="?", default=None)

@@ -169,6 +169,29 @@ class ModelFreeConfig:
 
 
 @dataclass
+class LauncherConfig:
+    """Where ``mipriv sweep`` trains its members (mipriv/launchers.py; conf/launcher/*.yaml).
+
+    inline: all members in this process, as one vmapped program (over all local devices).
+    submitit_local / submitit_slurm: one job per ``members_per_job`` members through submitit
+    (local processes, or SLURM jobs; preempted jobs requeue and resume from checkpoints).
+    """
+
+    kind: str = "inline"  # inline | submitit_local | submitit_slurm
+    members_per_job: int = 1
+    folder: Optional[str] = None  # submitit's logs and pickles; default SWEEP_DIR/.submitit
+    timeout_min: int = 60
+    cpus_per_task: int = 2
+    gpus_per_node: int = 0
+    mem_gb: float = 8.0
+    partition: Optional[str] = None  # SLURM only
+    account: Optional[str] = None
+    qos: Optional[str] = None
+    additional: Dict[str, str] = field(default_factory=dict)  # extra sbatch options, e.g. {constraint: a100}
+    max_parallel: int = 64  # SLURM array parallelism
+
+
+@dataclass
 class DebugConfig:
     """Fault injection for the tests of the failure path."""
 
@@ -191,6 +214,7 @@ class Config:
     progress: bool = True  # periodic progress line on stderr
     checkpoint_every: int = 500  # iterations between full-state checkpoints (rounded up to train.log_every)
     devices: int = 0  # local devices (GPUs) the members are spread over: 0 = all, 1 = the first only
+    launcher: LauncherConfig = field(default_factory=LauncherConfig)
     debug: DebugConfig = field(default_factory=DebugConfig)
     dpql: DPQLConfig = field(default_factory=DPQLConfig)
     mirl: MIRLConfig = field(default_factory=MIRLConfig)
@@ -224,6 +248,7 @@ def register_configs() -> None:
 _ENTROPY_SCHEDULES = ("constant", "linear", "inv_log")
 _VARIANTS = ("marginal", "resampled", "paper", "reinforce")
 _MI_ESTIMATES = ("plugin", "plugin_mm")
+_LAUNCHERS = ("inline", "submitit_local", "submitit_slurm")
 
 
 def _vector(values, horizon: int, what: str) -> List[float]:
@@ -299,6 +324,10 @@ def validate(cfg) -> None:
     if cfg.estimator.leave_one_out and cfg.estimator.pseudocount <= 0:
         raise UserError("estimator.leave_one_out needs estimator.pseudocount > 0")
     selected_arms(cfg)
+    if cfg.launcher.kind not in _LAUNCHERS:
+        raise UserError(f"launcher.kind must be one of {_LAUNCHERS}, got {cfg.launcher.kind!r}")
+    if cfg.launcher.members_per_job < 1 or cfg.launcher.timeout_min < 1:
+        raise UserError("launcher.members_per_job and launcher.timeout_min must be >= 1")
     if cfg.model_free.enabled:
         model_free_arms(cfg)
         mf = cfg.model_free

@@ -81,6 +81,63 @@ def _member_row(arm: dict, eps: float, seed: int, dirname: str) -> dict:
             "lam_final": float(np.mean(arm["lam_final"])), "source": arm["source"], "dir": dirname}
 
 
+def plan_members(root: Path, eps_list: list, seeds: int, seed0: int, again: bool, force: bool):
+    """(rows of members completed earlier, pending members [(eps, seed)]) of a sweep directory."""
+    rows, pending = {}, []
+    for eps in eps_list:
+        label = f"eps={eps:g}"
+        for k in range(seeds):
+            seed = seed0 + k
+            mdir = root / f"{label}_seed={seed}"
+            state = run_state(mdir) if again and mdir.exists() else "new"
+            if state == "completed":  # finished by an earlier invocation: skip
+                arm = json.loads((mdir / RESULTS).read_text())["arms"][label]
+                rows[(eps, seed)] = _member_row(arm, eps, seed, mdir.name)
+                continue
+            if state == "running" and not force:
+                raise UserError(f"sweep member {mdir} is still running (its process or job is alive; if that job is "
+                                f"gone, rerun with --force)")
+            pending.append((eps, seed))
+    return rows, pending
+
+
+def train_sweep_members(module, cfg, algo, horizon: int, root: Path, overrides: list, members: list) -> dict:
+    """Train members [(eps, seed)] of the sweep in ROOT as one vmapped program and write each
+    member's run directory (results.json last). A member with a checkpoint resumes from it.
+    Used in-process (launcher=inline) and inside each launcher job; returns the timings."""
+    specs = []
+    for eps, seed in members:
+        label = f"eps={eps:g}"
+        mdir = root / f"{label}_seed={seed}"
+        resume = checkpoint_iteration(mdir) if mdir.exists() else None
+        mdir.mkdir(exist_ok=True)
+        out = RunOutput(mdir, member_config(cfg, label, eps, seed), [*overrides, f"(sweep member eps={eps:g} seed={seed})"],
+                        horizon, module.NAME, resume_iteration=resume)
+        specs.append(MemberSpec(label=label, seed=seed, lam=[float(cfg.lagrange.lam_init)] * horizon, eps=[eps] * horizon,
+                                out=out))
+    try:
+        timing = train_members(algo, cfg, specs, module.NAME)
+    except BaseException as e:
+        interrupted = isinstance(e, KeyboardInterrupt)
+        for s in specs:
+            s.out.close()
+            s.out.status("interrupted" if interrupted else "failed", s.out.iteration, message=f"{type(e).__name__}: {e}")
+        raise
+    for s in specs:
+        save_member_arrays(s.out.dir, [s])
+        results = {
+            "experiment": module.NAME,
+            "arms": {s.label: summarize_arm([s])},
+            "paper": module.paper_block(cfg, [s.label]),
+            "reference": module.reference(cfg),
+            "sweep": {"eps": s.eps[0], "seed": s.seed, "root": str(root)},
+        }
+        write_json_atomic(s.out.dir / RESULTS, results)
+        s.out.close()
+        s.out.status("completed", cfg.train.epochs)
+    return timing
+
+
 def run_sweep(args, setup, parse_floats, explicit) -> int:
     module, cfg, env, algo, _, sweep_dir = setup(args.experiment, args.overrides)
     defaults = sweep_defaults(module.NAME)
@@ -91,56 +148,27 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
     if seeds <= 0:
         raise UserError(f"--seeds must be > 0, got {seeds}")
     T = env.horizon
-    overrides = [o for o in args.overrides if not o.startswith("hydra.sweep.dir=")]
+    overrides = [o for o in args.overrides if not o.startswith("hydra.sweep.dir=") and not o.split("=")[0].startswith("launcher")]
     grid = {"experiment": module.NAME, "eps": eps_list, "seeds": seeds, "seed": int(cfg.seed), "overrides": overrides}
     root, again = _open_root(Path(sweep_dir), grid, explicit(args.overrides, "hydra.sweep.dir"))
-    specs, rows = [], {}
-    for eps in eps_list:
-        label = f"eps={eps:g}"
-        for k in range(seeds):
-            seed = cfg.seed + k
-            mdir = root / f"{label}_seed={seed}"
-            state = run_state(mdir) if again and mdir.exists() else "new"
-            if state == "completed":  # finished by an earlier invocation: skip
-                arm = json.loads((mdir / RESULTS).read_text())["arms"][label]
-                rows[(eps, seed)] = _member_row(arm, eps, seed, mdir.name)
-                continue
-            if state == "running":
-                raise UserError(f"sweep member {mdir} is still running (its process is alive)")
-            resume = checkpoint_iteration(mdir) if state != "new" else None
-            mcfg = member_config(cfg, label, eps, seed)
-            mdir.mkdir(exist_ok=True)
-            out = RunOutput(mdir, mcfg, [*overrides, f"(sweep member eps={eps:g} seed={seed})"], T, module.NAME,
-                            resume_iteration=resume)
-            specs.append(MemberSpec(label=label, seed=seed, lam=[float(cfg.lagrange.lam_init)] * T, eps=[eps] * T, out=out))
+    rows, pending = plan_members(root, eps_list, seeds, int(cfg.seed), again, bool(getattr(args, "force", False)))
     done_before = len(rows)
     verb = "resuming" if again else "running"
-    print(f"[{module.NAME}] sweep of {len(eps_list)} budgets x {seeds} seeds in {root}: {verb} {len(specs)} member(s)"
-          + (f", {done_before} already completed" if done_before else ""), file=sys.stderr)
+    where = "" if cfg.launcher.kind == "inline" else f" through {cfg.launcher.kind}"
+    print(f"[{module.NAME}] sweep of {len(eps_list)} budgets x {seeds} seeds in {root}: {verb} {len(pending)} member(s)"
+          + (f", {done_before} already completed" if done_before else "") + where, file=sys.stderr)
     timing = {"compile_s": 0.0, "train_s": 0.0, "eval_s": 0.0}
-    if specs:
-        try:
-            timing = train_members(algo, cfg, specs, module.NAME)
-        except BaseException as e:
-            interrupted = isinstance(e, KeyboardInterrupt)
-            for s in specs:
-                s.out.close()
-                s.out.status("interrupted" if interrupted else "failed", s.out.iteration, message=f"{type(e).__name__}: {e}")
-            raise
-    for s in specs:
-        save_member_arrays(s.out.dir, [s])
-        arm = summarize_arm([s])
-        results = {
-            "experiment": module.NAME,
-            "arms": {s.label: arm},
-            "paper": module.paper_block(cfg, [s.label]),
-            "reference": module.reference(cfg),
-            "sweep": {"eps": s.eps[0], "seed": s.seed, "root": str(root)},
-        }
-        write_json_atomic(s.out.dir / RESULTS, results)
-        s.out.close()
-        s.out.status("completed", cfg.train.epochs)
-        rows[(s.eps[0], s.seed)] = _member_row(arm, s.eps[0], s.seed, s.out.dir.name)
+    if pending and cfg.launcher.kind == "inline":
+        timing = train_sweep_members(module, cfg, algo, T, root, overrides, pending)
+    elif pending:
+        from mipriv.launchers import launch_sweep_jobs
+
+        timing = launch_sweep_jobs(cfg.launcher, module.NAME, overrides, root, pending)
+    for eps, seed in pending:
+        label = f"eps={eps:g}"
+        mdir = root / f"{label}_seed={seed}"
+        arm = json.loads((mdir / RESULTS).read_text())["arms"][label]
+        rows[(eps, seed)] = _member_row(arm, eps, seed, mdir.name)
     ordered = [rows[(eps, cfg.seed + k)] for eps in eps_list for k in range(seeds)]
     with open(root / "summary.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(ordered[0]))
@@ -169,6 +197,7 @@ def summary_table(rows: list[dict], name: str, timing: dict) -> str:
         lines.append(
             f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f} | {worst:.4f} | {lam.mean():.3f} |"
         )
+    how = f"{timing['jobs']} launcher job(s)" if "jobs" in timing else "one program"
     lines += ["", f"this invocation: compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, "
-              f"evaluate {timing['eval_s']:.1f}s (one program)"]
+              f"evaluate {timing['eval_s']:.1f}s ({how})"]
     return "\n".join(lines)

@@ -32,3 +32,35 @@ def test_too_many_devices_is_a_clear_error(tmp_path):
     proc = mipriv("run", "vpn", *SMALL, "devices=9", f"hydra.run.dir={tmp_path / 'x'}", env_extra=FAKE4)
     assert proc.returncode == 2
     assert "devices=9: this machine has 4 local device(s)" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_sweep_members_as_launcher_jobs_and_resume(tmp_path):
+    """launcher=submitit_local: one job per member; a rerun skips completed members and, with
+    --force, resumes a member still marked running by a job that is gone."""
+    import json
+
+    root = tmp_path / "sweep"
+    args = ["vpn", "--eps", "0,0.5", "--seeds", "1", "train.epochs=20", "train.log_every=10", "eval.episodes=256",
+            "progress=false", f"hydra.sweep.dir={root}"]
+    proc = mipriv("sweep", *args, "hydra/launcher=submitit_local")
+    assert proc.returncode == 0, proc.stderr
+    assert "submitted 2 submitit_local job(s)" in proc.stderr and "(2 launcher job(s))" in proc.stdout
+    member = root / "eps=0.5_seed=0"
+    first = json.loads((member / "results.json").read_text())["arms"]["eps=0.5"]
+    # a job killed on another node: results missing, status still 'running' there
+    (member / "results.json").unlink()
+    status = json.loads((member / "status.json").read_text())
+    (member / "status.json").write_text(json.dumps({**status, "state": "running", "host": "gone-node"}))
+    again = mipriv("sweep", *args, "launcher=submitit_local")
+    assert again.returncode == 2 and "still running" in again.stderr and "--force" in again.stderr
+    forced = mipriv("sweep", *args, "launcher=submitit_local", "--force")
+    assert forced.returncode == 0, forced.stderr
+    assert "resuming 1 member(s), 1 already completed" in forced.stderr
+    resumed = json.loads((member / "results.json").read_text())["arms"]["eps=0.5"]
+    assert resumed["reward_mean"] == first["reward_mean"] and resumed["mi_mean"] == first["mi_mean"]
+
+
+def test_slurm_launcher_without_slurm_is_a_clear_error(tmp_path):
+    proc = mipriv("sweep", "vpn", "--eps", "0", "--seeds", "1", "train.epochs=10", "train.log_every=10",
+                  "launcher=submitit_slurm", f"hydra.sweep.dir={tmp_path / 's'}")
+    assert proc.returncode == 2 and "needs SLURM" in proc.stderr and "Traceback" not in proc.stderr

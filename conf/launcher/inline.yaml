@@ -1,0 +1,2 @@
+# All sweep members in this process as one vmapped program (the default).
+kind: inline
