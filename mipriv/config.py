@@ -213,7 +213,10 @@ class Config:
     only: List[str] = field(default_factory=list)  # train only these arms (keys); [] = all
     progress: bool = True  # periodic progress line on stderr
     checkpoint_every: int = 500  # iterations between full-state checkpoints (rounded up to train.log_every)
-    devices: int = 0  # local devices (GPUs) the members are spread over: 0 = all, 1 = the first only
+    devices: int = 0  # local devices (GPUs) to use: 0 = all, 1 = the first only
+    # how several devices share the work: members (each device trains some members) or data
+    # (every member's environments are split across the devices; MI-PPO)
+    parallel: str = "members"
     launcher: LauncherConfig = field(default_factory=LauncherConfig)
     debug: DebugConfig = field(default_factory=DebugConfig)
     dpql: DPQLConfig = field(default_factory=DPQLConfig)
@@ -324,6 +327,8 @@ def validate(cfg) -> None:
     if cfg.estimator.leave_one_out and cfg.estimator.pseudocount <= 0:
         raise UserError("estimator.leave_one_out needs estimator.pseudocount > 0")
     selected_arms(cfg)
+    if cfg.parallel not in ("members", "data"):
+        raise UserError(f"parallel must be 'members' or 'data', got {cfg.parallel!r}")
     if cfg.launcher.kind not in _LAUNCHERS:
         raise UserError(f"launcher.kind must be one of {_LAUNCHERS}, got {cfg.launcher.kind!r}")
     if cfg.launcher.members_per_job < 1 or cfg.launcher.timeout_min < 1:

@@ -251,17 +251,43 @@ def place_members(members: Member, devices: list) -> tuple[Member, object]:
     return jax.device_put(members, sharding), sharding
 
 
+def place_data_parallel(state, algo, devices: list):
+    """Data parallelism: split the environment axis of the state fields named by
+    ``algo.data_parallel_fields`` (e.g. MI-PPO's ``env_state``, leaves [members, num_envs, ...])
+    over the devices and replicate everything else (parameters, optimiser, predictor and PID
+    states). The jitted update then steps each device's environments on that device and XLA
+    inserts the cross-device reductions (gradient means, minibatch gathers): the same result
+    as one device up to floating-point reduction order."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    fields = tuple(getattr(algo, "data_parallel_fields", ()))
+    if not fields:
+        raise UserError(f"parallel=data: {type(algo).__name__} has no environment batch to split; use parallel=members")
+    mesh = Mesh(np.array(devices), ("data",))
+    replicated, split = NamedSharding(mesh, PartitionSpec()), NamedSharding(mesh, PartitionSpec(None, "data"))
+    for field_name in fields:
+        for x in jax.tree.leaves(getattr(state, field_name)):
+            if x.ndim < 2 or x.shape[1] % len(devices):
+                raise UserError(f"parallel=data: {field_name} has {x.shape[1] if x.ndim > 1 else 1} environments, "
+                                f"not a multiple of {len(devices)} devices")
+    shardings = jax.tree.map(lambda _: replicated, state)
+    shardings = shardings.replace(**{f: jax.tree.map(lambda _: split, getattr(state, f)) for f in fields})
+    return jax.device_put(state, shardings)
+
+
 def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     """Train all members as one vmapped program; log each chunk; checkpoint; evaluate.
 
     Members whose run directory is being resumed start from its checkpoint (the others from
     scratch); members that reach ``train.epochs`` idle while the rest finish. With several
     local devices (GPUs) the member axis is spread over them (``devices``; see
-    :func:`place_members`). Fills ``spec.result``; returns timings {"compile_s", "train_s",
+    :func:`place_members`), or with ``parallel=data`` each member's environments are
+    (:func:`place_data_parallel`). Fills ``spec.result``; returns timings {"compile_s", "train_s",
     "eval_s", "devices"}.
     """
     devices = member_devices(int(cfg.devices))
-    members, sharding = place_members(stack_members(specs, cfg.lagrange.dual_lr), devices)
+    data_parallel = str(cfg.parallel) == "data" and len(devices) > 1
+    members, sharding = place_members(stack_members(specs, cfg.lagrange.dual_lr), [] if data_parallel else devices)
     init = jax.jit(jax.vmap(algo.init))
     run_chunk = jax.jit(jax.vmap(algo.run_chunk))
     progress = Progress(name, specs, algo.epochs, cfg.progress)
@@ -277,6 +303,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             state = _scatter(state, index[id(out)], part)
     if sharding is not None:  # (a checkpoint restored on the host) back onto the devices
         state = jax.device_put(state, sharding)
+    if data_parallel:
+        state = place_data_parallel(state, algo, devices)
     start = int(np.min(np.asarray(state.iteration)))
     compiled = run_chunk.lower(state, members).compile()
     compile_s = time.time() - t0

@@ -64,3 +64,8 @@ def test_slurm_launcher_without_slurm_is_a_clear_error(tmp_path):
     proc = mipriv("sweep", "vpn", "--eps", "0", "--seeds", "1", "train.epochs=10", "train.log_every=10",
                   "launcher=submitit_slurm", f"hydra.sweep.dir={tmp_path / 's'}")
     assert proc.returncode == 2 and "needs SLURM" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_data_parallel_needs_an_env_batch(tmp_path):
+    proc = mipriv("run", "vpn", *SMALL, "parallel=data", f"hydra.run.dir={tmp_path / 'x'}", env_extra=FAKE4)
+    assert proc.returncode == 2 and "parallel=data: ScorePG has no environment batch" in proc.stderr
