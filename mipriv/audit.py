@@ -128,27 +128,38 @@ def audit_run(run_dir: Path, threat: str = "a_t", n: int = 20000, seed: int = 12
     cfg = typed_config(OmegaConf.load(run_dir / "config.yaml"))
     validate(cfg)
     module = load_experiment(cfg.name)
-    env, algo = module.build(cfg)
-    policies = load_policies(run_dir, algo)
     results = json.loads((run_dir / "results.json").read_text())
-    skipped = [label for label in results["arms"] if label not in {k[0] for k in policies}]
-    rollout = jax.jit(lambda p, k: algo.rollout(p, k, n))
-    exact_fn = jax.jit(algo.exact) if algo.tabular else None
-    report = {"run": str(run_dir), "experiment": cfg.name, "threat": threat, "n": n, "seed": seed, "arms": {},
-              "skipped_arms": skipped}
-    for i, ((label, s), params) in enumerate(sorted(policies.items())):
-        batch = jax.device_get(rollout(params, jax.random.fold_in(jax.random.PRNGKey(seed), i)))
-        traj = {"a": batch.actions, "u": batch.u, "x": batch.x}
-        exact = np.asarray(exact_fn(params)["mi_per_t"]) if (exact_fn and threat == "a_t") else None
-        rows = []
-        for name, xv, uv in _views(threat, traj):
-            est = _estimate(xv, uv, None if exact is None else exact[name], n_boot=n_boot, seed=seed)
-            est["t"] = name
-            rows.append(est)
-        keys = [k for k in rows[0] if k not in ("t",) and not k.endswith("_ci")]
-        mean = {k: float(np.mean([r[k] for r in rows])) for k in keys}
-        report["arms"].setdefault(label, []).append({"seed": s, "mean": mean, "per_t": rows})
+    # the run's policies, then those of its sub-runs (e.g. customer's model_free/: its own env config)
+    parts = [run_dir] + sorted(d for d in run_dir.iterdir() if (d / "params.npz").is_file() and (d / "config.yaml").is_file())
+    report = {"run": str(run_dir), "experiment": cfg.name, "threat": threat, "n": n, "seed": seed, "arms": {}}
+    audited, i = set(), 0
+    for part in parts:
+        pcfg = cfg if part == run_dir else typed_config(OmegaConf.load(part / "config.yaml"))
+        env, algo = module.build(pcfg)
+        policies = load_policies(part, algo)
+        audited |= {k[0] for k in policies}
+        rollout = jax.jit(lambda p, k, algo=algo: algo.rollout(p, k, n))
+        exact_fn = jax.jit(algo.exact) if algo.tabular else None
+        for (label, s), params in sorted(policies.items()):
+            _audit_policy(report, label, s, params, rollout, exact_fn, threat, seed, i, n_boot)
+            i += 1
+    report["skipped_arms"] = [label for label in results["arms"] if label not in audited]
     return report
+
+
+def _audit_policy(report, label, s, params, rollout, exact_fn, threat, seed, i, n_boot) -> None:
+    """Fresh rollouts of one policy; the threat's estimates per t (or per trajectory) into report."""
+    batch = jax.device_get(rollout(params, jax.random.fold_in(jax.random.PRNGKey(seed), i)))
+    traj = {"a": batch.actions, "u": batch.u, "x": batch.x}
+    exact = np.asarray(exact_fn(params)["mi_per_t"]) if (exact_fn and threat == "a_t") else None
+    rows = []
+    for name, xv, uv in _views(threat, traj):
+        est = _estimate(xv, uv, None if exact is None else exact[name], n_boot=n_boot, seed=seed)
+        est["t"] = name
+        rows.append(est)
+    keys = [k for k in rows[0] if k not in ("t",) and not k.endswith("_ci")]
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in keys}
+    report["arms"].setdefault(label, []).append({"seed": s, "mean": mean, "per_t": rows})
 
 
 def audit_table(report: dict) -> str:

@@ -155,3 +155,10 @@ def test_customer_model_free_arms_run(tmp_path):
     assert plot.returncode == 0, plot.stderr
     assert (run_dir / "figures" / "customer_model_free.png").is_file()
     assert (run_dir / "figures" / "customer_timesteps.png").is_file()
+    # the audit covers the sub-run's policies too (with their own env, alpha = 0.3)
+    audit = mipriv("audit", str(run_dir), "--threat", "tau_a,tau_x", "--n", "1000")
+    assert audit.returncode == 0, audit.stderr
+    report = json.loads((run_dir / "audit.json").read_text())
+    assert set(mf) <= set(report["arms"]) and report["skipped_arms"] == []
+    for label in mf:
+        assert report["arms"][label][0]["mean"]["knn"] > floor - 0.1  # x_1 alone gives 0.633

@@ -28,7 +28,8 @@ from mipriv.config import model_free_arms as configured_arms
 from mipriv.envs import make_env
 from mipriv.loggers import read_metric_rows
 from mipriv.mi_estimators import bootstrap_ci, classifier_mi_bound
-from mipriv.runner import MemberSpec, RunOutput, _flat_key, arm_from_seeds, member_seed_row, train_members
+from mipriv.runner import (MemberSpec, RunOutput, _flat_key, arm_from_seeds, member_seed_row, save_member_arrays,
+                           train_members)
 
 
 def sub_config(cfg):
@@ -68,6 +69,7 @@ def model_free_arms(cfg, out, subdir: str) -> tuple[dict, dict]:
     print(f"[{cfg.name}] model-free arms (Algorithm 2, alpha={scfg.env.alpha:g}) in {sub_dir}", file=sys.stderr)
     try:
         timing = train_members(algo, scfg, specs, f"{cfg.name}/{subdir}")
+        save_member_arrays(sub_dir, specs)  # params.npz: `mipriv audit RUN` audits these arms too
         sub.status("completed", scfg.train.epochs)
     finally:
         sub.close()
