@@ -42,6 +42,18 @@ class CustomerEnvConfig:
     alpha: float = 0.0  # u also drives the dynamics (+ alpha u); the paper's variant uses 0.3
 
 
+@dataclass
+class ParticleEnvConfig:
+    """2-D particle, u coordinate sensitive (paper 5.4 and its "2d Control" table)."""
+
+    kind: str = "particle"
+    horizon: int = 10
+    noise_std: float = 0.5  # isotropic Gaussian force noise, as a velocity impulse per step
+    init_std: float = 1.0  # initial positions ~ N(0, init_std^2)
+    impulse: float = 1.0  # the actions' unit impulse
+    dt: float = 0.5  # integration step (not given in the paper)
+
+
 # ----------------------------------------------------------------------- other groups
 @dataclass
 class PolicyConfig:
@@ -83,6 +95,14 @@ class EstimatorConfig:
     # mipriv/estimators/discriminators.py for why that matters)
     pseudocount: float = 1.0
     leave_one_out: bool = False
+    # discriminator p_psi(u_t|a_t) giving R_psi (mipriv/estimators/discriminators.py):
+    #   tabular      - the minibatch's (a_t, u_t) frequency table (discrete u)
+    #   gaussian_mlp - a Gaussian MLP conditioned on (a_t, t), trained by maximum likelihood
+    #                  alongside the policy (continuous u); p(u_t) = batch moments per t
+    discriminator: str = "tabular"
+    disc_hidden: List[int] = field(default_factory=lambda: [32, 32])
+    disc_lr: float = 1e-2
+    disc_steps: int = 1  # Adam steps on the batch's negative log-likelihood per iteration
 
 
 @dataclass
@@ -177,7 +197,7 @@ class Config:
     mirl: MIRLConfig = field(default_factory=MIRLConfig)
 
 
-ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig}
+ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig, "particle": ParticleEnvConfig}
 
 
 def typed_config(plain):
@@ -198,12 +218,14 @@ def register_configs() -> None:
     cs.store(name="base_config", node=Config)
     cs.store(group="env", name="vpn_schema", node=VPNEnvConfig)
     cs.store(group="env", name="customer_schema", node=CustomerEnvConfig)
+    cs.store(group="env", name="particle_schema", node=ParticleEnvConfig)
 
 
 # ------------------------------------------------------------------------ validation
 _ENTROPY_SCHEDULES = ("constant", "linear", "inv_log")
 _VARIANTS = ("marginal", "resampled", "paper", "reinforce")
 _MI_ESTIMATES = ("plugin", "plugin_mm")
+_DISCRIMINATORS = ("tabular", "gaussian_mlp")
 
 
 def _vector(values, horizon: int, what: str) -> List[float]:
@@ -274,8 +296,12 @@ def validate(cfg) -> None:
         raise UserError(f"estimator.variant must be one of {_VARIANTS}, got {cfg.estimator.variant!r}")
     if cfg.lagrange.mi_estimate not in _MI_ESTIMATES:
         raise UserError(f"lagrange.mi_estimate must be one of {_MI_ESTIMATES}, got {cfg.lagrange.mi_estimate!r}")
-    if any(h <= 0 for h in list(cfg.policy.hidden) + list(cfg.policy.critic_hidden)):
-        raise UserError("policy.hidden / policy.critic_hidden widths must be > 0")
+    if cfg.estimator.discriminator not in _DISCRIMINATORS:
+        raise UserError(f"estimator.discriminator must be one of {_DISCRIMINATORS}, got {cfg.estimator.discriminator!r}")
+    if cfg.estimator.disc_steps < 1 or not cfg.estimator.disc_lr > 0:
+        raise UserError("estimator.disc_steps must be >= 1 and estimator.disc_lr > 0")
+    if any(h <= 0 for h in list(cfg.policy.hidden) + list(cfg.policy.critic_hidden) + list(cfg.estimator.disc_hidden)):
+        raise UserError("policy.hidden / policy.critic_hidden / estimator.disc_hidden widths must be > 0")
     if cfg.estimator.leave_one_out and cfg.estimator.pseudocount <= 0:
         raise UserError("estimator.leave_one_out needs estimator.pseudocount > 0")
     selected_arms(cfg)

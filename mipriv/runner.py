@@ -279,6 +279,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     final_lam = np.asarray(state.lagrange.lam)
     for i, spec in enumerate(specs):
         ev = _take(evaluation, i)
+        if hasattr(algo, "finish_evaluation"):  # host-side (NumPy) estimators, outside jit
+            ev = algo.finish_evaluation(ev)
         spec.result = {
             "evaluation": ev,
             "lam_final": final_lam[i].tolist(),
@@ -328,6 +330,10 @@ def _std(values) -> float:
     return float(values.std(ddof=1)) if values.size > 1 else 0.0
 
 
+# per-timestep evaluation figures some algorithms add (continuous u): kNN MI, variances of u and x
+PER_T_EXTRAS = ("mi_per_t_knn", "u_var_per_t", "x_var_per_t")
+
+
 def member_seed_row(spec: MemberSpec) -> dict:
     """The per-seed figures of one trained member (exact ones where the env is tabular)."""
     ev = spec.result["evaluation"]
@@ -339,6 +345,11 @@ def member_seed_row(spec: MemberSpec) -> dict:
         "mi_sampled_per_t": np.asarray(ev["mi_per_t"]).tolist(),
         "lam_final": spec.result["lam_final"],
     }
+    for key in PER_T_EXTRAS:
+        if key in ev:
+            row[key] = np.asarray(ev[key]).tolist()
+    if "mi_estimator" in ev:
+        row["mi_estimator"] = str(ev["mi_estimator"])
     if "exact" in ev:
         row["reward_exact"] = float(ev["exact"]["return"])
         row["mi_exact_mean"] = float(np.mean(ev["exact"]["mi_per_t"]))
@@ -367,9 +378,12 @@ def arm_from_seeds(per_seed: list[dict], **extra) -> dict:
             "reward_std": _std([r["reward_sampled"] for r in per_seed]),
             "mi_mean": float(np.mean([r["mi_sampled_mean"] for r in per_seed])),
             "mi_per_t": np.mean([r["mi_sampled_per_t"] for r in per_seed], axis=0).tolist(),
-            "estimator": "plug-in on evaluation rollouts",
+            "estimator": per_seed[0].get("mi_estimator", "plug-in on evaluation rollouts"),
         },
     }
+    for key in PER_T_EXTRAS:
+        if all(key in r for r in per_seed):
+            arm[key] = np.mean([r[key] for r in per_seed], axis=0).tolist()
     arm.update(extra)
     arm["seeds"] = [r["seed"] for r in per_seed]
     arm["per_seed"] = per_seed

@@ -8,7 +8,10 @@ over chunks is only for logging and progress.
 
 One iteration (Algorithm 1's inner loop, with n = m = 1):
   1. draw B trajectories from q_phi;
-  2. R_t = log p(u_t|a_t) - log p(u_t) from the batch's (a_t, u_t) frequency table;
+  2. R_t = log p(u_t|a_t) - log p(u_t) from the discriminator (``estimator.discriminator``):
+     the batch's (a_t, u_t) frequency table (discrete u), or a Gaussian MLP p_psi(u_t|a_t, t)
+     with p(u_t) the batch's Gaussian moments (continuous u, paper 5.4), whose parameters are
+     then updated by maximum likelihood on the same batch (R uses them before the update);
   3. policy loss = -1/(BT) sum log q(a_t|s_t) (G_t - theta(s_t, t))
                    + sum_t lam_t * [model-based MI surrogate, eq. 4]
                    - beta_i * mean entropy            (exploration bonus, see below)
@@ -25,7 +28,7 @@ by default decaying linearly to 0 at ``train.entropy_until`` of training.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import flax.struct as struct
 import jax
@@ -33,10 +36,10 @@ import jax.numpy as jnp
 import optax
 
 from mipriv.envs.base import is_tabular
-from mipriv.estimators.discriminators import tabular_log_ratio
+from mipriv.estimators.discriminators import gaussian_mi, make_discriminator
 from mipriv.estimators.model_based import model_based_mi_surrogate, reward_surrogate
 from mipriv.exact import exact_metrics
-from mipriv.information import joint_counts, mi_from_counts, plugin_mi_per_t
+from mipriv.information import plugin_mi_per_t
 from mipriv.lagrange import LagrangeState, dual_ascent_update, init_lagrange
 from mipriv.sampling import inverse_cdf_sample
 from mipriv.networks import MLP, Critic, time_features
@@ -60,6 +63,7 @@ class TrainState:
     lagrange: LagrangeState
     key: jax.Array
     iteration: jax.Array  # int32 scalar
+    discriminator: Any = ()  # the discriminator's state (parameters, optimizer); () for the tabular one
 
 
 class Batch(NamedTuple):
@@ -120,7 +124,7 @@ def rollout(env, log_pi_fn, key, n: int) -> Batch:
 
 
 class ScorePG:
-    """Algorithm 1 for an env implementing the protocol with a dynamics model and discrete u."""
+    """Algorithm 1 for an env implementing the protocol with a dynamics model (discrete or continuous u)."""
 
     def __init__(self, env, cfg):
         self.env = env
@@ -138,6 +142,7 @@ class ScorePG:
         self.critic_tx = optax.adam(cfg.train.critic_lr)
         self.variant = str(cfg.estimator.variant)
         self.tabular = is_tabular(env)
+        self.discriminator = make_discriminator(cfg, env)
 
     # ---------------------------------------------------------------- network inputs
     def _with_time(self, obs, t):
@@ -168,6 +173,7 @@ class ScorePG:
             lagrange=init_lagrange(member.lam0),
             key=key,
             iteration=jnp.asarray(0, jnp.int32),
+            discriminator=self.discriminator.init(jax.random.fold_in(member.key, 1)),
         )
 
     # ---------------------------------------------------------------------- rollout
@@ -182,10 +188,10 @@ class ScorePG:
         ts = jnp.arange(self.T)
         g = returns_to_go(batch.rewards)
         critic_in = self.critic_input(batch.obs, ts[None, :])
-        counts = joint_counts(batch.actions, batch.u, self.A, self.num_u)  # [T, A, U]
-        ratio = tabular_log_ratio(
-            batch.actions, batch.u, self.A, self.num_u, cfg.estimator.pseudocount, counts, cfg.estimator.leave_one_out
-        )
+        disc = self.discriminator
+        ratio = disc.log_ratio(state.discriminator, batch.actions, batch.u)  # [B, T]
+        mi_batch, mi_for_dual = disc.batch_mi(state.discriminator, batch.actions, batch.u)  # [T] each
+        disc_state, disc_metrics = disc.update(state.discriminator, batch.actions, batch.u)
         beta = entropy_schedule(
             state.iteration, self.epochs, cfg.train.entropy_coef, cfg.train.entropy_schedule, cfg.train.entropy_until
         )
@@ -221,8 +227,6 @@ class ScorePG:
         upd_pi, opt_pi = self.policy_tx.update(grads_pi, state.policy_opt, state.policy_params)
         upd_v, opt_v = self.critic_tx.update(grads_v, state.critic_opt, state.critic_params)
 
-        mi_plugin = mi_from_counts(counts)
-        mi_for_dual = mi_from_counts(counts, miller_madow=cfg.lagrange.mi_estimate == "plugin_mm")
         do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
         lagrange = dual_ascent_update(
             state.lagrange,
@@ -241,10 +245,11 @@ class ScorePG:
             lagrange=lagrange,
             key=key,
             iteration=state.iteration + 1,
+            discriminator=disc_state,
         )
         metrics = {
             "return": jnp.mean(jnp.sum(batch.rewards, 1)),
-            "mi_batch": mi_plugin,
+            "mi_batch": mi_batch,
             "lam": lam,
             "entropy": entropy,
             "entropy_coef": beta,
@@ -253,6 +258,7 @@ class ScorePG:
             "loss_mi": l_mi,
             "loss_critic": loss_v,
             "grad_norm": global_norm(grads_pi),
+            **disc_metrics,
         }
         return new_state, metrics
 
@@ -284,13 +290,24 @@ class ScorePG:
                 "policy": jnp.mean(pi, axis=0)}
 
     def evaluate(self, params, key, episodes: int, keep: int):
-        """Monte-Carlo evaluation: sampled return and plug-in I(a_t;u_t); the first ``keep`` episodes."""
+        """Monte-Carlo evaluation: sampled return and I(a_t;u_t); the first ``keep`` episodes.
+
+        Discrete u: plug-in I(a_t;u_t). Continuous u: the Gaussian-discriminator MI of a
+        discriminator fitted afresh (to convergence, in closed form) on the evaluation episodes,
+        :func:`gaussian_mi`, plus the per-t variances of u and x; the episodes' (a, u) go to
+        :meth:`finish_evaluation` for the nonparametric estimate outside jit.
+        """
         batch = self.rollout(params, key, episodes)
         ret = jnp.sum(batch.rewards, 1)
+        if self.num_u is None:
+            extra = {"mi_per_t": gaussian_mi(batch.actions, batch.u, self.A), "u_var_per_t": jnp.var(batch.u, 0),
+                     "x_var_per_t": jnp.var(batch.x, 0), "mi_samples": {"a": batch.actions, "u": batch.u}}
+        else:
+            extra = {"mi_per_t": plugin_mi_per_t(batch.actions, batch.u, self.A, self.num_u)}
         out = {
             "return_mean": jnp.mean(ret),
             "return_std": jnp.std(ret),
-            "mi_per_t": plugin_mi_per_t(batch.actions, batch.u, self.A, self.num_u),
+            **extra,
             "trajectories": {
                 "u": batch.u[:keep],
                 "x": batch.x[:keep],
@@ -301,3 +318,22 @@ class ScorePG:
         if self.tabular:
             out["exact"] = self.exact(params)
         return out
+
+    def finish_evaluation(self, ev: dict) -> dict:
+        """Host-side (NumPy) part of one member's evaluation, continuous u: the Ross (2014)
+        k-nearest-neighbour estimate of I(a_t;u_t) per t (no Gaussian assumption), which
+        replaces the episodes' (a, u) samples."""
+        if "mi_samples" not in ev:
+            return ev
+        import numpy as np
+
+        from mipriv.mi_estimators import knn_mi_discrete
+
+        ev = dict(ev)
+        samples = ev.pop("mi_samples")
+        a, u = np.asarray(samples["a"]), np.asarray(samples["u"])
+        # knn_mi_discrete(continuous, discrete): u_t is the continuous variable, a_t the label
+        ev["mi_per_t_knn"] = np.asarray([knn_mi_discrete(u[:, t], a[:, t]) for t in range(a.shape[1])])
+        ev["mi_estimator"] = ("Gaussian discriminator fitted (maximum likelihood) on the evaluation rollouts; "
+                              "mi_per_t_knn: Ross kNN, k=3")
+        return ev

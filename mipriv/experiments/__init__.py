@@ -36,7 +36,8 @@ EXPERIMENTS = {
         ExperimentInfo("mirl-compare", "Ours vs MIRL soft Q-learning on the VPN MDP (paper 5.3)",
                        "mipriv.experiments.mirl_compare"),
         ExperimentInfo(
-            "particle", "2-D point mass hiding one coordinate, learned Gaussian discriminator (paper 5.4)", None, "issue 4"
+            "particle", "2-D point mass hiding one coordinate, learned Gaussian discriminator (paper 5.4)",
+            "mipriv.experiments.particle",
         ),
         ExperimentInfo(
             "customer", "Customer service: per-timestep lambda vectors control I(a_t;u) (appendix; model-free part: issue 4)",

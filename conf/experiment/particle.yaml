@@ -1,0 +1,31 @@
+# @package _global_
+# Paper section 5.4 / Figure 2: the particle hides its u coordinate from its actions, with a
+# learned Gaussian discriminator p_psi(u_t|a_t, t) trained alongside the policy.
+defaults:
+  - override /env: particle
+
+name: particle
+seeds: 3
+policy:
+  time_input: true
+estimator:
+  discriminator: gaussian_mlp
+train:
+  epochs: 4000
+  batch_size: 128
+  lr: 3.0e-3
+  critic_lr: 3.0e-3
+  entropy_coef: 0.1
+  entropy_schedule: linear
+  entropy_until: 0.5
+  log_every: 100
+eval:
+  episodes: 8192
+  log_episodes: 256
+arms:
+  unconstrained:
+    label: lambda=0
+    lam: [0.0]
+  constrained:
+    label: lambda=5
+    lam: [5.0]
