@@ -6,6 +6,8 @@ bootstrap interval, plus the accuracy of the best adversary against the base rat
 
 Threats (paper section 2.1): ``a_t`` I(a_t; u_t) per t; ``a_1:t`` I(a_{1:t}; u_t) per t;
 ``tau_a`` I(tau_a; tau_u); ``tau_a,tau_x`` I(tau_a, tau_x; tau_u).
+For a continuous secret u and discrete actions (the particle): the kNN estimate with u as the
+continuous variable and a held-out Gaussian classifier bound (see _estimate_continuous_secret).
 For discrete observations: the exact value (tabular envs, threat a_t), the plug-in estimate
 with the Miller-Madow correction, and a held-out count classifier (trained on one half,
 scored on the other: H(U) - cross-entropy bounds the MI from below; its accuracy is the
@@ -65,7 +67,28 @@ def _estimate_continuous(x, u, n_boot=200, seed=0) -> dict:
     return out
 
 
+def _estimate_continuous_secret(a, u, n_boot=200, seed=0) -> dict:
+    """Discrete observations (actions), continuous secret u: Ross kNN estimate of I(a;u) with u as
+    the continuous variable (fold CI), and a held-out Gaussian classifier of a from u: since
+    I(a;u) = H(a) - H(a|u), H(a) - its cross-entropy is a lower bound. Its accuracy (predicting
+    the action from u) stands in for the adversary's; the base rate is the commonest action."""
+    from mipriv.mi_estimators import fold_ci, gaussian_classifier_bound, knn_mi_discrete
+
+    a_sym = _symbols(a)
+    u = np.asarray(u, float).reshape(len(u), -1)
+    out = {"knn": knn_mi_discrete(u, a_sym)}
+    out["knn_ci"] = list(fold_ci(knn_mi_discrete, u, a_sym, seed=seed))
+    clf = gaussian_classifier_bound(u, a_sym, seed=seed)
+    lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), clf["test_losses"], n_boot=n_boot, seed=seed)
+    out.update({"classifier_bound": clf["mi"], "classifier_bound_ci": [clf["h_u"] - hi, clf["h_u"] - lo],
+                "adversary_accuracy": clf["accuracy"], "base_rate": clf["base_rate"]})
+    out["plugin_mm"], out["plugin_mm_ci"] = out["knn"], out["knn_ci"]  # the table's column: nonparametric
+    return out
+
+
 def _estimate(x, u, exact=None, n_boot=200, seed=0) -> dict:
+    if np.asarray(u).dtype.kind == "f":  # continuous secret (e.g. the particle's u position)
+        return _estimate_continuous_secret(x, u, n_boot, seed)
     if np.asarray(x).dtype.kind == "f":
         return _estimate_continuous(x, u, n_boot, seed)
     out = {"plugin_mm": plugin_mi_mm(x, u)}

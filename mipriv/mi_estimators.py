@@ -11,6 +11,8 @@ All in nats, on NumPy arrays (auditing runs outside jit):
 - :func:`classifier_mi_bound`: a fresh classifier trained on one half and scored on the other:
   H(U) - cross-entropy is a lower bound on I(X;U) (up to the sampling error of the test half),
   and the classifier's accuracy is that of a concrete adversary.
+- :func:`gaussian_classifier_bound`: the same held-out bound with a Gaussian (QDA) classifier of a
+  discrete variable from a continuous one (closed form, no training loop).
 - :func:`bootstrap_ci`: percentile bootstrap interval of any of them.
 """
 
@@ -154,6 +156,45 @@ def classifier_mi_bound(x: np.ndarray, u: np.ndarray, seed: int = 0, steps: int 
     base = float(np.bincount(labels[tr], minlength=num_u).max() / half)
     return {"mi": h_u - float(losses.mean()), "accuracy": float(hits.mean()), "base_rate": base,
             "h_u": h_u, "test_losses": losses, "test_hits": hits}
+
+
+def gaussian_classifier_bound(x: np.ndarray, labels: np.ndarray, seed: int = 0, alpha: float = 0.5) -> dict:
+    """Held-out Gaussian (QDA) classifier bound on I(X;A) for continuous x [N, d], discrete labels [N].
+
+    On a random half, fits p(a) (smoothed counts) and x | a ~ N(mu_a, Sigma_a) by maximum
+    likelihood (a class seen fewer than d + 2 times gets the pooled moments); on the other half,
+    q(a|x) by Bayes' rule gives I(X;A) >= H(A) - E[-log q(a|x)] (H(A): plug-in, training half).
+    Returns dict(mi, accuracy, base_rate, h_u, test_losses, test_hits), like classifier_mi_bound.
+    """
+    from scipy.special import logsumexp
+
+    x = np.asarray(x, float).reshape(len(x), -1)
+    a = _symbols(labels)
+    n, d = x.shape
+    num = int(a.max()) + 1
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(n)
+    tr, te = perm[: n // 2], perm[n // 2:]
+    counts = np.bincount(a[tr], minlength=num)
+    prior = (counts + alpha) / (len(tr) + alpha * num)
+    pooled_mu = x[tr].mean(0)
+    pooled_cov = np.atleast_2d(np.cov(x[tr].T, bias=True)) + 1e-9 * np.eye(d)
+    log_lik = np.empty((len(te), num))
+    for k in range(num):
+        xk = x[tr][a[tr] == k]
+        mu, cov = (xk.mean(0), np.atleast_2d(np.cov(xk.T, bias=True)) + 1e-9 * np.eye(d)) if len(xk) >= d + 2 \
+            else (pooled_mu, pooled_cov)
+        diff = x[te] - mu
+        _, logdet = np.linalg.slogdet(cov)
+        maha = np.einsum("nd,de,ne->n", diff, np.linalg.inv(cov), diff)
+        log_lik[:, k] = -0.5 * (maha + logdet + d * np.log(2 * np.pi))
+    log_post = np.log(prior)[None] + log_lik
+    log_post -= logsumexp(log_post, axis=1, keepdims=True)
+    losses = -log_post[np.arange(len(te)), a[te]]
+    hits = (np.argmax(log_post, 1) == a[te]).astype(float)
+    h_a = entropy_plugin(a[tr])
+    return {"mi": h_a - float(losses.mean()), "accuracy": float(hits.mean()), "base_rate": float(prior.max()),
+            "h_u": h_a, "test_losses": losses, "test_hits": hits}
 
 
 def fold_ci(stat, *arrays, folds: int = 5, level_z: float = 1.96, seed: int = 0):
