@@ -54,6 +54,24 @@ def _released_min(results):
     return None if mi is None else float(min(mi[0][1], mi[1][0]))
 
 
+def _particle_arms(results):
+    """(unconstrained, constrained) arms of a particle run: all-zero multipliers vs the largest ones."""
+    arms = [a for a in results["arms"].values() if a.get("lam") is not None and "u_var_per_t" in a]
+    free = [a for a in arms if max(a["lam"]) == 0]
+    held = [a for a in arms if max(a["lam"]) > 0]
+    if not free or not held:
+        return None
+    return free[0], max(held, key=lambda a: max(a["lam"]))
+
+
+def _particle(fn):
+    def get(results):
+        arms = _particle_arms(results)
+        return None if arms is None else float(fn(*arms))
+
+    return get
+
+
 CLAIMS = [
     Claim("vpn", "VPN, lambda=0: mean I(a_t;u_t)", "1.38", _arm("lambda=0", "mi_mean"), lambda v: abs(v - 1.38) <= 0.02, "±0.02", "vpn_trajectories"),
     Claim("vpn", "VPN, lambda=0: reward", "10", _arm("lambda=0", "reward_mean"), lambda v: abs(v - 10.0) <= 0.05, "±0.05", "vpn_trajectories"),
@@ -73,7 +91,15 @@ CLAIMS = [
           "large (figure)", lambda r: _released_min(r), lambda v: v >= 0.1, ">= 0.1", "customer_timesteps"),
     Claim("snap", "SNAP: ACS DC records (RAC1P 1, 2) total / White / Black", "5,304 / 2,933 / 2,371", None, None, "", "snap_income"),
     Claim("snap", "SNAP: constrained MI ~0, final income distribution not unduly changed", "qualitative", None, None, "", "snap_income"),
-    Claim("particle", "Figure 2: constrained MI ~0 (Gaussian discriminator), more u-variance", "qualitative", None, None, "", "particle_trajectories"),
+    Claim("particle", "Figure 2, constrained: I(a_t;u_t) under a Gaussian discriminator ~0 at every t (max over t)", "~0 (figure)",
+          _particle(lambda f, c: max(c["mi_per_t"])), lambda v: v <= 0.02, "<= 0.02", "particle_trajectories"),
+    Claim("particle", "Figure 2: u-variance, constrained / unconstrained (mean over t)", "much higher (figure)",
+          _particle(lambda f, c: sum(c["u_var_per_t"]) / sum(f["u_var_per_t"])), lambda v: v >= 1.3, ">= 1.3", "particle_trajectories"),
+    Claim("particle", "Figure 2: the constrained policy trades reward (reward constrained - unconstrained)", "< 0 (text)",
+          _particle(lambda f, c: c["reward_mean"] - f["reward_mean"]), lambda v: v < 0, "< 0", "particle_trajectories"),
+    Claim("particle", "Figure 2, constrained: the nonparametric MI exceeds the Gaussian one at later t (kNN - Gaussian, mean of last 3 t)",
+          "> 0 (figure; KDE in the paper)", _particle(lambda f, c: sum(k - g for k, g in zip(c["mi_per_t_knn"][-3:], c["mi_per_t"][-3:])) / 3),
+          lambda v: v > 0.01, "> 0.01", "particle_trajectories"),
     Claim("pusher", "Figures 3-4, multi-pusher: constrained moves both balls; low MI, small reward drop", "qualitative", None, None, "", "robotics_mi_reward"),
     Claim("ant", "Figures 3-4, turning-ant: constrained moves diagonally; MI/reward trade-off", "qualitative", None, None, "", "robotics_mi_reward"),
 ]

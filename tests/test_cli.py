@@ -218,7 +218,7 @@ def test_report_and_every_figure_from_smoke_runs(smoke_run, tmp_path):
     assert proc.returncode == 0, proc.stderr
     index = (runs / "figures" / "index.md").read_text()
     assert "![vpn_trajectories](vpn_trajectories.png)" in index
-    assert "**missing**: no completed particle run" in index and "mipriv run particle" in index
+    assert "**missing**: no completed snap run" in index and "mipriv run snap" in index
     assert (runs / "figures" / "vpn_trajectories.pdf").is_file()
     proc = mipriv("report", "--runs", str(runs))
     assert proc.returncode == 0, proc.stderr

@@ -132,7 +132,7 @@ def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path):
                   "progress=false", f"hydra.run.dir={run_dir}")
     assert proc.returncode == 0, proc.stderr
     results = json.loads((run_dir / "results.json").read_text())
-    free, hidden = results["arms"]["lambda=0"], results["arms"]["lambda=5"]
+    free, hidden = results["arms"]["lambda=0"], results["arms"]["lambda=20"]
     for arm in (free, hidden):
         assert {"mi_per_t", "mi_per_t_knn", "u_var_per_t", "x_var_per_t"} <= set(arm) and len(arm["mi_per_t"]) == 10
         assert "Gaussian discriminator" in arm["sampled"]["estimator"]
@@ -148,6 +148,6 @@ def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path):
     audit = mipriv("audit", str(run_dir), "--n", "3000")
     assert audit.returncode == 0, audit.stderr
     report = json.loads((run_dir / "audit.json").read_text())
-    free_a, hidden_a = (report["arms"][k][0]["mean"] for k in ("lambda=0", "lambda=5"))
+    free_a, hidden_a = (report["arms"][k][0]["mean"] for k in ("lambda=0", "lambda=20"))
     assert free_a["knn"] > 0.1 and free_a["classifier_bound"] > 0.05
     assert hidden_a["knn"] < 0.5 * free_a["knn"]

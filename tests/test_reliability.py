@@ -169,7 +169,7 @@ def test_bad_inputs(tmp_path, capsys):
     cases = [
         (["run"], "needs an experiment name"),
         (["run", "nope"], "unknown experiment"),
-        (["run", "particle"], "not implemented yet"),
+        (["run", "snap"], "not implemented yet"),
         (["run", "vpn", "train.epoch=5"], "Key 'epoch' not in 'TrainConfig'"),
         (["run", "vpn", "train.batch_size=many"], "could not be converted"),
         (["run", "vpn", "train.epochs=-3"], "train.epochs must be > 0"),

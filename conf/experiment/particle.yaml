@@ -27,5 +27,5 @@ arms:
     label: lambda=0
     lam: [0.0]
   constrained:
-    label: lambda=5
-    lam: [5.0]
+    label: lambda=20  # lambda=5 left I(a_t;u_t) ~0.04 at mid-episode; 50 ~0.005 with u-variance 8.6 at t=10
+    lam: [20.0]
