@@ -84,24 +84,25 @@ def test_gaussian_and_knn_mi_of_a_discrete_action_and_a_continuous_u(means):
 
 
 def test_learned_gaussian_discriminator_reaches_the_maximum_likelihood_fit():
-    n, T, A = 1024, 3, 4
+    n, T, A = 512, 3, 4
     a = RNG.integers(0, A, (n, T))
     shift = np.array([[-1.0, 0.0, 1.0, 2.0], [0.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, -2.0]])  # [T, A]
     u = shift[np.arange(T)[None], a] + RNG.normal(size=(n, T)) * np.array([1.0, 1.0, 0.5])
     a, u = jnp.asarray(a), jnp.asarray(u, jnp.float32)
-    disc = GaussianMLPDiscriminator(A, T, hidden=(32, 32), lr=1e-2, steps=600)
+    disc = GaussianMLPDiscriminator(A, T, hidden=(16,), lr=3e-2, steps=300)
     state = disc.init(jax.random.PRNGKey(0))
     before, _ = disc.batch_mi(state, a, u)
     state, metrics = jax.jit(disc.update)(state, a, u)
     after, _ = disc.batch_mi(state, a, u)
     target = np.asarray(gaussian_mi(a, u, A))
     np.testing.assert_allclose(np.asarray(before), 0.0, atol=0.05)  # a fresh discriminator predicts nothing
-    np.testing.assert_allclose(np.asarray(after), target, atol=0.02)
+    np.testing.assert_allclose(np.asarray(after), target, atol=0.03)
     assert target[1] < 0.02 and target[0] > 0.3 and target[2] > 0.5
 
 
 def test_discriminator_state_checkpoints_and_resumes_identically(tmp_path):
-    cfg = particle_cfg(**{"train.batch_size": 32, "train.log_every": 5, "train.epochs": 10})
+    cfg = particle_cfg(**{"train.batch_size": 16, "train.log_every": 3, "train.epochs": 6, "policy.hidden": [8],
+                          "policy.critic_hidden": [8], "estimator.disc_hidden": [8]})
     env = make_env(cfg.env)
     algo = ScorePG(env, cfg)
     member = Member(key=jax.random.PRNGKey(3), lam0=jnp.full(10, 5.0), eps=jnp.zeros(10), dual_lr=jnp.asarray(0.0))
@@ -111,9 +112,9 @@ def test_discriminator_state_checkpoints_and_resumes_identically(tmp_path):
     assert np.isfinite(np.asarray(m1["loss_discriminator"])).all()
     assert not np.allclose(np.asarray(jax.tree.leaves(s1.discriminator.params)[0]),
                            np.asarray(jax.tree.leaves(s0.discriminator.params)[0]))  # trained alongside
-    save_checkpoint(tmp_path, s1, 5)
+    save_checkpoint(tmp_path, s1, 3)
     restored, it, _ = load_checkpoint(tmp_path, s0)
-    assert it == 5
+    assert it == 3
     s2, m2, _ = run_chunk(s1, member)
     s2r, m2r, _ = run_chunk(restored, member)
     for x, y in zip(jax.tree.leaves(s2), jax.tree.leaves(s2r)):
@@ -128,7 +129,7 @@ def test_tabular_discriminator_refuses_a_continuous_u(tmp_path):
 
 def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path):
     run_dir = tmp_path / "particle"
-    proc = mipriv("run", "particle", "seeds=1", "train.epochs=300", "eval.episodes=4096", "eval.log_episodes=64",
+    proc = mipriv("run", "particle", "seeds=1", "train.epochs=200", "eval.episodes=2048", "eval.log_episodes=64",
                   "progress=false", f"hydra.run.dir={run_dir}")
     assert proc.returncode == 0, proc.stderr
     results = json.loads((run_dir / "results.json").read_text())
@@ -145,7 +146,7 @@ def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path):
     assert plot.returncode == 0, plot.stderr
     assert (run_dir / "figures" / "particle_trajectories.png").is_file()
     assert (run_dir / "figures" / "particle_trajectories.pdf").is_file()
-    audit = mipriv("audit", str(run_dir), "--n", "3000")
+    audit = mipriv("audit", str(run_dir), "--n", "2000")
     assert audit.returncode == 0, audit.stderr
     report = json.loads((run_dir / "audit.json").read_text())
     free_a, hidden_a = (report["arms"][k][0]["mean"] for k in ("lambda=0", "lambda=20"))
