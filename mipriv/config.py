@@ -114,7 +114,8 @@ class LagrangeConfig:
     lam_init: float = 0.0  # initial lambda of budget (eps) arms
     lam_max: float = 100.0  # cap for dual ascent
     # estimate of I(a_t;u_t) the dual step compares to eps: plug-in on the batch,
-    # with the Miller-Madow bias correction (plugin_mm) or without (plugin)
+    # with the Miller-Madow bias correction (plugin_mm) or without (plugin); with the
+    # gaussian_mlp discriminator (continuous u) always its batch mean of R_psi per t
     mi_estimate: str = "plugin_mm"
     mi_ema: float = 0.9  # exponential smoothing of that estimate across iterations
 

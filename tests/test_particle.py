@@ -10,6 +10,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member, ScorePG
+from mipriv.cli import main
 from mipriv.checkpoint import load_checkpoint, save_checkpoint
 from mipriv.config import Config, ParticleEnvConfig
 from mipriv.envs import Env, make_env
@@ -121,10 +122,18 @@ def test_discriminator_state_checkpoints_and_resumes_identically(tmp_path):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_tabular_discriminator_refuses_a_continuous_u(tmp_path):
-    proc = mipriv("run", "particle", "estimator.discriminator=tabular", f"hydra.run.dir={tmp_path / 'r'}")
-    assert proc.returncode == 2 and "needs a discrete u" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1
+@pytest.mark.parametrize("args, message", [
+    (["run", "particle", "estimator.discriminator=tabular"], "needs a discrete u"),
+    (["run", "vpn", "estimator.discriminator=gaussian_mlp"], "models a continuous u"),
+    (["run", "particle", "estimator.discriminator=kde"], "estimator.discriminator must be one of"),
+    (["run", "particle", "estimator.disc_steps=0"], "disc_steps must be >= 1"),
+    (["run", "particle", "env.dt=0"], "env.dt must be > 0"),
+])
+def test_bad_particle_inputs_are_one_line_errors(args, message, tmp_path, capsys):
+    assert main([*args, f"hydra.run.dir={tmp_path / 'r'}"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists()
 
 
 def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path):

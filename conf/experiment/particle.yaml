@@ -19,6 +19,8 @@ train:
   entropy_schedule: linear
   entropy_until: 0.5
   log_every: 100
+lagrange:
+  dual_lr: 1.0  # budget arms (mipriv sweep particle): 0.05 is far too slow at this MI scale
 eval:
   episodes: 8192
   log_episodes: 256
