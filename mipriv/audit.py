@@ -152,6 +152,9 @@ def audit_run(run_dir: Path, threat: str = "a_t", n: int = 20000, seed: int = 12
     validate(cfg)
     module = load_experiment(cfg.name)
     env, algo = module.build(cfg)
+    if env.num_u is None and threat != "a_t":
+        raise UserError(f"--threat {threat} is not supported for a continuous u ({cfg.name}): its discrete side "
+                        "would be whole action sequences; use --threat a_t")
     policies = load_policies(run_dir, algo)
     results = json.loads((run_dir / "results.json").read_text())
     skipped = [label for label in results["arms"] if label not in {k[0] for k in policies}]

@@ -16,6 +16,7 @@ from mipriv.config import Config, ParticleEnvConfig
 from mipriv.envs import Env, make_env
 from mipriv.envs.particle import ParticleEnv
 from mipriv.estimators.discriminators import GaussianMLPDiscriminator, gaussian_mi
+from mipriv.report import build_report
 from mipriv.mi_estimators import gaussian_classifier_bound, knn_mi_discrete
 from tests.test_cli import mipriv
 
@@ -136,7 +137,7 @@ def test_bad_particle_inputs_are_one_line_errors(args, message, tmp_path, capsys
     assert not (tmp_path / "r").exists()
 
 
-def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path):
+def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path, capsys):
     run_dir = tmp_path / "particle"
     proc = mipriv("run", "particle", "seeds=1", "train.epochs=200", "eval.episodes=2048", "eval.log_episodes=64",
                   "progress=false", f"hydra.run.dir={run_dir}")
@@ -155,9 +156,18 @@ def test_particle_smoke_run_hides_u_and_spreads_it(tmp_path):
     assert plot.returncode == 0, plot.stderr
     assert (run_dir / "figures" / "particle_trajectories.png").is_file()
     assert (run_dir / "figures" / "particle_trajectories.pdf").is_file()
+    rows = [ln for ln in build_report(run_dir).splitlines() if ln.startswith("| particle |")]
+    assert len(rows) == 4 and all(("| reproduced |" in r) or ("| differs |" in r) for r in rows)
+    ratio = sum(hidden["u_var_per_t"]) / sum(free["u_var_per_t"])
+    assert f"| {ratio:.3f} | >= 1.3 | reproduced |" in next(r for r in rows if "u-variance" in r)
+    worst = max(hidden["mi_per_t"])
+    expected = "reproduced" if worst <= 0.02 else "differs"
+    assert f"| {expected} |" in next(r for r in rows if "every t" in r)
     audit = mipriv("audit", str(run_dir), "--n", "2000")
     assert audit.returncode == 0, audit.stderr
     report = json.loads((run_dir / "audit.json").read_text())
+    assert main(["audit", str(run_dir), "--threat", "tau_a"]) == 2  # whole action sequences: refused
+    assert "use --threat a_t" in capsys.readouterr().err
     free_a, hidden_a = (report["arms"][k][0]["mean"] for k in ("lambda=0", "lambda=20"))
     assert free_a["knn"] > 0.1 and free_a["classifier_bound"] > 0.05
     assert hidden_a["knn"] < 0.5 * free_a["knn"]

@@ -1,6 +1,12 @@
 """MI gradient estimators and the discriminators they use."""
 
-from mipriv.estimators.discriminators import tabular_log_ratio
+from mipriv.estimators.discriminators import (
+    GaussianMLPDiscriminator,
+    TabularDiscriminator,
+    gaussian_mi,
+    make_discriminator,
+    tabular_log_ratio,
+)
 from mipriv.estimators.model_based import (
     VARIANTS,
     model_based_mi_surrogate,
@@ -8,4 +14,5 @@ from mipriv.estimators.model_based import (
     transition_log_marginal,
 )
 
-__all__ = ["VARIANTS", "model_based_mi_surrogate", "reward_surrogate", "tabular_log_ratio", "transition_log_marginal"]
+__all__ = ["VARIANTS", "GaussianMLPDiscriminator", "TabularDiscriminator", "gaussian_mi", "make_discriminator",
+           "model_based_mi_surrogate", "reward_surrogate", "tabular_log_ratio", "transition_log_marginal"]
