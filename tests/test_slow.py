@@ -1,4 +1,4 @@
-"""Full-configuration checks, run on purpose: `python3 -m pytest -m slow` (about 4 minutes on 2 cores)."""
+"""Full-configuration checks, run on purpose: `python3 -m pytest -m slow` (about 8 minutes on 2 cores, particle included)."""
 
 import json
 
@@ -36,3 +36,18 @@ def test_full_comparisons(tmp_path):
             lo, hi = arms["dpql_sigma=0.1"], arms["dpql_sigma=5.0"]
             assert lo["mi_mean"] > hi["mi_mean"] and lo["reward_mean"] > hi["reward_mean"]
             assert ours["reward_mean"] > hi["reward_mean"] and ours["mi_mean"] <= hi["mi_mean"] + 0.01
+
+
+def test_full_particle_reproduces_figure_2(tmp_path):
+    """The paper configuration (about 3.5 min on 2 shared cores): constrained I(a_t;u_t) ~0 at every t
+    under the Gaussian discriminator (and by kNN), with much higher u-variance and lower reward."""
+    run_dir = tmp_path / "particle"
+    proc = mipriv("run", "particle", "progress=false", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    arms = json.loads((run_dir / "results.json").read_text())["arms"]
+    free, hidden = arms["lambda=0"], arms["lambda=20"]
+    assert max(hidden["mi_per_t"]) <= 0.02 and max(hidden["mi_per_t_knn"]) <= 0.03
+    assert min(free["mi_per_t"]) > 0.03 and free["mi_per_t"][0] > 0.3
+    assert sum(hidden["u_var_per_t"]) >= 1.3 * sum(free["u_var_per_t"])
+    assert hidden["reward_mean"] < free["reward_mean"]
+    assert abs(sum(free["u_var_per_t"]) / sum(free["x_var_per_t"]) - 1) < 0.1  # unconstrained: x and u alike
