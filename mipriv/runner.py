@@ -422,10 +422,13 @@ def results_table(results: dict) -> str:
             f"{'':<{w}} {'mean I(a_t;u_t)':<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
             f" {arm['sampled']['mi_mean']:>15.4f} {('-' if pm is None else f'{pm:.4f}'):>14}"
         )
+        if "mi_per_t_knn" in arm:  # continuous u: the nonparametric estimate beside the Gaussian one
+            lines.append(f"{'':<{w}} {'mean I, kNN':<18} {sum(arm['mi_per_t_knn']) / len(arm['mi_per_t_knn']):>9.4f}")
         if "mi_state_mean" in arm:  # baselines that regularise I(a_t; s_t) over the whole state
             ps = p.get("mi_state_mean")
             lines.append(f"{'':<{w}} {'mean I(a_t;s_t)':<18} {arm['mi_state_mean']:>9.5f}{'':9}"
                          f" {'':>15} {('-' if ps is None else f'{ps:.5f}'):>14}")
     n_seeds = max(len(a["seeds"]) for a in results["arms"].values())
-    lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = plug-in on evaluation rollouts")
+    estimator = next(iter(results["arms"].values()))["sampled"]["estimator"]
+    lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = {estimator}")
     return "\n".join(lines)

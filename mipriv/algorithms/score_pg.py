@@ -334,6 +334,5 @@ class ScorePG:
         a, u = np.asarray(samples["a"]), np.asarray(samples["u"])
         # knn_mi_discrete(continuous, discrete): u_t is the continuous variable, a_t the label
         ev["mi_per_t_knn"] = np.asarray([knn_mi_discrete(u[:, t], a[:, t]) for t in range(a.shape[1])])
-        ev["mi_estimator"] = ("Gaussian discriminator fitted (maximum likelihood) on the evaluation rollouts; "
-                              "mi_per_t_knn: Ross kNN, k=3")
+        ev["mi_estimator"] = "Gaussian discriminator, ML fit on evaluation rollouts (kNN: Ross, k=3)"
         return ev
