@@ -201,10 +201,16 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         extra_arms, extra_arrays = {}, {}
         if hasattr(module, "extra_arms"):  # compared methods (baselines) of the experiment
             extra_arms, extra_arrays = module.extra_arms(cfg, env, out)
+        ours = {label: summarize_arm([s for s in specs if s.label == label]) for label in arms}
+        if hasattr(module, "arm_extras"):  # what the experiment measures afresh on its trained policies
+            more, arrays = module.arm_extras(cfg, env, algo, specs)
+            for label, extra in more.items():
+                ours[label].update(extra)
+            extra_arrays = {**extra_arrays, **arrays}
         save_member_arrays(run_dir, specs, extra_arrays)
         results = {
             "experiment": module.NAME,
-            "arms": {**{label: summarize_arm([s for s in specs if s.label == label]) for label in arms}, **extra_arms},
+            "arms": {**ours, **extra_arms},
             "paper": module.paper_block(cfg, list(arms)),
             "reference": module.reference(cfg),
         }

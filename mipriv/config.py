@@ -42,6 +42,26 @@ class CustomerEnvConfig:
     alpha: float = 0.0  # u also drives the dynamics (+ alpha u); the paper's variant uses 0.3
 
 
+@dataclass
+class SnapEnvConfig:
+    """SNAP benefit allocation (paper appendix "SNAP Allocation" and its hyperparameter table).
+
+    Money in dollars; the env works in units of ``income_unit`` (see mipriv/envs/snap.py).
+    """
+
+    kind: str = "snap"
+    horizon: int = 4
+    data_path: Optional[str] = None  # null: the committed ACS quantile summary; else a PUMS CSV (or summary .json)
+    bandwidth: float = 10000.0  # KDE bandwidth of the initial incomes
+    noise_std: float = 1000.0  # sigma of the yearly income change
+    benefit_low: float = 1512.0  # SNAP benefit gamma ~ U(low, high) per year
+    benefit_high: float = 7200.0
+    poverty_line: float = 24900.0  # L in r_t = -max(0, L - x_{t+1})^2 - benefit_cost * a_t
+    benefit_cost: float = 0.0  # per grant, in reward units (income_unit^2); 0 = the paper's reward
+    income_unit: float = 10000.0
+    obs_clip: float = 50000.0  # the policy sees clip(x - L, -obs_clip, obs_clip)
+
+
 # ----------------------------------------------------------------------- other groups
 @dataclass
 class PolicyConfig:
@@ -177,7 +197,7 @@ class Config:
     mirl: MIRLConfig = field(default_factory=MIRLConfig)
 
 
-ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig}
+ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig, "snap": SnapEnvConfig}
 
 
 def typed_config(plain):
@@ -198,6 +218,7 @@ def register_configs() -> None:
     cs.store(name="base_config", node=Config)
     cs.store(group="env", name="vpn_schema", node=VPNEnvConfig)
     cs.store(group="env", name="customer_schema", node=CustomerEnvConfig)
+    cs.store(group="env", name="snap_schema", node=SnapEnvConfig)
 
 
 # ------------------------------------------------------------------------ validation

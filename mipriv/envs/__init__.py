@@ -3,9 +3,10 @@
 from mipriv.envs.base import Env, TabularMDP, has_dynamics_model, is_tabular
 from mipriv.envs.tabular import TabularEnv
 from mipriv.envs.customer import make_customer
+from mipriv.envs.snap import make_snap
 from mipriv.envs.vpn import make_vpn
 
-ENV_BUILDERS = {"vpn": make_vpn, "customer": make_customer}
+ENV_BUILDERS = {"vpn": make_vpn, "customer": make_customer, "snap": make_snap}
 
 
 def make_env(cfg):

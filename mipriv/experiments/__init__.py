@@ -42,7 +42,8 @@ EXPERIMENTS = {
             "customer", "Customer service: per-timestep lambda vectors control I(a_t;u) (appendix; model-free part: issue 4)",
             "mipriv.experiments.customer",
         ),
-        ExperimentInfo("snap", "SNAP benefit allocation on ACS income data, race protected (appendix)", None, "issue 4"),
+        ExperimentInfo("snap", "SNAP benefit allocation on ACS income data, race protected (appendix)",
+                       "mipriv.experiments.snap"),
         ExperimentInfo("pusher", "multi-pusher on MJX: reparameterised MI-constrained PPO (paper 5.5)", None, "issue 5"),
         ExperimentInfo("ant", "turning-ant on MJX: reparameterised MI-constrained PPO (paper 5.5)", None, "issue 5"),
     ]

@@ -1,0 +1,1 @@
+"""Data for the experiments: loaders and the committed summaries (package data)."""
