@@ -28,6 +28,7 @@ class Claim:
     tolerance: str
     figure: str = ""
     planned: str = ""  # the part of the experiment that would measure it is not implemented yet
+    fmt: Optional[Callable[[float], str]] = None  # how to print our number (default: _fmt)
 
 
 def _arm(label: str, key: str):
@@ -54,6 +55,24 @@ def _released_min(results):
     return None if mi is None else float(min(mi[0][1], mi[1][0]))
 
 
+def _count(v: float) -> str:
+    return f"{int(v):,}"
+
+
+def _snap_records(group: str):
+    def get(results):
+        return results.get("reference", {}).get("records", {}).get(group)
+
+    return get
+
+
+def _snap_w1_ratio(results):
+    con, free = results["arms"].get("lambda=1"), results["arms"].get("lambda=0")
+    if con is None or free is None or "final_income_w1" not in con:
+        return None
+    return float(max(con["final_income_w1"][g] / free["final_income_w1_vs_no_snap"][g] for g in con["final_income_w1"]))
+
+
 CLAIMS = [
     Claim("vpn", "VPN, lambda=0: mean I(a_t;u_t)", "1.38", _arm("lambda=0", "mi_mean"), lambda v: abs(v - 1.38) <= 0.02, "±0.02", "vpn_trajectories"),
     Claim("vpn", "VPN, lambda=0: reward", "10", _arm("lambda=0", "reward_mean"), lambda v: abs(v - 10.0) <= 0.05, "±0.05", "vpn_trajectories"),
@@ -71,8 +90,13 @@ CLAIMS = [
           "~0 (figure)", lambda r: _constrained_max(r), lambda v: v <= 0.02, "<= 0.02", "customer_timesteps"),
     Claim("customer", "customer service: lifting the constraint exposes u (I(a_2;u) for (10,0,...,0), I(a_1;u) for (0,10,...,10))",
           "large (figure)", lambda r: _released_min(r), lambda v: v >= 0.1, ">= 0.1", "customer_timesteps"),
-    Claim("snap", "SNAP: ACS DC records (RAC1P 1, 2) total / White / Black", "5,304 / 2,933 / 2,371", None, None, "", "snap_income"),
-    Claim("snap", "SNAP: constrained MI ~0, final income distribution not unduly changed", "qualitative", None, None, "", "snap_income"),
+    Claim("snap", "SNAP: ACS DC records with RAC1P 1 or 2 and an income (data the run used)", "5,304", _snap_records("total"), lambda v: v == 5304, "exact", "snap_income", fmt=_count),
+    Claim("snap", "SNAP: of them White alone (RAC1P 1)", "2,933", _snap_records("White"), lambda v: v == 2933, "exact", "snap_income", fmt=_count),
+    Claim("snap", "SNAP: of them Black alone (RAC1P 2)", "2,371", _snap_records("Black"), lambda v: v == 2371, "exact", "snap_income", fmt=_count),
+    Claim("snap", "SNAP, lambda=0: the actions reveal race (mean I(a_t;u))", "> 0 (figure)", _arm("lambda=0", "mi_mean"), lambda v: v >= 0.01, ">= 0.01", "snap_income"),
+    Claim("snap", "SNAP, lambda=1: action-race MI removed (mean I(a_t;u))", "~0 (figure)", _arm("lambda=1", "mi_mean"), lambda v: v <= 0.002, "<= 0.002", "snap_income"),
+    Claim("snap", "SNAP, lambda=1: final incomes not unduly changed (max over groups of W1(lambda=1, lambda=0) / W1(lambda=0, no SNAP))",
+          "qualitative", _snap_w1_ratio, lambda v: v < 1.0, "< 1 (moved less than SNAP itself moves them)", "snap_income"),
     Claim("particle", "Figure 2: constrained MI ~0 (Gaussian discriminator), more u-variance", "qualitative", None, None, "", "particle_trajectories"),
     Claim("pusher", "Figures 3-4, multi-pusher: constrained moves both balls; low MI, small reward drop", "qualitative", None, None, "", "robotics_mi_reward"),
     Claim("ant", "Figures 3-4, turning-ant: constrained moves diagonally; MI/reward trade-off", "qualitative", None, None, "", "robotics_mi_reward"),
@@ -121,7 +145,7 @@ def build_report(runs: Path) -> str:
             if value is None:
                 ours, verdict = "-", "not run (this run has no such arm)"
             else:
-                ours = _fmt(value)
+                ours = (c.fmt or _fmt)(value)
                 verdict = "reproduced" if c.check(value) else "differs"
         counts["not run" if verdict.startswith("not run") else verdict] += 1
         lines.append(f"| {c.experiment} | {c.claim} | {c.paper} | {ours} | {c.tolerance} | {verdict} | {fig} |")

@@ -232,4 +232,4 @@ def test_report_and_every_figure_from_smoke_runs(smoke_run, tmp_path):
     expected = "reproduced" if abs(results["arms"]["lambda=0"]["reward_mean"] - 10) <= 0.05 else "differs"
     assert f"| {expected} |" in free_reward
     assert "| dpql-compare |" in report and "not run (`mipriv run dpql-compare`)" in report
-    assert "not run (`mipriv run snap` is planned: issue 4)" in report
+    assert "| snap |" in report and "not run (`mipriv run snap`)" in report
