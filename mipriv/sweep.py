@@ -128,8 +128,11 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
                 s.out.status("interrupted" if interrupted else "failed", s.out.iteration, message=f"{type(e).__name__}: {e}")
             raise
     for s in specs:
-        save_member_arrays(s.out.dir, [s])
-        arm = summarize_arm([s])
+        arm, arrays = summarize_arm([s]), {}
+        if hasattr(module, "arm_extras"):  # what the experiment measures afresh on its trained policies
+            more, arrays = module.arm_extras(cfg, env, algo, [s])
+            arm.update(more.get(s.label, {}))
+        save_member_arrays(s.out.dir, [s], arrays)
         results = {
             "experiment": module.NAME,
             "arms": {s.label: arm},

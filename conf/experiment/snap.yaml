@@ -19,6 +19,8 @@ train:
   entropy_schedule: linear
   entropy_until: 0.5
   log_every: 100
+lagrange:
+  dual_lr: 0.5  # budget arms (mipriv sweep snap): I(a_t;u) here is O(0.01), so the default 0.05 moves lambda too slowly
 eval:
   log_episodes: 256
 arms:
