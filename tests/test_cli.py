@@ -201,11 +201,12 @@ def test_configs_ship_in_the_wheel(tmp_path):
     outside = tmp_path / "elsewhere"
     outside.mkdir()
     code = ("import mipriv, sys; from mipriv.cli import compose_config; cfg, _, _ = compose_config('vpn', []); "
-            "print(mipriv.__file__); print(cfg.env.n_mirrors)")
+            "print(mipriv.__file__); print(cfg.env.n_mirrors); "
+            "from mipriv.data.acs import load_summary; print(load_summary().total)")
     proc = subprocess.run([str(py), "-c", code], capture_output=True, text=True, cwd=outside, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    where, n = proc.stdout.split()
-    assert str(venv) in where and n == "4"
+    where, n, records = proc.stdout.split()
+    assert str(venv) in where and n == "4" and records == "5304"  # the SNAP summary ships as package data
     bad = subprocess.run([str(py), "-m", "mipriv", "run", "vpn", "train.epoch=1"], capture_output=True, text=True,
                          cwd=outside, timeout=120)
     assert bad.returncode == 2 and "Key 'epoch' not in 'TrainConfig'" in bad.stderr

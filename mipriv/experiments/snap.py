@@ -13,6 +13,8 @@ number behind the paper's "not changing the final income distribution unduly".
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -80,6 +82,15 @@ def _income_stats(x, poverty_line) -> dict:
     return {"mean": float(np.mean(x)), "median": float(np.median(x)), "below_poverty": float(np.mean(x < poverty_line))}
 
 
+@functools.lru_cache(maxsize=4)
+def _samplers(env, algo, n: int):
+    """Jitted final-income samplers, compiled once (a sweep calls arm_extras once per member)."""
+    never = jnp.log(jnp.eye(env.num_actions)[0])  # q(a=0) = 1: no SNAP
+    policy = jax.jit(lambda p, k: final_incomes(env, lambda obs, t: algo.log_pi(p, obs, t), k, n))
+    no_snap = jax.jit(lambda k: final_incomes(env, lambda obs, t: jnp.broadcast_to(never, obs.shape[:-1] + never.shape), k, n))
+    return policy, no_snap
+
+
 def arm_extras(cfg, env, algo, specs):
     """Final-income figures per arm (see the module docstring), and their samples for the figure.
 
@@ -87,11 +98,8 @@ def arm_extras(cfg, env, algo, specs):
     """
     n = int(cfg.eval.episodes)
     unit = env.income_unit
-    sample = jax.jit(lambda p, k: final_incomes(env, lambda obs, t: algo.log_pi(p, obs, t), k, n))
-    never = jnp.log(jnp.eye(env.num_actions)[0])  # q(a=0) = 1
-    key0 = jax.random.PRNGKey(int(cfg.seed) + FINAL_SALT)
-    x1, none_final, none_u, _ = jax.device_get(jax.jit(lambda k: final_incomes(
-        env, lambda obs, t: jnp.broadcast_to(never, obs.shape[:-1] + never.shape), k, n))(key0))
+    sample, sample_no_snap = _samplers(env, algo, n)
+    _, none_final, none_u, _ = jax.device_get(sample_no_snap(jax.random.PRNGKey(int(cfg.seed) + FINAL_SALT)))
     no_snap = {g: none_final[none_u == g] * unit for g in range(2)}
     pooled, arrays = {}, {"no_snap::0::final::x": none_final * unit, "no_snap::0::final::u": none_u.astype(np.int8)}
     for spec in specs:
