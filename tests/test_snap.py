@@ -13,7 +13,7 @@ from scipy import stats
 
 from mipriv.cli import main
 from mipriv.config import SnapEnvConfig
-from mipriv.data.acs import load_acs_csv, load_summary, summarize
+from mipriv.data.acs import load_acs_csv, load_incomes, load_summary, summarize
 from mipriv.envs import Env
 from mipriv.envs.snap import log_gauss_uniform_pdf, make_snap
 from mipriv.errors import UserError
@@ -129,6 +129,11 @@ def test_pums_layouts_and_bad_files(tmp_path):
     for path, fragment in ((tmp_path / "nope.csv", "no such file"), (bad, "no RAC1P column"), (lonely, "no household file")):
         with pytest.raises(UserError, match=fragment):
             load_acs_csv(path)
+    junk = tmp_path / "summary.json"
+    junk.write_text('{"levels": [0, 1]}')
+    with pytest.raises(UserError, match="not an income summary"):
+        load_incomes(str(junk))
+    assert load_incomes(None).counts == (2933, 2371)
 
 
 def test_missing_data_path_is_one_line(capsys):

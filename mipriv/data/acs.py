@@ -72,11 +72,11 @@ class GroupIncomes:
         return levels, np.stack([np.quantile(x, levels) for x in self.incomes])
 
 
-def _read_csv(path: Path, columns=None):
+def _read_csv(path: Path, columns=None, nrows=None):
     import pandas as pd
 
     try:
-        return pd.read_csv(path, usecols=columns)
+        return pd.read_csv(path, usecols=columns, nrows=nrows)
     except ValueError as e:  # usecols names a column the file lacks
         raise UserError(f"{path}: {str(e).splitlines()[0]}") from None
     except Exception as e:
@@ -93,7 +93,7 @@ def load_acs_csv(path) -> GroupIncomes:
         raise UserError(f"env.data_path: no such file {path}")
     import pandas as pd
 
-    header = list(pd.read_csv(path, nrows=0).columns) if path.stat().st_size else []
+    header = list(_read_csv(path, nrows=0).columns) if path.stat().st_size else []
     if "RAC1P" not in header:
         raise UserError(f"{path} has no RAC1P column (columns: {', '.join(map(str, header[:8])) or 'none'})")
     if "HINCP" in header:
@@ -136,10 +136,17 @@ def load_summary(path=None) -> GroupIncomes:
         source = f"mipriv/data/{SUMMARY_FILE}"
     else:
         text, source = Path(path).read_text(), str(path)
-    s = json.loads(text)
-    groups = [s["groups"][name] for name in GROUPS.values()]
-    return GroupIncomes(counts=tuple(int(g["count"]) for g in groups), source=source,
-                        levels=np.asarray(s["levels"], float), quantiles=np.asarray([g["quantiles"] for g in groups], float))
+    try:
+        s = json.loads(text)
+        groups = [s["groups"][name] for name in GROUPS.values()]
+        levels = np.asarray(s["levels"], float)
+        quantiles = np.asarray([g["quantiles"] for g in groups], float)
+        counts = tuple(int(g["count"]) for g in groups)
+    except (ValueError, KeyError, TypeError) as e:
+        raise UserError(f"{source} is not an income summary (see mipriv/data/acs.py): {type(e).__name__}: {e}") from None
+    if quantiles.shape != (len(GROUPS), len(levels)) or levels[0] != 0.0 or levels[-1] != 1.0:
+        raise UserError(f"{source}: need one quantile per level for each group, levels from 0 to 1")
+    return GroupIncomes(counts=counts, source=source, levels=levels, quantiles=quantiles)
 
 
 def load_incomes(data_path) -> GroupIncomes:
