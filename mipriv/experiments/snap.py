@@ -85,9 +85,15 @@ def _income_stats(x, poverty_line) -> dict:
 @functools.lru_cache(maxsize=4)
 def _samplers(env, algo, n: int):
     """Jitted final-income samplers, compiled once (a sweep calls arm_extras once per member)."""
-    never = jnp.log(jnp.eye(env.num_actions)[0])  # q(a=0) = 1: no SNAP
     policy = jax.jit(lambda p, k: final_incomes(env, lambda obs, t: algo.log_pi(p, obs, t), k, n))
-    no_snap = jax.jit(lambda k: final_incomes(env, lambda obs, t: jnp.broadcast_to(never, obs.shape[:-1] + never.shape), k, n))
+
+    @jax.jit
+    def no_snap(key):  # a = 0 throughout: x_{T+1} = x_1 + N(0, T noise_std^2)
+        k_reset, k_noise = jax.random.split(key)
+        s = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        final = s["x"] + env.noise_std * jnp.sqrt(env.horizon) * jax.random.normal(k_noise, (n,))
+        return s["x"], final, s["u"], jnp.zeros((n, env.horizon), jnp.int32)
+
     return policy, no_snap
 
 
