@@ -1,4 +1,4 @@
-"""Full-configuration checks, run on purpose: `python3 -m pytest -m slow` (about 4 minutes on 2 cores)."""
+"""Full-configuration checks, run on purpose: `python3 -m pytest -m slow` (about 5 minutes on 2 cores)."""
 
 import json
 
@@ -36,3 +36,15 @@ def test_full_comparisons(tmp_path):
             lo, hi = arms["dpql_sigma=0.1"], arms["dpql_sigma=5.0"]
             assert lo["mi_mean"] > hi["mi_mean"] and lo["reward_mean"] > hi["reward_mean"]
             assert ours["reward_mean"] > hi["reward_mean"] and ours["mi_mean"] <= hi["mi_mean"] + 0.01
+
+
+def test_full_snap_run_meets_every_report_row(tmp_path):
+    run_dir = tmp_path / "snap"
+    proc = mipriv("run", "snap", "progress=false", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    arms = json.loads((run_dir / "results.json").read_text())["arms"]
+    assert arms["lambda=0"]["mi_mean"] > 0.02 and arms["lambda=1"]["mi_mean"] < 0.002
+    assert arms["lambda=1"]["reward_mean"] > arms["lambda=0"]["reward_mean"] - 0.1  # a small price for the constraint
+    report = mipriv("report", "--runs", str(run_dir))
+    rows = [ln for ln in report.stdout.splitlines() if ln.startswith("| snap |")]
+    assert len(rows) == 6 and all("| reproduced |" in r for r in rows), "\n".join(rows)
