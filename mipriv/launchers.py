@@ -69,7 +69,7 @@ class SweepJob(_Checkpointable):
         from mipriv.sweep import train_sweep_members
 
         module, cfg, env, algo, _, _ = _setup(experiment, list(overrides))
-        return train_sweep_members(module, cfg, algo, env.horizon, Path(root), list(overrides),
+        return train_sweep_members(module, cfg, env, algo, Path(root), list(overrides),
                                    [tuple(m) for m in members])
 
 

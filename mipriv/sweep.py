@@ -101,10 +101,11 @@ def plan_members(root: Path, eps_list: list, seeds: int, seed0: int, again: bool
     return rows, pending
 
 
-def train_sweep_members(module, cfg, algo, horizon: int, root: Path, overrides: list, members: list) -> dict:
+def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, members: list) -> dict:
     """Train members [(eps, seed)] of the sweep in ROOT as one vmapped program and write each
     member's run directory (results.json last). A member with a checkpoint resumes from it.
     Used in-process (launcher=inline) and inside each launcher job; returns the timings."""
+    horizon = env.horizon
     specs = []
     for eps, seed in members:
         label = f"eps={eps:g}"
@@ -124,10 +125,14 @@ def train_sweep_members(module, cfg, algo, horizon: int, root: Path, overrides: 
             s.out.status("interrupted" if interrupted else "failed", s.out.iteration, message=f"{type(e).__name__}: {e}")
         raise
     for s in specs:
-        save_member_arrays(s.out.dir, [s])
+        arm, arrays = summarize_arm([s]), {}
+        if hasattr(module, "arm_extras"):  # what the experiment measures afresh on its trained policies
+            more, arrays = module.arm_extras(cfg, env, algo, [s])
+            arm.update(more.get(s.label, {}))
+        save_member_arrays(s.out.dir, [s], arrays)
         results = {
             "experiment": module.NAME,
-            "arms": {s.label: summarize_arm([s])},
+            "arms": {s.label: arm},
             "paper": module.paper_block(cfg, [s.label]),
             "reference": module.reference(cfg),
             "sweep": {"eps": s.eps[0], "seed": s.seed, "root": str(root)},
@@ -147,7 +152,6 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
     seeds = args.seeds if args.seeds is not None else int(defaults.get("seeds", 1))
     if seeds <= 0:
         raise UserError(f"--seeds must be > 0, got {seeds}")
-    T = env.horizon
     overrides = [o for o in args.overrides if not o.startswith("hydra.sweep.dir=") and not o.split("=")[0].startswith("launcher")]
     grid = {"experiment": module.NAME, "eps": eps_list, "seeds": seeds, "seed": int(cfg.seed), "overrides": overrides}
     root, again = _open_root(Path(sweep_dir), grid, explicit(args.overrides, "hydra.sweep.dir"))
@@ -159,7 +163,7 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
           + (f", {done_before} already completed" if done_before else "") + where, file=sys.stderr)
     timing = {"compile_s": 0.0, "train_s": 0.0, "eval_s": 0.0}
     if pending and cfg.launcher.kind == "inline":
-        timing = train_sweep_members(module, cfg, algo, T, root, overrides, pending)
+        timing = train_sweep_members(module, cfg, env, algo, root, overrides, pending)
     elif pending:
         from mipriv.launchers import launch_sweep_jobs
 

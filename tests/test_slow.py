@@ -1,4 +1,4 @@
-"""Full-configuration checks, run on purpose: `python3 -m pytest -m slow` (about 8 minutes on 2 cores, particle included)."""
+"""Full-configuration checks, run on purpose: `python3 -m pytest -m slow` (about 9 minutes on 2 cores, particle and snap included)."""
 
 import json
 
@@ -51,3 +51,15 @@ def test_full_particle_reproduces_figure_2(tmp_path):
     assert sum(hidden["u_var_per_t"]) >= 1.3 * sum(free["u_var_per_t"])
     assert hidden["reward_mean"] < free["reward_mean"]
     assert abs(sum(free["u_var_per_t"]) / sum(free["x_var_per_t"]) - 1) < 0.1  # unconstrained: x and u alike
+
+
+def test_full_snap_run_meets_every_report_row(tmp_path):
+    run_dir = tmp_path / "snap"
+    proc = mipriv("run", "snap", "progress=false", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    arms = json.loads((run_dir / "results.json").read_text())["arms"]
+    assert arms["lambda=0"]["mi_mean"] > 0.02 and arms["lambda=1"]["mi_mean"] < 0.002
+    assert arms["lambda=1"]["reward_mean"] > arms["lambda=0"]["reward_mean"] - 0.1  # a small price for the constraint
+    report = mipriv("report", "--runs", str(run_dir))
+    rows = [ln for ln in report.stdout.splitlines() if ln.startswith("| snap |")]
+    assert len(rows) == 6 and all("| reproduced |" in r for r in rows), "\n".join(rows)
