@@ -35,16 +35,16 @@ def test_too_many_devices_is_a_clear_error(tmp_path):
 
 
 def test_sweep_members_as_launcher_jobs_and_resume(tmp_path):
-    """launcher=submitit_local: one job per member; a rerun skips completed members and, with
+    """launcher=submitit_local: members grouped into jobs; a rerun skips completed members and, with
     --force, resumes a member still marked running by a job that is gone."""
     import json
 
     root = tmp_path / "sweep"
     args = ["vpn", "--eps", "0,0.5", "--seeds", "1", "train.epochs=20", "train.log_every=10", "eval.episodes=256",
             "progress=false", f"hydra.sweep.dir={root}"]
-    proc = mipriv("sweep", *args, "hydra/launcher=submitit_local")
+    proc = mipriv("sweep", *args, "hydra/launcher=submitit_local", "launcher.members_per_job=2")
     assert proc.returncode == 0, proc.stderr
-    assert "submitted 2 submitit_local job(s)" in proc.stderr and "(2 launcher job(s))" in proc.stdout
+    assert "submitted 1 submitit_local job(s)" in proc.stderr and "(1 launcher job(s))" in proc.stdout
     member = root / "eps=0.5_seed=0"
     first = json.loads((member / "results.json").read_text())["arms"]["eps=0.5"]
     # a job killed on another node: results missing, status still 'running' there
@@ -57,7 +57,9 @@ def test_sweep_members_as_launcher_jobs_and_resume(tmp_path):
     assert forced.returncode == 0, forced.stderr
     assert "resuming 1 member(s), 1 already completed" in forced.stderr
     resumed = json.loads((member / "results.json").read_text())["arms"]["eps=0.5"]
-    assert resumed["reward_mean"] == first["reward_mean"] and resumed["mi_mean"] == first["mi_mean"]
+    # resumed from its final checkpoint, evaluated alone (it shared a vmapped program before): equal up
+    # to the float differences of another batch shape
+    assert abs(resumed["reward_mean"] - first["reward_mean"]) < 1e-4 and abs(resumed["mi_mean"] - first["mi_mean"]) < 1e-4
 
 
 def test_slurm_launcher_without_slurm_is_a_clear_error(tmp_path):
