@@ -29,8 +29,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mipriv.algorithms.score_pg import Batch, ScorePG, entropy_schedule, global_norm, returns_to_go
-from mipriv.estimators.model_based import reward_surrogate
+from mipriv.algorithms.score_pg import Batch, ScorePG, entropy_schedule
 from mipriv.estimators.model_free import model_free_mi_surrogate, trajectory_features
 from mipriv.information import plugin_mi_per_t
 from mipriv.lagrange import LagrangeState, dual_ascent_update, init_lagrange
@@ -102,9 +101,6 @@ class ModelFreePG(ScorePG):
             predictor_step, (state.predictor_params, state.predictor_opt), jax.random.split(k_pred, self.n_pred))
 
         batch = self.rollout(state.policy_params, k_roll, self.B)
-        ts = jnp.arange(self.T)
-        g = returns_to_go(batch.rewards)
-        critic_in = self.critic_input(batch.obs, ts[None, :])
         u = batch.u[:, 0]
         ratio = self.predictor_log_prob(pred_params, batch) - log_marginal(u, self.num_u, self.mf.pseudocount)  # [B]
         mi_estimate = jnp.mean(ratio)
@@ -113,34 +109,18 @@ class ModelFreePG(ScorePG):
         )
         lam = state.lagrange.lam  # float [1]
 
-        def policy_loss(pp, vp):
-            log_pi = self.log_pi(pp, batch.obs, ts[None, :])
-            log_pi_a = jnp.take_along_axis(log_pi, batch.actions[..., None], -1)[..., 0]
-            adv = g - self.critic_net.apply(vp, critic_in)
-            l_reward = -reward_surrogate(log_pi_a, adv)
-            l_mi = model_free_mi_surrogate(log_pi_a, ratio, lam[0], baseline=cfg.estimator.mi_baseline)
-            entropy = -jnp.mean(jnp.sum(jnp.exp(log_pi) * log_pi, -1))
-            loss = l_reward + l_mi - beta * entropy
-            loss = jnp.where(state.iteration == cfg.debug.nan_at_iteration, jnp.nan, 1.0) * loss  # fault injection
-            return loss, (entropy, l_reward, l_mi)
+        def mi_term(log_pi, log_pi_a):
+            return model_free_mi_surrogate(log_pi_a, ratio, lam[0], baseline=cfg.estimator.mi_baseline)
 
-        def critic_loss(vp):
-            return jnp.mean((self.critic_net.apply(vp, critic_in) - g) ** 2)
-
-        (loss_pi, (entropy, l_reward, l_mi)), grads_pi = jax.value_and_grad(policy_loss, has_aux=True)(
-            state.policy_params, state.critic_params
-        )
-        loss_v, grads_v = jax.value_and_grad(critic_loss)(state.critic_params)
-        upd_pi, opt_pi = self.policy_tx.update(grads_pi, state.policy_opt, state.policy_params)
-        upd_v, opt_v = self.critic_tx.update(grads_v, state.critic_opt, state.critic_params)
+        pp, vp, opt_pi, opt_v, info = self.policy_critic_step(state, batch, mi_term, beta)
         do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
         lagrange = dual_ascent_update(
             state.lagrange, mi_estimate[None], member.eps, jnp.where(do_dual, member.dual_lr, 0.0),
             cfg.lagrange.lam_max, cfg.lagrange.mi_ema, first=state.iteration == 0,
         )
         new_state = ModelFreeTrainState(
-            policy_params=optax.apply_updates(state.policy_params, upd_pi),
-            critic_params=optax.apply_updates(state.critic_params, upd_v),
+            policy_params=pp,
+            critic_params=vp,
             predictor_params=pred_params,
             policy_opt=opt_pi,
             critic_opt=opt_v,
@@ -153,14 +133,9 @@ class ModelFreePG(ScorePG):
             "return": jnp.mean(jnp.sum(batch.rewards, 1)),
             "mi_batch": mi_estimate[None],  # the predictor's estimate of I(tau_a, tau_x; tau_u)
             "lam": lam,
-            "entropy": entropy,
             "entropy_coef": beta,
-            "loss_policy": loss_pi,
-            "loss_reward": l_reward,
-            "loss_mi": l_mi,
-            "loss_critic": loss_v,
+            **info,
             "loss_predictor": jnp.mean(pred_losses),
-            "grad_norm": global_norm(grads_pi),
         }
         return new_state, metrics
 

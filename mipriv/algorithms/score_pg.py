@@ -185,9 +185,6 @@ class ScorePG:
         cfg = self.cfg
         key, k_roll, k_est = jax.random.split(state.key, 3)
         batch = self.rollout(state.policy_params, k_roll, self.B)
-        ts = jnp.arange(self.T)
-        g = returns_to_go(batch.rewards)
-        critic_in = self.critic_input(batch.obs, ts[None, :])
         disc = self.discriminator
         ratio = disc.log_ratio(state.discriminator, batch.actions, batch.u)  # [B, T]
         mi_batch, mi_for_dual = disc.batch_mi(state.discriminator, batch.actions, batch.u)  # [T] each
@@ -197,12 +194,8 @@ class ScorePG:
         )
         lam = state.lagrange.lam
 
-        def policy_loss(pp, vp):
-            log_pi = self.log_pi(pp, batch.obs, ts[None, :])
-            log_pi_a = jnp.take_along_axis(log_pi, batch.actions[..., None], -1)[..., 0]
-            adv = g - self.critic_net.apply(vp, critic_in)
-            l_reward = -reward_surrogate(log_pi_a, adv)
-            l_mi = model_based_mi_surrogate(
+        def mi_term(log_pi, log_pi_a):
+            return model_based_mi_surrogate(
                 log_pi,
                 batch.actions,
                 batch.trans_logp,
@@ -212,6 +205,56 @@ class ScorePG:
                 baseline=cfg.estimator.mi_baseline,
                 key=k_est,
             )
+
+        pp, vp, opt_pi, opt_v, info = self.policy_critic_step(state, batch, mi_term, beta)
+
+        do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
+        lagrange = dual_ascent_update(
+            state.lagrange,
+            mi_for_dual,
+            member.eps,
+            jnp.where(do_dual, member.dual_lr, 0.0),
+            cfg.lagrange.lam_max,
+            cfg.lagrange.mi_ema,
+            first=state.iteration == 0,
+        )
+        new_state = TrainState(
+            policy_params=pp,
+            critic_params=vp,
+            policy_opt=opt_pi,
+            critic_opt=opt_v,
+            lagrange=lagrange,
+            key=key,
+            iteration=state.iteration + 1,
+            discriminator=disc_state,
+        )
+        metrics = {
+            "return": jnp.mean(jnp.sum(batch.rewards, 1)),
+            "mi_batch": mi_batch,
+            "lam": lam,
+            "entropy_coef": beta,
+            **info,
+            **disc_metrics,
+        }
+        return new_state, metrics
+
+    def policy_critic_step(self, state, batch: Batch, mi_term, beta):
+        """One Adam step on the policy and on the baseline (Algorithm 1 / 2, step 3):
+        policy loss = -1/(BT) sum log q(a_t|s_t) (G_t - theta(s_t, t)) + mi_term(log_pi, log_pi_a)
+        - beta * entropy; baseline loss = 1/(BT) sum (theta - G_t)^2. ``mi_term`` is the
+        estimator's surrogate (its gradient is lam * grad I). Returns the new policy and
+        baseline parameters, their optimiser states and the losses (metrics)."""
+        cfg = self.cfg
+        ts = jnp.arange(self.T)
+        g = returns_to_go(batch.rewards)
+        critic_in = self.critic_input(batch.obs, ts[None, :])
+
+        def policy_loss(pp, vp):
+            log_pi = self.log_pi(pp, batch.obs, ts[None, :])
+            log_pi_a = jnp.take_along_axis(log_pi, batch.actions[..., None], -1)[..., 0]
+            adv = g - self.critic_net.apply(vp, critic_in)
+            l_reward = -reward_surrogate(log_pi_a, adv)
+            l_mi = mi_term(log_pi, log_pi_a)
             entropy = -jnp.mean(jnp.sum(jnp.exp(log_pi) * log_pi, -1))
             loss = l_reward + l_mi - beta * entropy
             loss = jnp.where(state.iteration == cfg.debug.nan_at_iteration, jnp.nan, 1.0) * loss  # fault injection
@@ -226,41 +269,10 @@ class ScorePG:
         loss_v, grads_v = jax.value_and_grad(critic_loss)(state.critic_params)
         upd_pi, opt_pi = self.policy_tx.update(grads_pi, state.policy_opt, state.policy_params)
         upd_v, opt_v = self.critic_tx.update(grads_v, state.critic_opt, state.critic_params)
-
-        do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
-        lagrange = dual_ascent_update(
-            state.lagrange,
-            mi_for_dual,
-            member.eps,
-            jnp.where(do_dual, member.dual_lr, 0.0),
-            cfg.lagrange.lam_max,
-            cfg.lagrange.mi_ema,
-            first=state.iteration == 0,
-        )
-        new_state = TrainState(
-            policy_params=optax.apply_updates(state.policy_params, upd_pi),
-            critic_params=optax.apply_updates(state.critic_params, upd_v),
-            policy_opt=opt_pi,
-            critic_opt=opt_v,
-            lagrange=lagrange,
-            key=key,
-            iteration=state.iteration + 1,
-            discriminator=disc_state,
-        )
-        metrics = {
-            "return": jnp.mean(jnp.sum(batch.rewards, 1)),
-            "mi_batch": mi_batch,
-            "lam": lam,
-            "entropy": entropy,
-            "entropy_coef": beta,
-            "loss_policy": loss_pi,
-            "loss_reward": l_reward,
-            "loss_mi": l_mi,
-            "loss_critic": loss_v,
-            "grad_norm": global_norm(grads_pi),
-            **disc_metrics,
-        }
-        return new_state, metrics
+        info = {"entropy": entropy, "loss_policy": loss_pi, "loss_reward": l_reward, "loss_mi": l_mi,
+                "loss_critic": loss_v, "grad_norm": global_norm(grads_pi)}
+        return (optax.apply_updates(state.policy_params, upd_pi), optax.apply_updates(state.critic_params, upd_v),
+                opt_pi, opt_v, info)
 
     def run_chunk(self, state: TrainState, member: Member):
         """``train.log_every`` iterations as one lax.scan; iterations past ``train.epochs`` are no-ops."""
