@@ -40,3 +40,41 @@ def dual_ascent_update(
     mi_avg = jnp.where(first, mi_estimate, ema * state.mi_avg + (1.0 - ema) * mi_estimate)
     lam = jnp.clip(state.lam + lr * (mi_avg - eps), 0.0, lam_max)
     return LagrangeState(lam=lam, mi_avg=mi_avg)
+
+
+class PIDState(NamedTuple):
+    """State of the PID Lagrangian (Algorithm 4; Stooke et al. 2020). All fields share one shape [...].
+
+    ``prev_error`` holds delta_prev = I_prev - eps of the previous update. With a fixed budget eps
+    the paper's derivative term max{0, I - I_prev} equals max{0, delta - delta_prev}, which is what
+    ``pid_update`` computes; before the first update delta_prev = 0, i.e. I_prev is taken to be eps.
+    """
+
+    integral: jax.Array  # float [...] sigma, the integrated error, kept >= 0
+    prev_error: jax.Array  # float [...] delta of the previous update
+    lam: jax.Array  # float [...] current multiplier, >= 0
+
+
+def init_pid(lam0) -> PIDState:
+    """PID state with multiplier ``lam0`` (clipped at 0) and no accumulated error."""
+    lam0 = jnp.maximum(jnp.asarray(lam0, jnp.float32), 0.0)
+    return PIDState(integral=jnp.zeros_like(lam0), prev_error=jnp.zeros_like(lam0), lam=lam0)
+
+
+def pid_update(state: PIDState, measurement, eps, kp=1.0, ki=0.1, kd=0.001) -> PIDState:
+    """One PID-Update of Algorithm 4 (paper appendix), elementwise over [...], so it jits and vmaps over eps:
+
+        delta  = I - eps
+        d      = max{0, I - I_prev}            (= max{0, delta - delta_prev} for a fixed eps)
+        sigma  = max{0, sigma + delta}
+        lambda = max{0, k_p delta + k_i sigma + k_d d}
+
+    ``measurement`` is the (truncated) MI estimate I after this gradient step; the paper's gains are
+    k_p, k_i, k_d = 1, 0.1, 0.001 (PPO hyperparameter table).
+    """
+    measurement = jnp.asarray(measurement, jnp.float32)
+    delta = measurement - jnp.asarray(eps, jnp.float32)
+    derivative = jnp.maximum(0.0, delta - state.prev_error)
+    integral = jnp.maximum(0.0, state.integral + delta)
+    lam = jnp.maximum(0.0, kp * delta + ki * integral + kd * derivative)
+    return PIDState(integral=integral, prev_error=delta, lam=lam)
