@@ -1,0 +1,186 @@
+"""Predictor p_psi(u_t | a_{t-k:t}) of the sensitive variable from recent actions (paper section 5.5, Algorithm 3).
+
+A causally masked transformer with learned timestep-specific position embeddings (appendix
+"Reparameterised Estimator": "embeddings were learned for positions 1 to T"; trained on windows of
+length k from absolute time t to t + k). Position j of a window sees the actions j' <= j only, so one
+forward pass scores every prefix: logits[..., j, :] parameterises p_psi(u | a_{t0}, ..., a_{t0+j}).
+
+With the predictor, the (truncated) MI of Algorithm 3 is the Barber-Agakov estimate
+
+    I(a_{t-k:t}; u_t) ~= E[ log p_psi(u_t | a_{t-k:t}) - log p(u_t) ],
+
+a lower bound on the MI for any psi, tight when p_psi is the true posterior. ``fit_predictor`` and
+``heldout_mi`` train a fresh predictor by maximum likelihood and evaluate this estimate on held-out
+sequences (the paper's full-trajectory evaluation of I(a_{1:t}; u_t), averaged over t).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+
+from mipriv.errors import UserError
+
+
+class _CausalSelfAttention(nn.Module):
+    num_heads: int
+    d_model: int
+
+    @nn.compact
+    def __call__(self, x):  # x float [..., K, d_model]
+        head_dim = self.d_model // self.num_heads
+        q, k, v = (nn.DenseGeneral((self.num_heads, head_dim), name=n)(x) for n in ("query", "key", "value"))
+        logits = jnp.einsum("...qhd,...khd->...hqk", q, k) / jnp.sqrt(head_dim).astype(x.dtype)
+        length = x.shape[-2]
+        causal = jnp.tril(jnp.ones((length, length), bool))
+        logits = jnp.where(causal, logits, jnp.finfo(logits.dtype).min)
+        weights = jax.nn.softmax(logits, axis=-1)
+        out = jnp.einsum("...hqk,...khd->...qhd", weights, v)
+        return nn.DenseGeneral(self.d_model, axis=(-2, -1), name="out")(out)
+
+
+class CausalTransformerPredictor(nn.Module):
+    """logits[..., j, u] of p_psi(u | a_{<=j}); pre-LayerNorm transformer blocks with a causal mask.
+
+    ``horizon`` is the number of timestep embeddings: ``t_index`` (absolute env timesteps) must lie in
+    [0, horizon) and is clipped into it (steps of a truncated rollout past the episode end are masked
+    by the caller anyway). Use the episode length T (or T + k) for both the truncated training
+    predictor and the full-trajectory one; the window length K is the input's, at most horizon.
+    ``dropout`` > 0 needs ``deterministic=False`` and a 'dropout' rng when training.
+    """
+
+    num_u: int
+    horizon: int
+    d_model: int = 64
+    num_heads: int = 4
+    num_layers: int = 2
+    dropout: float = 0.0
+
+    @nn.compact
+    def __call__(self, actions, t_index, deterministic: bool = True):
+        """actions float [..., K, act_dim], t_index int [..., K] -> logits float [..., K, num_u]."""
+        if self.d_model % self.num_heads:
+            raise UserError(f"predictor d_model={self.d_model} is not a multiple of num_heads={self.num_heads}")
+        t_index = jnp.clip(jnp.asarray(t_index, jnp.int32), 0, self.horizon - 1)
+        x = nn.Dense(self.d_model, name="embed_actions")(actions)
+        x = x + nn.Embed(self.horizon, self.d_model, name="embed_timestep")(t_index)
+        for _ in range(self.num_layers):
+            h = _CausalSelfAttention(self.num_heads, self.d_model)(nn.LayerNorm()(x))
+            x = x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
+            h = nn.Dense(self.d_model)(nn.gelu(nn.Dense(4 * self.d_model)(nn.LayerNorm()(x))))
+            x = x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
+        return nn.Dense(self.num_u, name="head")(nn.LayerNorm()(x))
+
+
+def _per_position_u(u, t_index):
+    """u int [...] (one per sequence) or [..., K] -> int [..., K]."""
+    u = jnp.asarray(u, jnp.int32)
+    if u.ndim == t_index.ndim - 1:
+        u = u[..., None]
+    return jnp.broadcast_to(u, t_index.shape)
+
+
+def predictor_log_prob(apply_fn, params, actions, t_index, u):
+    """log p_psi(u | a_{<=j}) float [..., K]; ``apply_fn(params, actions, t_index)`` gives the logits
+    (e.g. ``model.apply`` with params = {'params': ...}); u int [...] or [..., K]."""
+    t_index = jnp.asarray(t_index)
+    log_probs = jax.nn.log_softmax(apply_fn(params, actions, t_index), axis=-1)
+    u = _per_position_u(u, t_index)
+    return jnp.take_along_axis(log_probs, u[..., None], axis=-1)[..., 0]
+
+
+def _masked_mean(x, mask):
+    if mask is None:
+        return jnp.mean(x)
+    mask = jnp.broadcast_to(jnp.asarray(mask, x.dtype), x.shape)
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def predictor_nll(apply_fn, params, actions, t_index, u, mask=None):
+    """Maximum-likelihood loss of the predictor (L_psi of Algorithm 3): mean of -log p_psi(u | a_{<=j})
+    over positions (over those with ``mask`` true, float/bool [..., K], e.g. steps before done)."""
+    return -_masked_mean(predictor_log_prob(apply_fn, params, actions, t_index, u), mask)
+
+
+def truncated_mi_estimate(log_p_u_given_a, log_p_u, mask=None):
+    """The approximate MI I of Algorithm 3: mean of log p_psi(u|a) - log p(u) over positions (masked).
+
+    ``log_p_u`` is the log prior of the true u (e.g. log 1/2 for a fair binary u), broadcastable."""
+    return _masked_mean(log_p_u_given_a - log_p_u, mask)
+
+
+class FittedPredictor(NamedTuple):
+    model: CausalTransformerPredictor
+    params: dict  # variables for model.apply
+    losses: jax.Array  # float [steps] training NLL
+
+
+def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_size=256, lr=3e-3,
+                  d_model=32, num_heads=4, num_layers=2, mask=None) -> FittedPredictor:
+    """Train a fresh predictor by maximum likelihood (Adam, minibatches drawn with replacement).
+
+    actions float [N, K, act_dim], t_index int [N, K] (or [K]), u int [N] or [N, K], mask [N, K] or None.
+    """
+    actions = jnp.asarray(actions, jnp.float32)
+    n = actions.shape[0]
+    t_index = jnp.broadcast_to(jnp.asarray(t_index, jnp.int32), actions.shape[:2])
+    u = _per_position_u(u, t_index)
+    mask = jnp.ones(t_index.shape, jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
+    model = CausalTransformerPredictor(num_u=num_u, horizon=horizon, d_model=d_model, num_heads=num_heads,
+                                       num_layers=num_layers)
+    params, losses = _fit_jit(model, steps, min(batch_size, n), key, actions, t_index, u, mask, lr)
+    return FittedPredictor(model, params, losses)
+
+
+def _make_fit(model, steps, batch_size):
+    def fit(key, actions, t_index, u, mask, lr):
+        init_key, key = jax.random.split(key)
+        params = model.init(init_key, actions[:1], t_index[:1])
+        tx = optax.adam(lr)
+        opt_state = tx.init(params)
+
+        def loss_fn(p, idx):
+            return predictor_nll(model.apply, p, actions[idx], t_index[idx], u[idx], mask[idx])
+
+        def step(carry, k):
+            p, o = carry
+            idx = jax.random.randint(k, (batch_size,), 0, actions.shape[0])
+            loss, grads = jax.value_and_grad(loss_fn)(p, idx)
+            updates, o = tx.update(grads, o, p)
+            return (optax.apply_updates(p, updates), o), loss
+
+        (params, _), losses = jax.lax.scan(step, (params, opt_state), jax.random.split(key, steps))
+        return params, losses
+
+    return fit
+
+
+_FIT_CACHE: dict = {}
+
+
+def _fit_jit(model, steps, batch_size, key, actions, t_index, u, mask, lr):
+    cache_key = (model, steps, batch_size)
+    if cache_key not in _FIT_CACHE:
+        _FIT_CACHE[cache_key] = jax.jit(_make_fit(model, steps, batch_size))
+    return _FIT_CACHE[cache_key](key, actions, t_index, u, mask, jnp.float32(lr))
+
+
+def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None):
+    """Held-out MI estimate per window position and its mean: (float [K], scalar).
+
+    Per position j: mean over sequences of log p_psi(u | a_{<=j}) - log p(u); for full trajectories
+    starting at t = 0 this is I(a_{1:t}; u_t) per t, and the mean over positions is the paper's
+    full-trajectory MI averaged over t."""
+    actions = jnp.asarray(actions, jnp.float32)
+    t_index = jnp.broadcast_to(jnp.asarray(t_index, jnp.int32), actions.shape[:2])
+    terms = predictor_log_prob(fitted.model.apply, fitted.params, actions, t_index, u) - log_p_u
+    if mask is None:
+        per_t = jnp.mean(terms, axis=0)
+    else:
+        m = jnp.asarray(mask, jnp.float32)
+        per_t = jnp.sum(terms * m, axis=0) / jnp.maximum(jnp.sum(m, axis=0), 1.0)
+    return per_t, truncated_mi_estimate(terms, 0.0, mask)

@@ -1,0 +1,87 @@
+"""Causal transformer predictor p_psi(u | a_{<=j}): causality, shapes, and held-out MI on toy sequences
+where u is recoverable (estimate near H(u) = log 2) and where it is not (estimate near 0)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mipriv.errors import UserError
+from mipriv.estimators.predictor import (
+    CausalTransformerPredictor,
+    fit_predictor,
+    heldout_mi,
+    predictor_log_prob,
+    predictor_nll,
+    truncated_mi_estimate,
+)
+
+N, K, A = 1024, 6, 2
+LOG2 = float(np.log(2.0))
+FIT = dict(num_u=2, horizon=20, steps=250, batch_size=128, lr=3e-3, d_model=16, num_heads=2, num_layers=1)
+
+
+def _toy(seed, reveal_at, t0_max=1, flip_after=None):
+    """u ~ Bernoulli(1/2); a_j ~ N(0, 1) except at window positions in ``reveal_at``, where
+    a_j[0] = s (2u - 1) + 0.1 N(0, 1) with s = +1, or s = -1 once the absolute time t0 + j >= flip_after."""
+    rng = np.random.default_rng(seed)
+    u = rng.integers(0, 2, N)
+    t_index = rng.integers(0, t0_max, (N, 1)) + np.arange(K)
+    actions = rng.normal(size=(N, K, A)).astype(np.float32)
+    sign = np.ones((N, K)) if flip_after is None else np.where(t_index >= flip_after, -1.0, 1.0)
+    cols = list(reveal_at)
+    actions[:, cols, 0] = (sign * (2.0 * u[:, None] - 1.0))[:, cols] + 0.1 * actions[:, cols, 0]
+    return actions, t_index, u
+
+
+def _fit_and_score(seed, **toy):
+    train = _toy(2 * seed, **toy)
+    test = _toy(2 * seed + 1, **toy)
+    fitted = fit_predictor(jax.random.PRNGKey(100 + seed), *train, **FIT)
+    per_t, mean = heldout_mi(fitted, *test, log_p_u=jnp.log(0.5))
+    return fitted, np.asarray(per_t), float(mean)
+
+
+def test_causal_mask_and_shapes():
+    model = CausalTransformerPredictor(num_u=3, horizon=10, d_model=16, num_heads=2, num_layers=2)
+    actions = jax.random.normal(jax.random.PRNGKey(0), (4, 7, A))
+    t_index = jnp.broadcast_to(jnp.arange(2, 9), (4, 7))
+    params = jax.jit(model.init)(jax.random.PRNGKey(1), actions, t_index)
+    apply = jax.jit(model.apply)
+    logits = apply(params, actions, t_index)
+    assert logits.shape == (4, 7, 3)
+    changed = apply(params, actions.at[:, 4].add(5.0), t_index)
+    np.testing.assert_allclose(changed[:, :4], logits[:, :4], atol=1e-5)  # earlier positions unaffected
+    assert np.all(np.abs(np.asarray(changed[:, 4:] - logits[:, 4:])).max(axis=-1) > 1e-4)
+    # the same actions at other absolute timesteps give other logits (timestep-specific embeddings)
+    assert np.abs(np.asarray(apply(params, actions, t_index + 1) - logits)).max() > 1e-3
+    # log-probs, loss and the MI term agree with each other
+    u = jnp.array([0, 1, 2, 1])
+    lp = predictor_log_prob(apply, params, actions, t_index, u)
+    expected = np.asarray(jax.nn.log_softmax(logits))[np.arange(4)[:, None], np.arange(7), np.asarray(u)[:, None]]
+    np.testing.assert_allclose(lp, expected, atol=1e-5)
+    np.testing.assert_allclose(predictor_nll(apply, params, actions, t_index, u), -lp.mean(), atol=1e-6)
+    mask = jnp.arange(7) < 3
+    np.testing.assert_allclose(truncated_mi_estimate(lp, jnp.log(1 / 3), mask), (lp[:, :3] - jnp.log(1 / 3)).mean(), atol=1e-6)
+    with pytest.raises(UserError):
+        CausalTransformerPredictor(num_u=2, horizon=5, d_model=10, num_heads=4).init(jax.random.PRNGKey(0), actions, t_index)
+
+
+def test_learns_u_where_it_is_recoverable_and_only_from_that_step_on():
+    # u is revealed by the action at position 2: the held-out estimate is ~0 before it and ~log 2 from it on
+    fitted, per_t, _ = _fit_and_score(0, reveal_at=[2])
+    assert fitted.losses[-20:].mean() < fitted.losses[:20].mean()
+    assert np.all(np.abs(per_t[:2]) < 0.05), per_t
+    assert np.all(per_t[2:] > LOG2 - 0.05), per_t
+
+
+def test_learns_nothing_where_u_is_not_recoverable():
+    _, per_t, mean = _fit_and_score(1, reveal_at=[])
+    assert abs(mean) < 0.03 and np.all(np.abs(per_t) < 0.06), per_t
+
+
+def test_uses_absolute_timestep_embeddings():
+    # the action's sign encodes u one way before absolute time 10 and the other way from it on;
+    # windows start anywhere in [0, 14): only the absolute timestep tells the two apart
+    _, per_t, mean = _fit_and_score(2, reveal_at=list(range(K)), t0_max=14, flip_after=10)
+    assert mean > LOG2 - 0.08, per_t
