@@ -1,0 +1,229 @@
+"""Robotics environments of paper section 5.5 on Brax: ``turning-ant`` and ``multi-pusher``.
+
+Both draw a sensitive bit u ~ Bernoulli(1/2) at every episode start, append it to the
+observation (last entry) and keep it in ``state.info["u"]``:
+
+- :class:`TurningAnt` (Brax's ``Ant``): the forward reward is the torso velocity along x
+  when u = 1 and along y when u = 0 (healthy bonus and control cost as in Brax).
+- :class:`MultiPusher` (Brax's ``Pusher`` with a second ball, ``assets/multi_pusher.xml``):
+  the distance terms of the reward use the active ball (ball u) only.
+
+Physics backend: ``mjx`` by default; ``generalized`` / ``positional`` are allowed (the
+issue asks which trains the MI term better). On ``mjx`` the constraint solver must run a
+fixed number of iterations for reverse-mode differentiation (MJX only replaces its
+``lax.while_loop`` by straight-line code when ``opt.iterations == 1``; the line search is a
+scan of ``ls_iterations``): both envs use Newton, ``iterations=1``, ``ls_iterations=4``
+(Brax's own settings for the ant). The ant also disables implicit Euler damping, as Brax
+does; the pusher keeps it, because its balls are light (mass ~ 1e-3) and explicit damping
+0.5 at dt = 0.01 would be unstable (dt * b / m >> 2).
+
+:class:`EpisodeEnv` adds the episode structure training needs: a step counter t, a time
+limit (episode length T), and auto-reset that restores the episode's first physics state
+(as Brax's ``AutoResetWrapper`` does, which avoids a second ``reset`` per step) but *redraws
+u* with a fresh key, so every episode has its own u. The k-step differentiable rollouts of
+the MI term (Algorithm 3) use the un-wrapped env's ``step`` and mask after ``done``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import mujoco
+from brax import base, math
+from brax.envs.ant import Ant
+from brax.envs.base import PipelineEnv, State
+from brax.io import mjcf
+
+from mipriv.errors import UserError
+
+BACKENDS = ("mjx", "generalized", "positional")
+ASSETS = Path(__file__).resolve().parent / "assets"
+
+
+def _mjx_differentiable(sys, euler_damping: bool):
+    """MJX solver options under which reverse-mode differentiation works (see module doc)."""
+    opts = {
+        "opt.solver": mujoco.mjtSolver.mjSOL_NEWTON,
+        "opt.iterations": 1,
+        "opt.ls_iterations": 4,
+    }
+    if not euler_damping:
+        opts["opt.disableflags"] = mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+    return sys.tree_replace(opts)
+
+
+def _set_u(state: State, u) -> State:
+    info = dict(state.info)
+    info["u"] = u
+    return state.replace(obs=state.obs.at[-1].set(u.astype(state.obs.dtype)), info=info)
+
+
+class TurningAnt(Ant):
+    """Brax ``Ant`` whose forward direction (x if u = 1, y if u = 0) is the sensitive state."""
+
+    num_u = 2
+
+    def __init__(self, backend: str = "mjx", **kwargs):
+        super().__init__(backend=backend, **kwargs)  # Brax's Ant already sets the MJX options above
+        self.backend_name = backend
+
+    def reset(self, rng: jax.Array) -> State:
+        k_u, k_env = jax.random.split(rng)
+        state = super().reset(k_env)
+        u = jax.random.bernoulli(k_u).astype(jnp.int32)
+        state = state.replace(obs=jnp.concatenate([state.obs, jnp.zeros((1,), state.obs.dtype)]))
+        return _set_u(state, u)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        u = state.info["u"]
+        nxt = super().step(state, action)
+        vx, vy = nxt.metrics["x_velocity"], nxt.metrics["y_velocity"]
+        forward = jnp.where(u == 1, vx, vy)
+        reward = nxt.reward - vx + forward  # Brax's reward has forward = vx; swap in the active axis
+        metrics = dict(nxt.metrics)
+        metrics["reward_forward"] = forward
+        metrics["forward_reward"] = forward
+        obs = jnp.concatenate([nxt.obs, u.astype(nxt.obs.dtype)[None]])
+        return nxt.replace(obs=obs, reward=reward, metrics=metrics)
+
+    def positions(self, pipeline_state) -> jax.Array:
+        """float [2] torso (x, y), for the qualitative figure."""
+        return pipeline_state.x.pos[0, :2]
+
+
+class MultiPusher(PipelineEnv):
+    """Brax ``Pusher`` with two balls; u says which ball is active (paper section 5.5)."""
+
+    num_u = 2
+
+    def __init__(self, backend: str = "mjx", **kwargs):
+        sys = mjcf.load(str(ASSETS / "multi_pusher.xml"))
+        n_frames = 5
+        if backend in ("spring", "positional"):  # as Brax's Pusher
+            sys = sys.tree_replace({"opt.timestep": 0.001})
+            sys = sys.replace(actuator=sys.actuator.replace(gear=jnp.array([20.0] * sys.act_size())))
+            n_frames = 50
+        if backend == "mjx":
+            sys = _mjx_differentiable(sys, euler_damping=True)
+        kwargs["n_frames"] = kwargs.get("n_frames", n_frames)
+        super().__init__(sys=sys, backend=backend, **kwargs)
+        self.backend_name = backend
+        names = self.sys.link_names
+        self._tips_arm_idx = names.index("r_wrist_flex_link")  # tips_arm is fused into it (as in Brax)
+        self._object_idx = jnp.array([names.index("object"), names.index("object2")])
+        self._goal_idx = names.index("goal")
+
+    def _ball_pos(self, rng):
+        """A ball position as Brax's Pusher draws it (at least 0.17 from the goal)."""
+        r0, r1 = jax.random.split(rng)
+        pos = jnp.concatenate([jax.random.uniform(r0, (1,), minval=-0.3, maxval=-1e-6),
+                               jax.random.uniform(r1, (1,), minval=-0.2, maxval=0.2)])
+        norm = math.safe_norm(pos)
+        return pos * jnp.where(norm < 0.17, 0.17 / norm, 1.0)
+
+    def reset(self, rng: jax.Array) -> State:
+        k_u, k0, k1, k_v = jax.random.split(rng, 4)
+        qpos = self.sys.init_q
+        # qpos: 7 arm joints, ball 0 (2), ball 1 (2), goal (2, at its origin)
+        qpos = qpos.at[-6:].set(jnp.concatenate([self._ball_pos(k0), self._ball_pos(k1), jnp.zeros(2)]))
+        qvel = jax.random.uniform(k_v, (self.sys.qd_size(),), minval=-0.005, maxval=0.005).at[-6:].set(0.0)
+        pipeline_state = self.pipeline_init(qpos, qvel)
+        u = jax.random.bernoulli(k_u).astype(jnp.int32)
+        zero = jnp.zeros(())
+        metrics = {"reward_dist": zero, "reward_ctrl": zero, "reward_near": zero}
+        obs = jnp.concatenate([self._get_obs(pipeline_state), jnp.zeros((1,))])
+        state = State(pipeline_state, obs, zero, zero, metrics, {"u": u})
+        return _set_u(state, u)
+
+    def _x_i(self, pipeline_state):
+        return pipeline_state.x.vmap().do(base.Transform.create(pos=self.sys.link.inertia.transform.pos))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        u = state.info["u"]
+        lo, hi = self.sys.actuator.ctrl_range[:, 0], self.sys.actuator.ctrl_range[:, 1]
+        scaled = (action + 1) * (hi - lo) * 0.5 + lo
+        pipeline_state = self.pipeline_step(state.pipeline_state, scaled)
+        x_i = self._x_i(state.pipeline_state)  # Brax's Pusher scores the state before the step
+        ball = x_i.pos[self._object_idx[u]]
+        reward_near = -math.safe_norm(ball - x_i.pos[self._tips_arm_idx])
+        reward_dist = -math.safe_norm(ball - x_i.pos[self._goal_idx])
+        reward_ctrl = -jnp.square(scaled).sum()
+        reward = reward_dist + 0.1 * reward_ctrl + 0.5 * reward_near
+        obs = jnp.concatenate([self._get_obs(pipeline_state), u.astype(jnp.float32)[None]])
+        metrics = dict(state.metrics)
+        metrics.update(reward_near=reward_near, reward_dist=reward_dist, reward_ctrl=reward_ctrl)
+        return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward, metrics=metrics)
+
+    def _get_obs(self, pipeline_state) -> jax.Array:
+        x_i = self._x_i(pipeline_state)
+        return jnp.concatenate([
+            pipeline_state.q[:7], pipeline_state.qd[:7], x_i.pos[self._tips_arm_idx],
+            x_i.pos[self._object_idx[0]], x_i.pos[self._object_idx[1]], x_i.pos[self._goal_idx],
+        ])
+
+    def positions(self, pipeline_state) -> jax.Array:
+        """float [6] (ball 0 xy, ball 1 xy, fingertip xy), for the qualitative figure."""
+        x_i = self._x_i(pipeline_state)
+        return jnp.concatenate([x_i.pos[self._object_idx[0], :2], x_i.pos[self._object_idx[1], :2],
+                                x_i.pos[self._tips_arm_idx, :2]])
+
+
+# ----------------------------------------------------------------------- episodes
+@struct.dataclass
+class EpisodeState:
+    env: State  # the inner env's state (u in env.info["u"], and last entry of env.obs)
+    t: jax.Array  # int32 step within the episode (0 at reset)
+    first: Any  # the episode's first physics state, restored on auto-reset
+    first_obs: jax.Array
+    key: jax.Array  # draws the next episode's u
+
+
+class EpisodeEnv:
+    """Time limit T and auto-reset that redraws u (one env; vmap it for many)."""
+
+    def __init__(self, env, horizon: int):
+        self.env = env
+        self.horizon = int(horizon)
+        self.num_u = env.num_u
+        self.obs_size = int(env.observation_size)
+        self.action_size = int(env.action_size)
+
+    def reset(self, key, t0=0) -> EpisodeState:
+        """A fresh episode; ``t0`` > 0 starts it part-way (desynchronises parallel envs)."""
+        k_env, k_next = jax.random.split(key)
+        s = self.env.reset(k_env)
+        return EpisodeState(s, jnp.asarray(t0, jnp.int32), s.pipeline_state, s.obs, k_next)
+
+    def step(self, es: EpisodeState, action):
+        """(next state, transition): transition has the pre-reset next obs ``final_obs``, reward,
+        ``terminal`` (the env's done), ``truncated`` (time limit), ``done`` = either, u and t."""
+        s = self.env.step(es.env, action)
+        t = es.t + 1
+        terminal = s.done.astype(jnp.float32)
+        truncated = jnp.where(t >= self.horizon, 1.0 - terminal, 0.0)
+        done = jnp.maximum(terminal, truncated)
+        k_u, k_next = jax.random.split(es.key)
+        u_new = jax.random.bernoulli(k_u).astype(jnp.int32)
+        restart = _set_u(s.replace(pipeline_state=es.first, obs=es.first_obs, done=jnp.zeros_like(s.done),
+                                   reward=jnp.zeros_like(s.reward)), u_new)
+        nxt = jax.tree.map(lambda a, b: jnp.where(done > 0, a, b), restart, s)
+        trans = {"final_obs": s.obs, "reward": s.reward, "terminal": terminal, "truncated": truncated,
+                 "done": done, "u": es.env.info["u"], "t": es.t}
+        new = EpisodeState(nxt, jnp.where(done > 0, 0, t), es.first, es.first_obs, jnp.where(done > 0, k_next, es.key))
+        return new, trans
+
+
+ENV_CLASSES = {"ant": TurningAnt, "pusher": MultiPusher}
+
+
+def make_robotics_env(cfg) -> EpisodeEnv:
+    """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon)."""
+    if cfg.backend not in BACKENDS:
+        raise UserError(f"env.backend must be one of {BACKENDS}, got {cfg.backend!r}")
+    if cfg.horizon < 1:
+        raise UserError(f"env.horizon must be >= 1, got {cfg.horizon}")
+    return EpisodeEnv(ENV_CLASSES[cfg.kind](backend=str(cfg.backend)), int(cfg.horizon))
