@@ -1,0 +1,321 @@
+"""Robotics throughput benchmark (issue 5): env steps per second, one call on the GPU machine.
+
+Parts (``--parts``, comma-separated; each prints a table row and goes into ``--out`` as JSON):
+  env    stepping alone: ``jit(scan(vmap(env.step)))`` with random actions, for Brax's ant and our
+         TurningAnt / MultiPusher (mipriv.envs.robotics), per backend;
+  grad   reverse-mode gradient of k un-wrapped steps' reward w.r.t. the actions (finite? norm, time);
+  brax   brax.training's PPO on Brax's ant (``--envs`` 4096, ``--batch`` 2048, ``--minibatches`` 32,
+         unroll 5, 4 updates per batch, episode length 1000: Brax's ant example settings); jax >= 0.11
+         removed ``jax.device_put_replicated``, which it needs: a shim puts it back (below);
+  ours   our PPO (mipriv.algorithms.mi_ppo through the ``ant`` experiment) with the MI term off and on
+         (k = 10, PID on, eps 0.01), timed as ``mipriv run`` executes it (compiled chunks, metrics fetched
+         per chunk); 4096 envs x unroll 20, minibatches holding as many env steps as brax.training's
+         (2048 x 5), 4 update epochs: the same samples per gradient step and gradient steps per sample.
+         Skipped, with a message, while that experiment does not exist.
+
+Targets (issue 5): ours unconstrained >= brax.training's PPO; the MI term (k=10) costs <= 40% of it.
+
+    python benchmarks/bench_robotics.py                              # everything, default sizes
+    python benchmarks/bench_robotics.py --parts env --backends mjx,generalized
+    python benchmarks/bench_robotics.py --parts brax --brax-steps 6000000 --out bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+import traceback
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--parts", default="env,grad,brax,ours")
+    p.add_argument("--backends", default="mjx", help="physics backends for env/brax parts (mjx,generalized,positional)")
+    p.add_argument("--envs", type=int, default=4096, help="parallel environments")
+    p.add_argument("--batch", type=int, default=2048, help="PPO batch size (brax.training's meaning)")
+    p.add_argument("--minibatches", type=int, default=32)
+    p.add_argument("--env-steps", type=int, default=100, help="steps per timed env rollout (env part)")
+    p.add_argument("--env-names", default="brax_ant,turning_ant,multi_pusher")
+    p.add_argument("--grad-k", default="10", help="k-step gradient checks (grad part), comma-separated")
+    p.add_argument("--grad-envs", type=int, default=128)
+    p.add_argument("--brax-steps", type=int, default=6_000_000, help="num_timesteps of the brax.training run")
+    p.add_argument("--ours-chunks", type=int, default=2, help="compiled chunks to time for our PPO")
+    p.add_argument("--ours-overrides", default="", help="extra Hydra overrides for our PPO, ';'-separated")
+    p.add_argument("--ours-mi-k", type=int, default=10)
+    p.add_argument("--ours-unroll", type=int, default=20, help="our PPO's unroll length (>= k)")
+    p.add_argument("--ours-size", default="ppo.num_envs={envs};ppo.unroll_length={unroll};ppo.num_minibatches={minibatches};"
+                   "ppo.update_epochs=4;train.log_every=5",
+                   help="overrides that set our PPO's size, ';'-separated, formatted with envs/unroll/minibatches "
+                        "(minibatches chosen so a minibatch holds as many env steps as brax.training's)")
+    p.add_argument("--ours-mi-off", default="mi.enabled=false", help="overrides for the unconstrained run")
+    p.add_argument("--ours-mi-on", default="mi.enabled=true;mi.k={k}", help="overrides for the MI run (k formatted)")
+    p.add_argument("--out", default="", help="write all numbers as JSON here")
+    return p.parse_args(argv)
+
+
+# --------------------------------------------------------------------------- shims
+def install_device_put_replicated_shim():
+    """``jax.device_put_replicated(x, devices)`` (removed in jax 0.11): stack x once per device and
+    shard the leading axis over ``devices`` (what brax.training's pmap code expects)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    if hasattr(jax, "device_put_replicated"):
+        return False
+
+    def device_put_replicated(x, devices):
+        devices = list(devices)
+        mesh = jax.sharding.Mesh(np.array(devices), ("d",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
+        return jax.tree.map(
+            lambda a: jax.device_put(jnp.broadcast_to(jnp.asarray(a), (len(devices),) + jnp.shape(a)), sharding), x)
+
+    jax.device_put_replicated = device_put_replicated
+    return True
+
+
+# ------------------------------------------------------------------------- env part
+def make_env(name, backend):
+    if name == "brax_ant":
+        from brax import envs
+
+        return envs.get_environment("ant", backend=backend)
+    from mipriv.envs.robotics import MultiPusher, TurningAnt
+
+    return {"turning_ant": TurningAnt, "multi_pusher": MultiPusher}[name](backend=backend)
+
+
+def bench_env(name, backend, n_envs, n_steps, repeats=3):
+    import jax
+    import jax.numpy as jnp
+
+    env = make_env(name, backend)
+    act = int(env.action_size)
+
+    def rollout(key):
+        k_reset, k_act = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+
+        def body(s, k):
+            a = jax.random.uniform(k, (n_envs, act), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            return s, s.reward.mean()
+
+        state, rewards = jax.lax.scan(body, state, jax.random.split(k_act, n_steps))
+        return rewards.mean()
+
+    run = jax.jit(rollout)
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(jax.random.PRNGKey(0)))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for i in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(run(jax.random.PRNGKey(i + 1)))
+        times.append(time.perf_counter() - t)
+    best = sorted(times)[len(times) // 2]
+    # the rollout includes one reset of all envs; it is small next to n_steps steps
+    return {"part": "env", "env": name, "backend": backend, "envs": n_envs, "steps": n_steps,
+            "compile_s": compile_s, "times_s": times, "steps_per_s": n_envs * n_steps / best}
+
+
+def bench_grad(name, backend, n_envs, k):
+    """Reverse-mode gradient of the summed reward of k un-wrapped steps w.r.t. the k actions (per env),
+    from states after 20 random steps: finite?, its per-env norm, compile and run time."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    env = make_env(name, backend)
+    act = int(env.action_size)
+
+    @jax.jit
+    def start(key):
+        k_reset, k_act = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+
+        def body(s, kk):
+            return jax.vmap(env.step)(s, jax.random.uniform(kk, (n_envs, act), minval=-1.0, maxval=1.0)), None
+
+        return jax.lax.scan(body, state, jax.random.split(k_act, 20))[0]
+
+    def ret(actions, state):  # one env: actions [k, act]
+        def body(s, a):
+            s = env.step(s, a)
+            return s, s.reward
+
+        return jax.lax.scan(body, state, actions)[1].sum()
+
+    grad = jax.jit(jax.vmap(jax.grad(ret)))
+    state = start(jax.random.PRNGKey(0))
+    actions = 0.3 * jax.random.normal(jax.random.PRNGKey(1), (n_envs, k, act))
+    t0 = time.perf_counter()
+    g = jax.block_until_ready(grad(actions, state))
+    compile_s = time.perf_counter() - t0
+    t = time.perf_counter()
+    g = jax.block_until_ready(grad(actions, state))
+    run_s = time.perf_counter() - t
+    norms = np.linalg.norm(np.asarray(g).reshape(n_envs, -1), axis=1)
+    return {"part": "grad", "env": name, "backend": backend, "envs": n_envs, "k": k, "finite": bool(np.isfinite(norms).all()),
+            "grad_norm_median": float(np.median(norms)), "grad_norm_max": float(np.max(norms)),
+            "compile_s": compile_s, "run_s": run_s}
+
+
+# ------------------------------------------------------------------------ brax part
+def bench_brax_ppo(backend, n_envs, batch, minibatches, num_timesteps):
+    import functools
+
+    import jax  # noqa: F401
+
+    shim = install_device_put_replicated_shim()
+    from brax import envs
+    from brax.training.agents.ppo import train as ppo
+
+    env = envs.get_environment("ant", backend=backend)
+    calls = []
+
+    def progress(step, metrics):
+        calls.append((time.perf_counter(), int(step), float(metrics.get("training/sps", float("nan"))),
+                      float(metrics.get("eval/episode_reward", float("nan")))))
+
+    train = functools.partial(
+        ppo.train, num_timesteps=num_timesteps, num_evals=3, reward_scaling=10, episode_length=1000,
+        normalize_observations=True, action_repeat=1, unroll_length=5, num_minibatches=minibatches,
+        num_updates_per_batch=4, discounting=0.97, learning_rate=3e-4, entropy_cost=1e-2, num_envs=n_envs,
+        batch_size=batch, seed=0, progress_fn=progress)
+    t0 = time.perf_counter()
+    train(environment=env)
+    total_s = time.perf_counter() - t0
+    # calls: step 0 (eval before training), then after each training epoch (+ its eval)
+    (t_a, s_a, _, _), (t_b, s_b, sps_b, _) = calls[-2], calls[-1]
+    return {"part": "brax", "env": "brax_ant", "backend": backend, "envs": n_envs, "batch": batch,
+            "minibatches": minibatches, "num_timesteps": num_timesteps, "shim": shim, "total_s": total_s,
+            "steps_per_s": sps_b, "steps_per_s_incl_eval": (s_b - s_a) / (t_b - t_a),
+            "eval_reward": calls[-1][3], "progress": calls}
+
+
+# ------------------------------------------------------------------------ our part
+def bench_ours(label, experiment, overrides, chunks, eps=None):
+    """Time compiled chunks of our PPO as ``mipriv run`` runs them (one member; metrics fetched per chunk).
+
+    Uses the runner interface of the experiment's algorithm: ``init(member)``, ``run_chunk(state, member)``,
+    ``chunk`` (iterations per chunk) and ``env_steps_per_iteration``; one member from the runner's own
+    ``stack_members`` (seed 0, the config's budget if it has one)."""
+    import jax
+    import numpy as np
+
+    from mipriv.cli import _setup
+    from mipriv.runner import MemberSpec, stack_members
+
+    _, cfg, _, algo, _, _ = _setup(experiment, overrides)
+    # eps given: the PID controller runs (dual_lr > 0 switches it on, as for a budgeted arm)
+    members = stack_members([MemberSpec("bench", 0, [0.0], None if eps is None else [eps], None)], 1.0)
+    init = jax.jit(jax.vmap(algo.init))
+    run_chunk = jax.jit(jax.vmap(algo.run_chunk))
+    t0 = time.perf_counter()
+    state = init(members)
+    compiled = run_chunk.lower(state, members).compile()
+    lowered_s = time.perf_counter() - t0
+    state, metrics, _ = compiled(state, members)  # warm-up chunk (first-touch allocations)
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    t = time.perf_counter()
+    for _ in range(chunks):
+        state, metrics, _ = compiled(state, members)
+        metrics = jax.device_get(metrics)
+    jax.block_until_ready(state)
+    train_s = time.perf_counter() - t
+    per_iteration = getattr(algo, "env_steps_per_iteration", None) or int(cfg.ppo.num_envs) * int(cfg.ppo.unroll_length)
+    steps = int(per_iteration) * int(algo.chunk) * chunks
+    last = {k: float(np.mean(np.asarray(v)[..., -1])) for k, v in metrics.items()
+            if k in ("return", "mi_batch", "mi_trunc", "lam", "grad_norm") and np.asarray(v).size}
+    return {"part": "ours", "label": label, "overrides": overrides, "compile_s": compile_s, "lower_compile_s": lowered_s,
+            "train_s": train_s, "env_steps": steps, "steps_per_s": steps / train_s, "last_metrics": last}
+
+
+# ------------------------------------------------------------------------------ main
+def main(argv=None):
+    args = parse(argv)
+    import jax
+
+    parts = [p for p in args.parts.split(",") if p]
+    backends = [b for b in args.backends.split(",") if b]
+    info = {"jax": jax.__version__, "python": platform.python_version(),
+            "devices": [str(d) for d in jax.devices()],
+            "device_kind": jax.devices()[0].device_kind, "matmul_precision": str(jax.config.jax_default_matmul_precision)}
+    try:
+        import brax
+        import mujoco
+
+        info.update(brax=brax.__version__, mujoco=mujoco.__version__)
+    except Exception as e:  # noqa: BLE001
+        info["brax_import_error"] = repr(e)
+    print(json.dumps(info), flush=True)
+    rows = []
+
+    def attempt(fn, *a):
+        try:
+            row = fn(*a)
+        except Exception as e:  # noqa: BLE001 - a benchmark part that fails is reported, the rest still run
+            traceback.print_exc()
+            row = {"part": fn.__name__, "args": [str(x) for x in a], "error": f"{type(e).__name__}: {e}"[:500]}
+        rows.append(row)
+        print(json.dumps({k: v for k, v in row.items() if k != "progress"}), flush=True)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump({"info": info, "rows": rows}, f, indent=1)
+
+    for part in parts:  # in the order given
+        if part == "env":
+            for backend in backends:
+                for name in args.env_names.split(","):
+                    attempt(bench_env, name, backend, args.envs, args.env_steps)
+        elif part == "grad":
+            for backend in backends:
+                for name in args.env_names.split(","):
+                    for k in (int(x) for x in args.grad_k.split(",")):
+                        attempt(bench_grad, name, backend, args.grad_envs, k)
+        elif part == "brax":
+            for backend in backends:
+                attempt(bench_brax_ppo, backend, args.envs, args.batch, args.minibatches, args.brax_steps)
+        elif part == "ours":
+            from mipriv.experiments import get_experiment
+
+            if not get_experiment("ant").implemented:
+                print("ours: skipped (the ant experiment / our PPO is not implemented yet)", flush=True)
+                continue
+            extra = [o for o in args.ours_overrides.split(";") if o]
+            # same samples per gradient step as brax.training: its minibatch is batch x unroll 5 env steps
+            ours_mb = max(1, args.envs * args.ours_unroll // (args.batch * 5))
+            base = [o.format(envs=args.envs, unroll=args.ours_unroll, minibatches=ours_mb)
+                    for o in args.ours_size.split(";") if o] + extra
+            for label, mi, eps in (("mi_off", args.ours_mi_off, None),
+                                   ("mi_on", args.ours_mi_on.format(k=args.ours_mi_k), 0.01)):
+                attempt(bench_ours, label, "ant", base + [o for o in mi.split(";") if o], args.ours_chunks, eps)
+        else:
+            print(f"unknown part {part!r}", flush=True)
+
+    print("\n| part | what | backend | env steps/s | notes |\n|---|---|---|---:|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['part']} | {r.get('args')} | | | ERROR {r['error'][:120]} |")
+        elif r["part"] == "env":
+            print(f"| env stepping | {r['env']} x{r['envs']} | {r['backend']} | {r['steps_per_s']:,.0f} | compile {r['compile_s']:.1f} s |")
+        elif r["part"] == "brax":
+            print(f"| brax.training PPO | ant x{r['envs']}, batch {r['batch']}, {r['minibatches']} mb | {r['backend']} | "
+                  f"{r['steps_per_s']:,.0f} | incl. eval {r['steps_per_s_incl_eval']:,.0f}; {r['num_timesteps']:,} steps in {r['total_s']:.0f} s |")
+        elif r["part"] == "grad":
+            print(f"| grad k={r['k']} | {r['env']} x{r['envs']} | {r['backend']} | | finite {r['finite']}, "
+                  f"norm median {r['grad_norm_median']:.3g} max {r['grad_norm_max']:.3g}; compile {r['compile_s']:.1f} s, run {r['run_s']*1e3:.1f} ms |")
+        else:
+            print(f"| our PPO {r['label']} | ant | | {r['steps_per_s']:,.0f} | compile {r['compile_s']:.0f} s; {r['last_metrics']} |")
+    print(json.dumps(info))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
