@@ -42,6 +42,15 @@ class CustomerEnvConfig:
     alpha: float = 0.0  # u also drives the dynamics (+ alpha u); the paper's variant uses 0.3
 
 
+@dataclass
+class RoboticsEnvConfig:
+    """turning-ant / multi-pusher on Brax (paper section 5.5; mipriv/envs/robotics.py)."""
+
+    kind: str = "ant"  # ant | pusher
+    backend: str = "mjx"  # mjx | generalized | positional
+    horizon: int = 100  # episode length T
+
+
 # ----------------------------------------------------------------------- other groups
 @dataclass
 class PolicyConfig:
@@ -151,6 +160,51 @@ class MIRLConfig:
 
 
 @dataclass
+class PPOConfig:
+    """PPO of the robotics experiments (mipriv/algorithms/mi_ppo.py; paper's PPO table, Brax defaults
+    elsewhere). One iteration = num_envs x unroll_length steps, then update_epochs passes over
+    num_minibatches minibatches (of whole env rows); the learning rate is train.lr."""
+
+    num_envs: int = 2048
+    unroll_length: int = 20  # must be >= mi.k (the predictor trains on windows of the unrolls)
+    num_minibatches: int = 16
+    update_epochs: int = 4
+    gamma: float = 0.95
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.3
+    entropy_cost: float = 1.0e-2
+    value_cost: float = 0.5
+    reward_scaling: float = 5.0
+    max_grad_norm: float = 10.0
+    weight_decay: float = 1.0e-6
+    normalize_obs: bool = True
+    hidden: List[int] = field(default_factory=lambda: [32, 32, 32, 32])  # swish (Brax default)
+    critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256, 256, 256])
+
+
+@dataclass
+class ReparamMIConfig:
+    """Reparameterised truncated MI term (Algorithm 3) and PID Lagrangian (Algorithm 4)."""
+
+    enabled: bool = True  # false: plain PPO (no predictor, no k-step unrolls)
+    k: int = 10  # truncation horizon of the differentiable unrolls and predictor windows
+    rollouts: int = 128  # truncated rollouts r per gradient step
+    windows: int = 256  # (a_{t-k:t}, u) windows per gradient step for the predictor's likelihood
+    d_model: int = 256  # predictor (paper: 6 layers, embedding 256, 4 heads)
+    num_heads: int = 4
+    num_layers: int = 6
+    kp: float = 1.0
+    ki: float = 0.1
+    kd: float = 0.001
+    grad_norm_ks: List[int] = field(default_factory=list)  # diagnostic: MI-gradient norm for these k each iteration
+    # evaluation: a FRESH predictor of u from a_{1:t} on held-out rollouts of the final policy
+    eval_steps: int = 1000
+    eval_d_model: int = 64
+    eval_layers: int = 2
+    eval_lr: float = 1.0e-3
+
+
+@dataclass
 class DebugConfig:
     """Fault injection for the tests of the failure path."""
 
@@ -175,9 +229,11 @@ class Config:
     debug: DebugConfig = field(default_factory=DebugConfig)
     dpql: DPQLConfig = field(default_factory=DPQLConfig)
     mirl: MIRLConfig = field(default_factory=MIRLConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    mi: ReparamMIConfig = field(default_factory=ReparamMIConfig)
 
 
-ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig}
+ENV_SCHEMAS = {"vpn": VPNEnvConfig, "customer": CustomerEnvConfig, "ant": RoboticsEnvConfig, "pusher": RoboticsEnvConfig}
 
 
 def typed_config(plain):
@@ -198,6 +254,7 @@ def register_configs() -> None:
     cs.store(name="base_config", node=Config)
     cs.store(group="env", name="vpn_schema", node=VPNEnvConfig)
     cs.store(group="env", name="customer_schema", node=CustomerEnvConfig)
+    cs.store(group="env", name="robotics_schema", node=RoboticsEnvConfig)
 
 
 # ------------------------------------------------------------------------ validation
@@ -278,4 +335,30 @@ def validate(cfg) -> None:
         raise UserError("policy.hidden / policy.critic_hidden widths must be > 0")
     if cfg.estimator.leave_one_out and cfg.estimator.pseudocount <= 0:
         raise UserError("estimator.leave_one_out needs estimator.pseudocount > 0")
+    if cfg.env.kind in ("ant", "pusher"):
+        validate_robotics(cfg)
     selected_arms(cfg)
+
+
+def validate_robotics(cfg) -> None:
+    p, m = cfg.ppo, cfg.mi
+    for key, value in {"ppo.num_envs": p.num_envs, "ppo.unroll_length": p.unroll_length,
+                       "ppo.num_minibatches": p.num_minibatches, "ppo.update_epochs": p.update_epochs,
+                       "mi.k": m.k, "mi.rollouts": m.rollouts, "mi.windows": m.windows, "mi.eval_steps": m.eval_steps,
+                       "mi.num_layers": m.num_layers, "mi.eval_layers": m.eval_layers}.items():
+        if value <= 0:
+            raise UserError(f"{key} must be > 0, got {value}")
+    if p.num_envs % p.num_minibatches:
+        raise UserError(f"ppo.num_envs={p.num_envs} must be a multiple of ppo.num_minibatches={p.num_minibatches}")
+    if m.enabled and m.k > p.unroll_length:
+        raise UserError(f"mi.k={m.k} must be <= ppo.unroll_length={p.unroll_length} (predictor windows come from the unrolls)")
+    if m.d_model % m.num_heads or m.eval_d_model % m.num_heads:
+        raise UserError(f"mi.d_model / mi.eval_d_model must be multiples of mi.num_heads={m.num_heads}")
+    if any(k <= 0 for k in m.grad_norm_ks):
+        raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
+    if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):
+        raise UserError("ppo.gamma and ppo.gae_lambda must be in [0, 1]")
+    if p.clip_eps <= 0 or p.max_grad_norm <= 0 or p.reward_scaling <= 0:
+        raise UserError("ppo.clip_eps, ppo.max_grad_norm and ppo.reward_scaling must be > 0")
+    if cfg.eval.episodes < 4:
+        raise UserError(f"eval.episodes must be >= 4 (half fit the evaluation predictor, half test it), got {cfg.eval.episodes}")

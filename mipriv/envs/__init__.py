@@ -5,7 +5,15 @@ from mipriv.envs.tabular import TabularEnv
 from mipriv.envs.customer import make_customer
 from mipriv.envs.vpn import make_vpn
 
-ENV_BUILDERS = {"vpn": make_vpn, "customer": make_customer}
+
+
+def _robotics(cfg):  # imported lazily: brax/mujoco are only needed by the robotics experiments
+    from mipriv.envs.robotics import make_robotics_env
+
+    return make_robotics_env(cfg)
+
+
+ENV_BUILDERS = {"vpn": make_vpn, "customer": make_customer, "ant": _robotics, "pusher": _robotics}
 
 
 def make_env(cfg):

@@ -189,7 +189,9 @@ class EpisodeEnv:
         self.env = env
         self.horizon = int(horizon)
         self.num_u = env.num_u
-        self.obs_size = int(env.observation_size)
+        # (Brax's observation_size runs an eager reset, slow on MJX; tracing shapes is enough)
+        self.obs_size = int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
+        self.dt = float(env.dt)
         self.action_size = int(env.action_size)
 
     def reset(self, key, t0=0) -> EpisodeState:

@@ -43,8 +43,9 @@ EXPERIMENTS = {
             "mipriv.experiments.customer",
         ),
         ExperimentInfo("snap", "SNAP benefit allocation on ACS income data, race protected (appendix)", None, "issue 4"),
-        ExperimentInfo("pusher", "multi-pusher on MJX: reparameterised MI-constrained PPO (paper 5.5)", None, "issue 5"),
-        ExperimentInfo("ant", "turning-ant on MJX: reparameterised MI-constrained PPO (paper 5.5)", None, "issue 5"),
+        ExperimentInfo("pusher", "multi-pusher on MJX: reparameterised MI-constrained PPO (paper 5.5)",
+                       "mipriv.experiments.pusher"),
+        ExperimentInfo("ant", "turning-ant on MJX: reparameterised MI-constrained PPO (paper 5.5)", "mipriv.experiments.ant"),
     ]
 }
 

@@ -1,0 +1,403 @@
+"""PPO with the reparameterised truncated MI term and a PID Lagrangian (paper Algorithms 3 and 4).
+
+PureJaxRL-shaped: one iteration rolls ``ppo.num_envs`` vmapped envs (auto-reset, u redrawn per
+episode, see mipriv.envs.robotics.EpisodeEnv) for ``ppo.unroll_length`` steps in a ``lax.scan``,
+computes GAE, then runs ``ppo.update_epochs`` passes over ``ppo.num_minibatches`` minibatches of
+env rows. Each gradient step (Algorithm 3's inner loop) minimises
+
+    L = L_PPO(phi, value) + lambda * I(phi; stop-grad psi) + L_psi(psi)
+
+with L_PPO the clipped surrogate + value loss - entropy bonus, I the truncated MI of k-step
+differentiable rollouts from r start states of the minibatch (mipriv.estimators.reparameterized;
+one start state per env and unroll is kept, not every physics state), and L_psi the predictor's
+negative log-likelihood on (a_{t-k:t}, u) windows of the minibatch. One AdamW (weight decay,
+global-norm clipping) steps all three parameter sets, as in the paper. After each step the PID
+controller (mipriv.lagrange.pid_update, Algorithm 4) moves lambda to hold I under eps; arms with
+a fixed multiplier (dual_lr = 0, e.g. the unconstrained one) keep lambda = lam0.
+
+The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
+uses the Gaussian log-density of the pre-tanh sample (the tanh Jacobian does not depend on phi
+and cancels), the entropy bonus the Gaussian entropy. Observations are normalised by running
+statistics (updated once per iteration from its batch, as Brax does); they live in
+``policy_params["norm"]`` so that ``evaluate`` needs nothing but the policy parameters.
+Time-limit ends bootstrap with the value of the last observation; falls (the ant's ``done``)
+do not.
+
+Interfaces as :class:`mipriv.algorithms.score_pg.ScorePG`: ``init(member)``,
+``run_chunk(state, member) -> (state, metrics, {})`` and ``evaluate(policy_params, key,
+episodes, keep)``, so ``mipriv run/sweep``, checkpoints and resume work unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Sequence
+
+import flax.linen as nn
+import flax.struct as struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from mipriv.estimators.predictor import CausalTransformerPredictor, fit_predictor, heldout_mi, predictor_nll
+from mipriv.estimators.reparameterized import truncated_mi_term
+from mipriv.lagrange import PIDState, init_pid, pid_update
+
+LOG_2PI = float(jnp.log(2 * jnp.pi))
+
+
+class SwishMLP(nn.Module):
+    hidden: Sequence[int]
+    out: int
+
+    @nn.compact
+    def __call__(self, x):
+        for w in self.hidden:
+            x = nn.swish(nn.Dense(w)(x))
+        return nn.Dense(self.out)(x)
+
+
+@struct.dataclass
+class TrainState:
+    policy_params: dict  # {"net": flax params, "norm": {"mean", "var", "count"}}
+    critic_params: dict
+    predictor_params: dict
+    opt_state: Any
+    lagrange: PIDState  # scalar fields: lambda of the one constraint (1/T) sum_t I(a_{t-k:t}; u_t) <= eps
+    env_state: Any  # EpisodeState [num_envs]
+    key: jax.Array
+    iteration: jax.Array
+
+
+class Transition(NamedTuple):
+    obs: jax.Array  # [L, N, O] raw observation
+    raw: jax.Array  # [L, N, A] pre-tanh action
+    action: jax.Array  # [L, N, A] tanh action (what the env and the predictor see)
+    logp: jax.Array  # [L, N]
+    value: jax.Array  # [L, N]
+    reward: jax.Array  # [L, N] (unscaled)
+    value_final: jax.Array  # [L, N] value of the pre-reset next observation (truncation bootstrap)
+    terminal: jax.Array
+    truncated: jax.Array
+    done: jax.Array
+    u: jax.Array  # int [L, N]
+    t: jax.Array  # int [L, N]
+
+
+def init_norm(size: int) -> dict:
+    return {"mean": jnp.zeros((size,)), "var": jnp.ones((size,)), "count": jnp.zeros(())}
+
+
+def update_norm(norm: dict, x) -> dict:
+    """Merge a batch x [..., O] into running mean/variance (parallel Welford)."""
+    x = x.reshape(-1, x.shape[-1])
+    n = jnp.float32(x.shape[0])
+    m, v = jnp.mean(x, 0), jnp.var(x, 0)
+    total = norm["count"] + n
+    delta = m - norm["mean"]
+    mean = norm["mean"] + delta * n / total
+    var = (norm["var"] * norm["count"] + v * n + delta**2 * norm["count"] * n / total) / total
+    return {"mean": mean, "var": var, "count": total}
+
+
+def normalize(norm: dict, x, enabled: bool = True):
+    if not enabled:
+        return x
+    return jnp.clip((x - norm["mean"]) / jnp.sqrt(norm["var"] + 1e-6), -10.0, 10.0)
+
+
+def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
+    """Generalised advantage estimates and value targets, float [L, N] each."""
+    reward = tr.reward * scale + gamma * tr.truncated * tr.value_final  # time limit: bootstrap once
+
+    def back(carry, x):
+        adv_next, v_next = carry
+        r, v, d = x
+        delta = r + gamma * (1.0 - d) * v_next - v
+        adv = delta + gamma * lam * (1.0 - d) * adv_next
+        return (adv, v), adv
+
+    _, adv = jax.lax.scan(back, (jnp.zeros_like(last_value), last_value), (reward, tr.value, tr.done), reverse=True)
+    return adv, adv + tr.value
+
+
+def global_norm(tree):
+    return optax.global_norm(tree)
+
+
+class MIPPO:
+    """Algorithm 3 (reparameterised MI-constrained PPO) for an EpisodeEnv (mipriv.envs.robotics)."""
+
+    def __init__(self, env, cfg):
+        self.env = env  # EpisodeEnv
+        self.cfg = cfg
+        p, m = cfg.ppo, cfg.mi
+        self.T = int(env.horizon)
+        self.A = int(env.action_size)
+        self.O = int(env.obs_size)
+        self.num_u = int(env.num_u)
+        self.N = int(p.num_envs)
+        self.L = int(p.unroll_length)
+        self.M = int(p.num_minibatches)
+        self.epochs_per_batch = int(p.update_epochs)
+        self.epochs = int(cfg.train.epochs)
+        self.chunk = int(cfg.train.log_every)
+        self.use_norm = bool(p.normalize_obs)
+        self.mi_on = bool(m.enabled)
+        self.k = int(m.k)
+        self.r = int(m.rollouts)
+        self.W = int(m.windows)
+        self.grad_norm_ks = [int(k) for k in m.grad_norm_ks]
+        self.policy_net = SwishMLP(tuple(p.hidden), 2 * self.A)
+        self.value_net = SwishMLP(tuple(p.critic_hidden), 1)
+        self.predictor = CausalTransformerPredictor(num_u=self.num_u, horizon=self.T, d_model=int(m.d_model),
+                                                    num_heads=int(m.num_heads), num_layers=int(m.num_layers))
+        self.tx = optax.chain(optax.clip_by_global_norm(p.max_grad_norm),
+                              optax.adamw(cfg.train.lr, weight_decay=p.weight_decay))
+
+    # ------------------------------------------------------------------ policy
+    def dist(self, net, norm, obs):
+        """(loc, scale) float [..., A] of the pre-tanh Gaussian at raw observations ``obs``."""
+        out = self.policy_net.apply(net, normalize(norm, obs, self.use_norm))
+        loc, raw_scale = jnp.split(out, 2, axis=-1)
+        return loc, jax.nn.softplus(raw_scale) + 1e-3
+
+    def value(self, vparams, norm, obs):
+        return self.value_net.apply(vparams, normalize(norm, obs, self.use_norm))[..., 0]
+
+    @staticmethod
+    def log_prob(loc, scale, raw):
+        return jnp.sum(-0.5 * ((raw - loc) / scale) ** 2 - jnp.log(scale) - 0.5 * LOG_2PI, -1)
+
+    def policy_action(self, net, norm):
+        """The reparameterised policy a = tanh(loc + scale * zeta) as a function of (obs, zeta)."""
+        norm = jax.lax.stop_gradient(norm)
+        return lambda obs, zeta: jnp.tanh(sum_loc_scale(self.dist(net, norm, obs), zeta))
+
+    # -------------------------------------------------------------------- init
+    def init(self, member) -> TrainState:
+        k_pi, k_v, k_psi, k_env, k_t, key = jax.random.split(member.key, 6)
+        obs = jnp.zeros((self.O,))
+        net = self.policy_net.init(k_pi, obs)
+        vparams = self.value_net.init(k_v, obs)
+        psi = self.predictor.init(k_psi, jnp.zeros((1, self.k, self.A)), jnp.zeros((1, self.k), jnp.int32))
+        t0 = jax.random.randint(k_t, (self.N,), 0, self.T)  # desynchronised episode clocks
+        env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.N), t0)
+        return TrainState(
+            policy_params={"net": net, "norm": init_norm(self.O)},
+            critic_params=vparams,
+            predictor_params=psi,
+            opt_state=self.tx.init({"policy": net, "value": vparams, "predictor": psi}),
+            lagrange=init_pid(member.lam0[0]),
+            env_state=env_state,
+            key=key,
+            iteration=jnp.asarray(0, jnp.int32),
+        )
+
+    # ----------------------------------------------------------------- rollout
+    def rollout(self, params, vparams, env_state, key):
+        net, norm = params["net"], params["norm"]
+
+        def step(es, k):
+            obs = es.env.obs
+            loc, scale = self.dist(net, norm, obs)
+            raw = loc + scale * jax.random.normal(k, loc.shape)
+            a = jnp.tanh(raw)
+            es2, tr = jax.vmap(self.env.step)(es, a)
+            out = Transition(obs, raw, a, self.log_prob(loc, scale, raw), self.value(vparams, norm, obs), tr["reward"],
+                             self.value(vparams, norm, tr["final_obs"]), tr["terminal"], tr["truncated"], tr["done"],
+                             tr["u"], tr["t"])
+            return es2, out
+
+        return jax.lax.scan(step, env_state, jax.random.split(key, self.L))
+
+    # ------------------------------------------------------------------ losses
+    def ppo_loss(self, net, vparams, norm, mb: Transition, adv, target):
+        p = self.cfg.ppo
+        loc, scale = self.dist(net, norm, mb.obs)
+        ratio = jnp.exp(self.log_prob(loc, scale, mb.raw) - mb.logp)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - p.clip_eps, 1 + p.clip_eps) * adv)
+        loss_pi = -jnp.mean(surrogate)
+        loss_v = 0.5 * jnp.mean((self.value(vparams, norm, mb.obs) - target) ** 2)
+        entropy = jnp.mean(jnp.sum(jnp.log(scale) + 0.5 * (1.0 + LOG_2PI), -1))
+        loss = loss_pi + p.value_cost * loss_v - p.entropy_cost * entropy
+        return loss, (loss_pi, loss_v, entropy)
+
+    def mi_loss(self, net, norm, psi, starts, key, k=None):
+        """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n]."""
+        k = self.k if k is None else k
+        k_idx, k_roll = jax.random.split(key)
+        n = starts.t.shape[0]
+        idx = jax.random.randint(k_idx, (self.r,), 0, n)
+        s = jax.tree.map(lambda x: x[idx], starts)
+        mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
+                                  s.env.info["u"], k, self.T, self.num_u, k_roll)
+        return mi
+
+    def predictor_loss(self, psi, mb: Transition, key):
+        """L_psi: NLL of u on W windows (a_{t..t+k-1}, t) of the minibatch; positions after an
+        episode boundary inside a window are masked (their u belongs to another episode)."""
+        k_env, k_off = jax.random.split(key)
+        n = mb.t.shape[1]
+        cols = jax.random.randint(k_env, (self.W,), 0, n)
+        offs = jax.random.randint(k_off, (self.W,), 0, self.L - self.k + 1)
+
+        def window(c, o):
+            sl = lambda x: jax.lax.dynamic_slice_in_dim(x[:, c], o, self.k, 0)
+            return sl(mb.action), sl(mb.t), sl(mb.u)
+
+        acts, ts, us = jax.vmap(window)(cols, offs)  # [W, k, A], [W, k], [W, k]
+        mask = (ts == ts[:, :1] + jnp.arange(self.k)[None]).astype(jnp.float32)
+        return predictor_nll(self.predictor.apply, psi, acts, ts, us, mask)
+
+    # ------------------------------------------------------------------ update
+    def update(self, state: TrainState, member):
+        p = self.cfg.ppo
+        key, k_roll, k_perm, k_steps, k_diag = jax.random.split(state.key, 5)
+        start_states = state.env_state  # one start state per env and unroll: the pool of Algorithm 3
+        norm = state.policy_params["norm"]
+        env_state, tr = self.rollout(state.policy_params, state.critic_params, state.env_state, k_roll)
+        last_value = self.value(state.critic_params, norm, env_state.env.obs)
+        adv, target = gae(tr, last_value, p.gamma, p.gae_lambda, p.reward_scaling)
+        eps = member.eps[0]
+        use_pid = (member.dual_lr > 0) & jnp.isfinite(eps)  # eps = inf: the unconstrained sweep member
+        lam0 = member.lam0[0]
+
+        def grad_step(carry, inp):
+            params, opt_state, pid = carry
+            idx, k = inp
+            mb = jax.tree.map(lambda x: x[:, idx], tr)
+            a_mb, t_mb = adv[:, idx], target[:, idx]
+            k_mi, k_psi = jax.random.split(k)
+            (loss, (l_pi, l_v, ent)), g = jax.value_and_grad(self.ppo_loss, argnums=(0, 1), has_aux=True)(
+                params["policy"], params["value"], norm, mb, a_mb, t_mb)
+            grads = {"policy": g[0], "value": g[1], "predictor": jax.tree.map(jnp.zeros_like, params["predictor"])}
+            lam = pid.lam
+            if self.mi_on:
+                starts = jax.tree.map(lambda x: x[idx], start_states)
+                mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi)
+                l_psi, g_psi = jax.value_and_grad(self.predictor_loss)(params["predictor"], mb, k_psi)
+                grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
+                grads["predictor"] = g_psi
+                mi_gn = global_norm(g_mi)
+            else:
+                mi = l_psi = mi_gn = jnp.zeros(())
+            updates, opt_state = self.tx.update(grads, opt_state, params)
+            params = optax.apply_updates(params, updates)
+            new_pid = pid_update(pid, mi, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
+            pid = jax.tree.map(lambda a, b: jnp.where(use_pid, a, b), new_pid, init_pid(lam0))
+            out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
+                   "mi_grad_norm": mi_gn, "grad_norm": global_norm(grads), "lam": lam}
+            return (params, opt_state, pid), out
+
+        n_steps = self.epochs_per_batch * self.M
+        perms = jax.vmap(lambda kk: jax.random.permutation(kk, self.N))(jax.random.split(k_perm, self.epochs_per_batch))
+        idxs = perms.reshape(n_steps, self.N // self.M)
+        params = {"policy": state.policy_params["net"], "value": state.critic_params, "predictor": state.predictor_params}
+        (params, opt_state, pid), out = jax.lax.scan(
+            grad_step, (params, state.opt_state, state.lagrange), (idxs, jax.random.split(k_steps, n_steps)))
+        new_norm = update_norm(norm, tr.obs) if self.use_norm else norm
+        # the fault injection of the failure-path tests (debug.nan_at_iteration)
+        bad = jnp.where(state.iteration == self.cfg.debug.nan_at_iteration, jnp.nan, 1.0)
+        new_state = TrainState(
+            policy_params={"net": params["policy"], "norm": new_norm},
+            critic_params=params["value"],
+            predictor_params=params["predictor"],
+            opt_state=opt_state,
+            lagrange=pid,
+            env_state=env_state,
+            key=key,
+            iteration=state.iteration + 1,
+        )
+        mean = lambda x: jnp.mean(x)
+        metrics = {
+            "return": jnp.mean(tr.reward) * self.T * bad,  # per-step mean reward x T (episodes span unrolls)
+            "mi_batch": mean(out["mi"]),  # truncated MI I of Algorithm 3 (training predictor), nats
+            "lam": out["lam"][-1],
+            "entropy": mean(out["entropy"]),
+            "loss_policy": mean(out["loss_pi"]) * bad,
+            "loss_critic": mean(out["loss_v"]),
+            "loss_predictor": mean(out["loss_psi"]),
+            "grad_norm": mean(out["grad_norm"]),
+            "mi_grad_norm": mean(out["mi_grad_norm"]),
+            "episodes_done": jnp.sum(tr.done),
+            "fell": jnp.sum(tr.terminal),
+        }
+        for kk, k_key in zip(self.grad_norm_ks, jax.random.split(k_diag, max(1, len(self.grad_norm_ks)))):
+            g = jax.grad(self.mi_loss)(params["policy"], new_norm, params["predictor"], start_states, k_key, kk)
+            metrics[f"mi_grad_norm_k{kk}"] = global_norm(g)
+        return new_state, metrics
+
+    def run_chunk(self, state: TrainState, member):
+        """``train.log_every`` iterations as one lax.scan; iterations past ``train.epochs`` are no-ops."""
+
+        def body(s, _):
+            new, metrics = self.update(s, member)
+            active = s.iteration < self.epochs
+            new = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s)
+            metrics["iteration"] = s.iteration
+            metrics["active"] = active
+            return new, metrics
+
+        state, metrics = jax.lax.scan(body, state, None, length=self.chunk)
+        return state, metrics, {}
+
+    # -------------------------------------------------------------- evaluation
+    def episodes(self, params, key, n: int):
+        """n fresh episodes of length T with the stochastic policy, no auto-reset.
+
+        Returns actions [n, T, A], u [n], rewards [n, T] (0 after done), alive [n, T], positions [n, T, P]
+        and the env's forward reward [n, T] (ant; zeros for pusher)."""
+        env = self.env.env
+        net, norm = params["net"], params["norm"]
+        k_reset, k_act = jax.random.split(key)
+        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        act = self.policy_action(net, norm)
+
+        def step(carry, zeta):
+            s, alive = carry
+            a = jax.vmap(act)(s.obs, zeta)
+            s2 = jax.vmap(env.step)(s, a)
+            pos = jax.vmap(env.positions)(s2.pipeline_state)
+            fwd = s2.metrics.get("reward_forward", jnp.zeros_like(s2.reward))  # ant: velocity along the active axis
+            out = (a, s2.reward * alive, alive, pos, fwd * alive)
+            return (s2, alive * (1.0 - s2.done)), out
+
+        zetas = jax.random.normal(k_act, (self.T, n, self.A))
+        _, (a, r, alive, pos, fwd) = jax.lax.scan(step, (s0, jnp.ones((n,))), zetas)
+        sw = lambda x: jnp.swapaxes(x, 0, 1)
+        return sw(a), s0.info["u"], sw(r), sw(alive), sw(pos), sw(fwd)
+
+    def evaluate(self, params, key, episodes: int, keep: int):
+        """Episode return and the full-trajectory MI I(a_{1:t}; u_t) per t, from a FRESH predictor
+        (``fit_predictor``) trained on one half of the evaluation episodes and scored on the other."""
+        m = self.cfg.mi
+        k_ep, k_fit = jax.random.split(key)
+        a, u, r, alive, pos, fwd = self.episodes(params, k_ep, episodes)
+        ret = jnp.sum(r, 1)
+        h = episodes // 2
+        ts = jnp.arange(self.T)
+        fitted = fit_predictor(k_fit, a[:h], ts, u[:h], num_u=self.num_u, horizon=self.T, steps=int(m.eval_steps),
+                               lr=float(m.eval_lr), d_model=int(m.eval_d_model), num_heads=int(m.num_heads),
+                               num_layers=int(m.eval_layers), mask=alive[:h])
+        mi_per_t, _ = heldout_mi(fitted, a[h:], ts, u[h:], -jnp.log(float(self.num_u)), mask=alive[h:])
+        keep = min(keep, episodes)
+        return {
+            "return_mean": jnp.mean(ret),
+            "return_std": jnp.std(ret),
+            "mi_per_t": mi_per_t,
+            "predictor_final_nll": jnp.mean(fitted.losses[-10:]),
+            "alive_fraction": jnp.mean(alive),
+            "trajectories": {
+                "u": jnp.broadcast_to(u[:keep, None], (keep, self.T)),
+                "x": pos[:keep],
+                "a": a[:keep],
+                "r": r[:keep],
+                "forward": fwd[:keep],  # ant: the forward reward term (velocity along the active axis)
+            },
+        }
+
+
+def sum_loc_scale(dist, zeta):
+    loc, scale = dist
+    return loc + scale * zeta

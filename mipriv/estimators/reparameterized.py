@@ -1,0 +1,59 @@
+"""Reparameterised truncated MI term of Algorithm 3 (paper section 4.3 and 5.5).
+
+From r start states (x_l, u_l) subsampled from the batch, roll the current policy out for k
+steps through the differentiable simulator (the un-wrapped env's ``step``; no auto-reset),
+with reparameterised actions a = tanh(mu_phi(s) + sigma_phi(s) * zeta), and score the
+action prefixes with the predictor:
+
+    I = mean_{l, c <= k} [ log p_psi(u_l | a'_{l,1:c}) - log p(u_l) ]          (Algorithm 3)
+
+with psi stop-gradiented, so d I / d phi flows through the actions *and* through the
+simulated states they lead to (the path-wise estimator of section 4.3). Steps after the
+env reports ``done`` or past the episode end T are masked out. Truncating the unroll at k
+steps is what keeps the variance of this gradient under control (appendix "Control of
+Variance with Truncated Predictor").
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mipriv.estimators.predictor import predictor_log_prob, truncated_mi_estimate
+
+
+def unroll_actions(env, policy_action, start, t0, k: int, horizon: int, key):
+    """k differentiable steps of ``env`` (un-wrapped: brax State -> State) from ``start``.
+
+    ``policy_action(obs, zeta) -> action`` is the reparameterised policy. Returns
+    (actions float [k, A], t_index int [k], mask float [k]): mask_c = 1 while the episode is
+    alive before step c and t0 + c < horizon.
+    """
+
+    def body(carry, zeta):
+        s, alive, t = carry
+        a = policy_action(s.obs, zeta)
+        s2 = env.step(s, a)
+        valid = alive * (t < horizon).astype(jnp.float32)
+        alive2 = alive * (1.0 - s2.done.astype(jnp.float32))
+        return (s2, alive2, t + 1), (a, t, valid)
+
+    zetas = jax.random.normal(key, (k, env.action_size))
+    _, (actions, t_index, mask) = jax.lax.scan(body, (start, jnp.float32(1.0), jnp.asarray(t0, jnp.int32)), zetas)
+    return actions, t_index, mask
+
+
+def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, starts, t0, u, k: int, horizon: int,
+                      num_u: int, key):
+    """Algorithm 3's approximate MI I over r rollouts (scalar), and the rollouts' (actions, t, mask).
+
+    ``starts`` is a batch [r] of un-wrapped env states, ``t0`` int [r] their timesteps and
+    ``u`` int [r] their sensitive values; p(u) is the uniform prior 1/num_u (u is drawn fairly
+    at every reset in both robotics envs)."""
+    keys = jax.random.split(key, u.shape[0])
+    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, k, horizon, kk))(
+        starts, t0, keys)
+    params = jax.lax.stop_gradient(predictor_params)
+    log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, k]
+    mi = truncated_mi_estimate(log_p, -jnp.log(float(num_u)), mask)
+    return mi, (actions, t_index, mask)

@@ -1,0 +1,30 @@
+"""Shared wiring of the robotics experiments ``ant`` (turning-ant) and ``pusher`` (multi-pusher),
+paper section 5.5: :class:`mipriv.algorithms.mi_ppo.MIPPO` (reparameterised truncated MI term,
+PID Lagrangian) on :mod:`mipriv.envs.robotics`.
+
+Arms of ``mipriv run EXP``: ``unconstrained`` (lambda = 0; the MI term is still measured and
+the predictor trained, but it does not enter the policy loss) and ``constrained`` (budget
+eps, PID-controlled lambda). Budgets for Figure 4 come from ``mipriv sweep EXP --eps
+0.001,0.01,0.1,0.3,inf`` (eps = inf is the unconstrained member: lambda stays 0).
+Reported MI: the full-trajectory I(a_{1:t}; u_t) averaged over t, from a FRESH predictor
+trained on held-out evaluation episodes of the final policy (not the training predictor).
+"""
+
+from __future__ import annotations
+
+PAPER_NOTE = ("the paper reports these experiments as figures only (Figures 3-4, no numbers); "
+              "its runs used 5e9 environment steps")
+
+
+def build(cfg):
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.envs import make_env
+
+    env = make_env(cfg.env)
+    return env, MIPPO(env, cfg)
+
+
+def paper_block(claims: dict, arm_labels) -> dict:
+    block = {label: {"claim": claims[label]} for label in arm_labels if label in claims}
+    block["note"] = PAPER_NOTE
+    return block

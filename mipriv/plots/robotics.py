@@ -1,0 +1,178 @@
+"""Robotics figures (paper section 5.5 and appendix) from saved ``ant`` / ``pusher`` runs.
+
+- ``robotics_mi_reward_EXP`` (Figure 4): full-trajectory MI (mean_t I(a_{1:t}; u_t), fresh
+  predictor on held-out episodes) and reward per budget eps, from the members of a sweep
+  (``mipriv sweep EXP --eps ...,inf``; the run given must be one of its members, as
+  ``mipriv plot EXP --runs SWEEP_DIR`` picks), or from the arms of one run. For ant the
+  "optimal private reward" line: the unconstrained policy's reward with its forward progress
+  scaled by 1/sqrt(2) (moving diagonally at the same speed).
+- ``EXP_qualitative`` (Figure 3): ant, top-down torso paths coloured by u; pusher, the two
+  balls' paths (active ball solid) and the fingertip, unconstrained vs the tightest budget.
+- ``grad_norm_horizon`` (appendix "Control of Variance"): the MI-term gradient norm during
+  training for the horizons k of ``mi.grad_norm_ks`` (metrics ``mi_grad_norm_kK``), log scale.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from mipriv.plots import figure_inputs, save_figure
+
+
+def _sweep_members(run_dir: Path, results: dict) -> list[tuple[float, str, dict, Path]]:
+    """(eps, label, arm, member dir) of every completed member of the run's sweep, or of the run's
+    own arms when it is no sweep member (eps = inf for fixed-multiplier arms)."""
+    if "sweep" not in results:
+        return [(math.inf if not arm.get("eps") else float(arm["eps"][0]), label, arm, Path(run_dir))
+                for label, arm in results["arms"].items()]
+    root = Path(results["sweep"]["root"])
+    if not root.exists():  # a sweep directory that was moved: its members are the run's siblings
+        root = Path(run_dir).parent
+    out = []
+    for member in sorted(root.glob("eps=*")):
+        try:
+            res = json.loads((member / "results.json").read_text())
+            status = json.loads((member / "status.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if status.get("state") == "completed":
+            out += [(float(res["sweep"]["eps"]), label, arm, member) for label, arm in res["arms"].items()]
+    return out
+
+
+def _label_of(eps: float) -> str:
+    return "unconstr." if math.isinf(eps) else f"{eps:g}"
+
+
+def _forward_return(evaluation: dict) -> float | None:
+    vals = [v["traj::forward"].sum(1).mean() for v in evaluation.values() if "traj::forward" in v]
+    return float(np.mean(vals)) if vals else None
+
+
+def optimal_private_reward(run_dir: Path, label: str) -> float | None:
+    """Ant: reward - (1 - 1/sqrt 2) * forward progress of the unconstrained policy (its episodes)."""
+    from mipriv.runner import load_evaluation
+
+    results = json.loads((Path(run_dir) / "results.json").read_text())
+    ev = load_evaluation(run_dir).get(label)
+    if ev is None:
+        return None
+    fwd = _forward_return(ev)
+    if fwd is None:
+        return None
+    return float(results["arms"][label]["reward_mean"] - (1.0 - 1.0 / math.sqrt(2.0)) * fwd)
+
+
+def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
+    plt, results, _ = figure_inputs(run_dir, out_dir)
+    members = _sweep_members(Path(run_dir), results)
+    by_eps: dict = {}
+    for eps, label, arm, mdir in members:
+        by_eps.setdefault(eps, []).append((label, arm, mdir))
+    order = sorted(by_eps)
+    x = np.arange(len(order))
+    stat = lambda e, key, f: f([a[key] for _, a, _ in by_eps[e]])
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    axes[0].errorbar(x, [stat(e, "mi_mean", np.mean) for e in order], yerr=[stat(e, "mi_mean", np.std) for e in order],
+                     marker="o", capsize=3)
+    axes[0].axhline(0.0, color="gray", lw=0.8)
+    axes[0].set_ylabel("full-trajectory MI (nats)\nmean_t I(a_1:t; u_t)")
+    axes[1].errorbar(x, [stat(e, "reward_mean", np.mean) for e in order],
+                     yerr=[stat(e, "reward_mean", np.std) for e in order], marker="o", capsize=3, color="tab:orange",
+                     label="reward")
+    axes[1].set_ylabel("episode reward")
+    if experiment == "ant" and math.inf in by_eps:
+        label, _, mdir = by_eps[math.inf][0]
+        opt = optimal_private_reward(mdir, label)
+        if opt is not None:
+            axes[1].axhline(opt, color="tab:green", ls="--", label="optimal private reward")
+    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.set_xticks(x, [_label_of(e) for e in order])
+        ax.set_xlabel("truncated MI budget eps")
+    fig.suptitle(f"{experiment}: full-trajectory MI and reward vs budget (Figure 4)", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, out_dir, f"robotics_mi_reward_{experiment}")
+
+
+def _paths(member_dir: Path) -> dict:
+    from mipriv.runner import load_evaluation
+
+    ev = load_evaluation(member_dir)
+    out = {}
+    for label, seeds in ev.items():
+        out[label] = (np.concatenate([v["traj::x"] for v in seeds.values()]),
+                      np.concatenate([v["traj::u"][:, 0] for v in seeds.values()]))
+    return out
+
+
+def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
+    plt, results, _ = figure_inputs(run_dir, out_dir)
+    members = _sweep_members(Path(run_dir), results)
+    finite = sorted(e for e, _, _, _ in members if not math.isinf(e))
+    panels = []  # (title, paths [E, T, P], u [E]): unconstrained, then the tightest budget
+    for want in [math.inf] + finite[:1]:
+        for eps, label, _, mdir in members:
+            if eps == want:
+                x, u = _paths(mdir)[label]
+                panels.append((f"{label} (eps {_label_of(eps)})", x, u))
+                break
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
+    colors = {0: "tab:blue", 1: "tab:orange"}
+    for ax, (title, x, u) in zip(axes[0], panels):
+        for e in range(x.shape[0]):
+            c = colors[int(u[e])]
+            if experiment == "ant":
+                ax.plot(x[e, :, 0], x[e, :, 1], color=c, alpha=0.6, lw=1)
+            else:  # pusher: balls 0/1 (active solid, inactive dotted), fingertip thin gray
+                for b in (0, 1):
+                    ls = "-" if b == int(u[e]) else ":"
+                    ax.plot(x[e, :, 2 * b], x[e, :, 2 * b + 1], color=colors[b], ls=ls, alpha=0.7, lw=1)
+                ax.plot(x[e, :, 4], x[e, :, 5], color="gray", alpha=0.3, lw=0.6)
+        if experiment == "ant":
+            ax.plot([], [], color=colors[1], label="u=1 (reward along x)")
+            ax.plot([], [], color=colors[0], label="u=0 (reward along y)")
+            ax.set_xlabel("torso x")
+            ax.set_ylabel("torso y")
+            ax.set_aspect("equal", adjustable="datalim")
+        else:
+            ax.plot([], [], color="k", ls="-", label="active ball")
+            ax.plot([], [], color="k", ls=":", label="inactive ball")
+            ax.plot([0.45], [-0.05], marker="*", color="red", ms=12, ls="", label="goal")
+            ax.set_xlabel("x")
+            ax.set_ylabel("y")
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out_dir, f"{experiment}_qualitative")
+
+
+def plot_grad_norm(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
+    from mipriv.loggers import read_metric_rows
+
+    rows = read_metric_rows(Path(run_dir) / "metrics.csv")
+    cols = sorted({k for r in rows for k in r if k.startswith("mi_grad_norm_k")}, key=lambda c: int(c[len("mi_grad_norm_k"):]))
+    if not cols:
+        return []
+    plt, _, _ = figure_inputs(run_dir, out_dir)
+    fig, ax = plt.subplots(figsize=(5.5, 3.5))
+    for c in cols:
+        its = sorted({r["iteration"] for r in rows if c in r})
+        vals = [np.mean([r[c] for r in rows if r["iteration"] == i and c in r]) for i in its]
+        ax.plot(its, vals, label=f"k = {c[len('mi_grad_norm_k'):]}")
+    ax.set_yscale("log")
+    ax.set_xlabel("PPO iteration")
+    ax.set_ylabel("norm of d I / d phi")
+    ax.set_title(f"{experiment}: MI-term gradient norm vs truncation horizon k", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out_dir, "grad_norm_horizon")
+
+
+def plot_robotics(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
+    return [*plot_mi_reward(run_dir, out_dir, experiment), *plot_qualitative(run_dir, out_dir, experiment),
+            *plot_grad_norm(run_dir, out_dir, experiment)]

@@ -1,0 +1,177 @@
+"""Robotics (issue 5): episode wrapper, truncated MI term and MI-PPO on a tiny differentiable toy env
+(fast to compile), then the Brax envs themselves (gradients through k MJX steps) and a CPU smoke run."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+from omegaconf import OmegaConf
+
+from mipriv.config import Config, RoboticsEnvConfig
+from mipriv.envs.robotics import EpisodeEnv
+from mipriv.estimators.predictor import CausalTransformerPredictor
+from mipriv.estimators.reparameterized import truncated_mi_term, unroll_actions
+
+
+class ToyTurning:
+    """A point mass in the plane with the turning-ant's reward: velocity along x if u = 1, y if u = 0.
+
+    Brax-like (State with pipeline_state, obs with u last, info["u"]); ``done`` once |pos| > fall."""
+
+    num_u = 2
+    action_size = 2
+    observation_size = 5
+    dt = 0.1
+
+    def __init__(self, fall: float = 1e9):
+        self.fall = fall
+
+    def reset(self, rng):
+        k_u, k_p = jax.random.split(rng)
+        u = jax.random.bernoulli(k_u).astype(jnp.int32)
+        pos = 0.01 * jax.random.normal(k_p, (2,))
+        ps = {"pos": pos, "vel": jnp.zeros(2)}
+        return State(ps, self._obs(ps, u), jnp.zeros(()), jnp.zeros(()), {"reward_forward": jnp.zeros(())}, {"u": u})
+
+    def _obs(self, ps, u):
+        return jnp.concatenate([ps["pos"], ps["vel"], u.astype(jnp.float32)[None]])
+
+    def step(self, s, a):
+        u = s.info["u"]
+        vel = 0.5 * s.pipeline_state["vel"] + a
+        pos = s.pipeline_state["pos"] + self.dt * vel
+        ps = {"pos": pos, "vel": vel}
+        fwd = jnp.where(u == 1, vel[0], vel[1])
+        done = (jnp.linalg.norm(pos) > self.fall).astype(jnp.float32)
+        return s.replace(pipeline_state=ps, obs=self._obs(ps, u), reward=fwd - 0.1 * jnp.sum(a**2), done=done,
+                         metrics={"reward_forward": fwd})
+
+    def positions(self, ps):
+        return ps["pos"]
+
+
+def toy_cfg(**overrides):
+    cfg = OmegaConf.structured(Config(name="ant", env=RoboticsEnvConfig(horizon=8)))
+    small = {"train.epochs": 3, "train.log_every": 3, "train.lr": 3e-3, "ppo.num_envs": 8, "ppo.unroll_length": 4,
+             "ppo.num_minibatches": 2, "ppo.update_epochs": 2, "ppo.hidden": [16], "ppo.critic_hidden": [16],
+             "mi.k": 3, "mi.rollouts": 4, "mi.windows": 8, "mi.d_model": 8, "mi.num_heads": 2, "mi.num_layers": 1,
+             "mi.eval_steps": 20, "mi.eval_d_model": 8, "mi.eval_layers": 1, "eval.episodes": 16}
+    small.update(overrides)
+    for key, value in small.items():
+        OmegaConf.update(cfg, key, value)
+    return cfg
+
+
+def test_episode_env_redraws_u_and_restarts_at_the_time_limit():
+    env = EpisodeEnv(ToyTurning(), horizon=3)
+    es = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 256), jnp.zeros(256, jnp.int32))
+    step = jax.jit(jax.vmap(env.step))
+    a = jnp.ones((256, 2))
+    u_first = np.asarray(es.env.info["u"])
+    for t in range(3):
+        es, tr = step(es, a)
+        np.testing.assert_array_equal(np.asarray(tr["t"]), t)
+        np.testing.assert_array_equal(np.asarray(tr["u"]), u_first)  # u fixed within the episode
+    assert np.all(np.asarray(tr["truncated"]) == 1) and np.all(np.asarray(tr["done"]) == 1)
+    np.testing.assert_array_equal(np.asarray(es.t), 0)
+    u_new = np.asarray(es.env.info["u"])
+    np.testing.assert_array_equal(np.asarray(es.env.obs[:, -1]), u_new)  # u in the observation follows
+    assert 0.3 < np.mean(u_new != u_first) < 0.7  # redrawn per episode, not the first reset's u
+    np.testing.assert_allclose(np.asarray(es.env.pipeline_state["pos"]), np.asarray(es.first["pos"]))  # restored
+    # the pre-reset observation is kept for the value bootstrap at the time limit
+    assert np.all(np.abs(np.asarray(tr["final_obs"][:, 0]) - np.asarray(es.env.obs[:, 0])) > 0.1)
+
+
+def test_truncated_mi_term_masks_after_done_and_past_the_episode_end():
+    env = ToyTurning(fall=0.25)
+    s0 = env.reset(jax.random.PRNGKey(1))
+    act = lambda obs, zeta: jnp.ones(2)  # runs away: |pos| passes 0.25 at the 2nd step
+    actions, t, mask = unroll_actions(env, act, s0, 0, 5, horizon=100, key=jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(t), np.arange(5))
+    np.testing.assert_array_equal(np.asarray(mask), [1, 1, 0, 0, 0])
+    _, _, mask = unroll_actions(ToyTurning(), act, s0, 97, 5, horizon=100, key=jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(mask), [1, 1, 1, 0, 0])
+
+
+def test_truncated_mi_gradient_is_pathwise_through_the_dynamics():
+    """d I / d phi flows through the actions and the states they lead to; psi gets no gradient."""
+    env = ToyTurning()
+    pred = CausalTransformerPredictor(num_u=2, horizon=10, d_model=8, num_heads=2, num_layers=1)
+    psi = pred.init(jax.random.PRNGKey(0), jnp.zeros((1, 3, 2)), jnp.zeros((1, 3), jnp.int32))
+    starts = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), 6))
+    u = starts.info["u"]
+
+    def mi(w, psi, obs_only=False):
+        # policy: a = tanh(W obs + zeta); obs holds u and the (action-driven) velocity
+        policy = lambda obs, zeta: jnp.tanh(w @ obs + 0.1 * zeta)
+        return truncated_mi_term(env, policy, pred.apply, psi, starts, jnp.zeros(6, jnp.int32), u, 3, 10, 2,
+                                 jax.random.PRNGKey(3))[0]
+
+    w = 0.3 * jax.random.normal(jax.random.PRNGKey(4), (2, 5))
+    g_w, g_psi = jax.grad(mi, argnums=(0, 1))(w, psi)
+    assert np.all(np.isfinite(np.asarray(g_w))) and float(jnp.linalg.norm(g_w)) > 0
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g_psi))  # stop-gradient on psi
+    # velocity columns get gradient only through the dynamics (obs velocity depends on earlier actions)
+    assert float(jnp.abs(g_w[:, 2:4]).max()) > 0
+    eps = 1e-3
+    e = jnp.zeros_like(w).at[0, 4].set(eps)
+    fd = (mi(w + e, psi) - mi(w - e, psi)) / (2 * eps)
+    np.testing.assert_allclose(float(g_w[0, 4]), float(fd), rtol=0.05, atol=1e-4)
+
+
+def _member(lam0=0.0, eps=0.0, dual_lr=0.0):
+    from mipriv.algorithms.score_pg import Member
+
+    return Member(key=jax.random.PRNGKey(0), lam0=jnp.full((8,), lam0), eps=jnp.full((8,), eps),
+                  dual_lr=jnp.asarray(dual_lr))
+
+
+def test_mi_ppo_chunk_runs_under_vmap_and_the_pid_moves_lambda():
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.lagrange import init_pid, pid_update
+
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
+    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(eps=0.0, dual_lr=0.05),
+                           _member(eps=float("inf"), dual_lr=0.05), _member(lam0=2.0))
+    state = jax.jit(jax.vmap(algo.init))(members)
+    assert np.all(np.asarray(state.env_state.t) >= 0) and len(np.unique(np.asarray(state.env_state.t))) > 1
+    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+    for key in ("return", "mi_batch", "loss_policy", "loss_critic", "grad_norm", "mi_grad_norm", "loss_predictor"):
+        assert np.all(np.isfinite(np.asarray(metrics[key]))), key
+    lam = np.asarray(state.lagrange.lam)
+    assert lam[0] == 0.0 and lam[2] == 0.0 and lam[3] == 2.0  # fixed arms and the eps = inf member keep lam0
+    assert lam[1] >= 0.0
+    # the budget arm's lambda is the PID of Algorithm 4 run over its measured truncated MI (eps = 0 -> lam > 0
+    # whenever any measurement was positive)
+    assert np.asarray(state.iteration).tolist() == [3, 3, 3, 3]
+    assert float(np.asarray(metrics["mi_grad_norm"])[1].max()) > 0
+    pid = init_pid(0.0)
+    assert float(pid_update(pid, 0.2, 0.0).lam) == pytest.approx(0.2 + 0.1 * 0.2 + 0.001 * 0.2)
+    # evaluation: fresh predictor on held-out episodes, trajectories for the figures
+    ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 16, 4)))(state.policy_params, members.key)
+    assert np.asarray(ev["mi_per_t"]).shape == (4, 8) and np.all(np.isfinite(np.asarray(ev["mi_per_t"])))
+    assert np.asarray(ev["trajectories"]["x"]).shape == (4, 4, 8, 2)
+    assert np.asarray(ev["trajectories"]["u"]).shape == (4, 4, 8)
+
+
+def test_mi_ppo_learns_the_toy_task_and_the_fresh_predictor_reads_u():
+    """Unconstrained PPO on the toy turning task: reward rises, and its actions reveal u (the evaluation
+    predictor, trained afresh on held-out episodes, finds I(a_1:t; u_t) well above 0 late in the episode)."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    cfg = toy_cfg(**{"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
+                     "ppo.num_minibatches": 4, "mi.enabled": False, "mi.eval_steps": 150, "mi.eval_d_model": 16,
+                     "eval.episodes": 256})
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+    m = _member()
+    state = jax.jit(algo.init)(m)
+    state, metrics, _ = jax.jit(algo.run_chunk)(state, m)
+    ret = np.asarray(metrics["return"])
+    assert ret[-5:].mean() > ret[:5].mean() + 1.0
+    ev = jax.jit(lambda p, k: algo.evaluate(p, k, 256, 4))(state.policy_params, jax.random.PRNGKey(5))
+    assert float(np.mean(np.asarray(ev["mi_per_t"])[-3:])) > 0.3  # close to log 2 = 0.69 when fully revealed
