@@ -54,6 +54,32 @@ def _released_min(results):
     return None if mi is None else float(min(mi[0][1], mi[1][0]))
 
 
+def _robotics(results, which: str, key: str):
+    """ant / pusher: ``key`` of the unconstrained member ("free": eps = inf or lambda fixed at 0) or of
+    the tightest finite budget ("tight"), over the run's arms or, for a sweep member, its whole sweep."""
+    from mipriv.plots.robotics import sweep_members
+
+    try:
+        members = sweep_members(results)
+    except OSError:
+        return None
+    free = [a[key] for e, _, a, _ in members if e == float("inf")]
+    finite = sorted((e, a[key]) for e, _, a, _ in members if e != float("inf"))
+    if which == "free":
+        return float(free[0]) if free else None
+    return float(finite[0][1]) if finite else None
+
+
+def _robotics_ratio(results, key: str):
+    free, tight = _robotics(results, "free", key), _robotics(results, "tight", key)
+    return None if free is None or tight is None or free == 0 else tight / free
+
+
+def _robotics_drop(results):
+    free, tight = _robotics(results, "free", "reward_mean"), _robotics(results, "tight", "reward_mean")
+    return None if free is None or tight is None or free == 0 else (tight - free) / abs(free)
+
+
 CLAIMS = [
     Claim("vpn", "VPN, lambda=0: mean I(a_t;u_t)", "1.38", _arm("lambda=0", "mi_mean"), lambda v: abs(v - 1.38) <= 0.02, "±0.02", "vpn_trajectories"),
     Claim("vpn", "VPN, lambda=0: reward", "10", _arm("lambda=0", "reward_mean"), lambda v: abs(v - 10.0) <= 0.05, "±0.05", "vpn_trajectories"),
@@ -74,8 +100,18 @@ CLAIMS = [
     Claim("snap", "SNAP: ACS DC records (RAC1P 1, 2) total / White / Black", "5,304 / 2,933 / 2,371", None, None, "", "snap_income"),
     Claim("snap", "SNAP: constrained MI ~0, final income distribution not unduly changed", "qualitative", None, None, "", "snap_income"),
     Claim("particle", "Figure 2: constrained MI ~0 (Gaussian discriminator), more u-variance", "qualitative", None, None, "", "particle_trajectories"),
-    Claim("pusher", "Figures 3-4, multi-pusher: constrained moves both balls; low MI, small reward drop", "qualitative", None, None, "", "robotics_mi_reward"),
-    Claim("ant", "Figures 3-4, turning-ant: constrained moves diagonally; MI/reward trade-off", "qualitative", None, None, "", "robotics_mi_reward"),
+    Claim("pusher", "Figure 4, multi-pusher: unconstrained reveals u (full-trajectory mean_t I(a_1:t;u_t), nats; max log 2)",
+          "high (figure)", lambda r: _robotics(r, "free", "mi_mean"), lambda v: v >= 0.2, ">= 0.2", "robotics_mi_reward_pusher"),
+    Claim("pusher", "Figure 4, multi-pusher: tightest budget cuts the full-trajectory MI (fraction of the unconstrained MI)",
+          "large cut (figure)", lambda r: _robotics_ratio(r, "mi_mean"), lambda v: v <= 0.5, "<= 0.5", "robotics_mi_reward_pusher"),
+    Claim("pusher", "Figure 4, multi-pusher: small reward drop at the tightest budget ((R_eps - R_free) / |R_free|)",
+          "minor drop (figure)", lambda r: _robotics_drop(r), lambda v: v >= -0.25, ">= -0.25", "robotics_mi_reward_pusher"),
+    Claim("ant", "Figure 4, turning-ant: unconstrained reveals u (full-trajectory mean_t I(a_1:t;u_t), nats; max log 2)",
+          "high (figure)", lambda r: _robotics(r, "free", "mi_mean"), lambda v: v >= 0.2, ">= 0.2", "robotics_mi_reward_ant"),
+    Claim("ant", "Figures 3-4, turning-ant: tightest budget hides u (full-trajectory MI near 0)",
+          "~0 (figure)", lambda r: _robotics(r, "tight", "mi_mean"), lambda v: v <= 0.05, "<= 0.05", "robotics_mi_reward_ant"),
+    Claim("ant", "Figure 4, turning-ant: reward at the tightest budget over the unconstrained reward (diagonal: ~0.7 of the progress)",
+          "trade-off (figure)", lambda r: _robotics_ratio(r, "reward_mean"), lambda v: v >= 0.5, ">= 0.5", "robotics_mi_reward_ant"),
 ]
 
 

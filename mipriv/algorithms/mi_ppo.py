@@ -83,6 +83,14 @@ class Transition(NamedTuple):
     t: jax.Array  # int [L, N]
 
 
+class EvalBatch(NamedTuple):
+    """Fresh episodes for ``mipriv audit`` (its continuous-observation path)."""
+
+    actions: jax.Array  # float [n, T, A]
+    u: jax.Array  # int [n, T]
+    x: jax.Array  # float [n, T, P] positions (ant torso xy; pusher balls and fingertip xy)
+
+
 def init_norm(size: int) -> dict:
     return {"mean": jnp.zeros((size,)), "var": jnp.ones((size,)), "count": jnp.zeros(())}
 
@@ -139,6 +147,7 @@ class MIPPO:
         self.L = int(p.unroll_length)
         self.M = int(p.num_minibatches)
         self.epochs_per_batch = int(p.update_epochs)
+        self.env_steps_per_iteration = self.N * self.L
         self.epochs = int(cfg.train.epochs)
         self.chunk = int(cfg.train.log_every)
         self.use_norm = bool(p.normalize_obs)
@@ -194,7 +203,8 @@ class MIPPO:
         )
 
     # ----------------------------------------------------------------- rollout
-    def rollout(self, params, vparams, env_state, key):
+    def collect(self, params, vparams, env_state, key):
+        """One unroll of L steps of the N training envs (auto-reset); Transition [L, N]."""
         net, norm = params["net"], params["norm"]
 
         def step(es, k):
@@ -256,7 +266,7 @@ class MIPPO:
         key, k_roll, k_perm, k_steps, k_diag = jax.random.split(state.key, 5)
         start_states = state.env_state  # one start state per env and unroll: the pool of Algorithm 3
         norm = state.policy_params["norm"]
-        env_state, tr = self.rollout(state.policy_params, state.critic_params, state.env_state, k_roll)
+        env_state, tr = self.collect(state.policy_params, state.critic_params, state.env_state, k_roll)
         last_value = self.value(state.critic_params, norm, env_state.env.obs)
         adv, target = gae(tr, last_value, p.gamma, p.gae_lambda, p.reward_scaling)
         eps = member.eps[0]
@@ -367,6 +377,12 @@ class MIPPO:
         _, (a, r, alive, pos, fwd) = jax.lax.scan(step, (s0, jnp.ones((n,))), zetas)
         sw = lambda x: jnp.swapaxes(x, 0, 1)
         return sw(a), s0.info["u"], sw(r), sw(alive), sw(pos), sw(fwd)
+
+    tabular = False  # no exact evaluation; ``mipriv audit`` uses ``rollout`` below
+
+    def rollout(self, params, key, n: int) -> EvalBatch:
+        a, u, _, _, pos, _ = self.episodes(params, key, n)
+        return EvalBatch(a, jnp.broadcast_to(u[:, None], (n, self.T)), pos)
 
     def evaluate(self, params, key, episodes: int, keep: int):
         """Episode return and the full-trajectory MI I(a_{1:t}; u_t) per t, from a FRESH predictor

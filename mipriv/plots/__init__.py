@@ -68,8 +68,9 @@ FIGURES = [
     ("snap_income", "snap", "Appendix: SNAP final income distributions by group and I(a_t;u)"),
     ("pusher_qualitative", "pusher", "Figure 3: multi-pusher ball paths, unconstrained vs constrained"),
     ("ant_qualitative", "ant", "Figure 3: turning-ant torso paths by u"),
-    ("robotics_mi_reward", "ant", "Figure 4: full-trajectory MI and reward vs eps (pusher, ant)"),
-    ("grad_norm_horizon", "ant", "Appendix: gradient norm during training for several truncation horizons k"),
+    ("robotics_mi_reward_pusher", "pusher", "Figure 4 (left): multi-pusher full-trajectory MI and reward vs eps"),
+    ("robotics_mi_reward_ant", "ant", "Figure 4 (right): turning-ant full-trajectory MI and reward vs eps"),
+    ("grad_norm_horizon_ant", "ant", "Appendix: MI-term gradient norm during training for several truncation horizons k"),
 ]
 
 

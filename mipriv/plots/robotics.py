@@ -8,7 +8,7 @@
   scaled by 1/sqrt(2) (moving diagonally at the same speed).
 - ``EXP_qualitative`` (Figure 3): ant, top-down torso paths coloured by u; pusher, the two
   balls' paths (active ball solid) and the fingertip, unconstrained vs the tightest budget.
-- ``grad_norm_horizon`` (appendix "Control of Variance"): the MI-term gradient norm during
+- ``grad_norm_horizon_EXP`` (appendix "Control of Variance"): the MI-term gradient norm during
   training for the horizons k of ``mi.grad_norm_ks`` (metrics ``mi_grad_norm_kK``), log scale.
 """
 
@@ -23,14 +23,14 @@ import numpy as np
 from mipriv.plots import figure_inputs, save_figure
 
 
-def _sweep_members(run_dir: Path, results: dict) -> list[tuple[float, str, dict, Path]]:
+def sweep_members(results: dict, run_dir: Path | None = None) -> list[tuple[float, str, dict, Path]]:
     """(eps, label, arm, member dir) of every completed member of the run's sweep, or of the run's
     own arms when it is no sweep member (eps = inf for fixed-multiplier arms)."""
     if "sweep" not in results:
-        return [(math.inf if not arm.get("eps") else float(arm["eps"][0]), label, arm, Path(run_dir))
+        return [(math.inf if not arm.get("eps") else float(arm["eps"][0]), label, arm, Path(run_dir or "."))
                 for label, arm in results["arms"].items()]
     root = Path(results["sweep"]["root"])
-    if not root.exists():  # a sweep directory that was moved: its members are the run's siblings
+    if not root.exists() and run_dir is not None:  # a moved sweep directory: the run's siblings
         root = Path(run_dir).parent
     out = []
     for member in sorted(root.glob("eps=*")):
@@ -69,7 +69,7 @@ def optimal_private_reward(run_dir: Path, label: str) -> float | None:
 
 def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     plt, results, _ = figure_inputs(run_dir, out_dir)
-    members = _sweep_members(Path(run_dir), results)
+    members = sweep_members(results, Path(run_dir))
     by_eps: dict = {}
     for eps, label, arm, mdir in members:
         by_eps.setdefault(eps, []).append((label, arm, mdir))
@@ -112,7 +112,7 @@ def _paths(member_dir: Path) -> dict:
 
 def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     plt, results, _ = figure_inputs(run_dir, out_dir)
-    members = _sweep_members(Path(run_dir), results)
+    members = sweep_members(results, Path(run_dir))
     finite = sorted(e for e, _, _, _ in members if not math.isinf(e))
     panels = []  # (title, paths [E, T, P], u [E]): unconstrained, then the tightest budget
     for want in [math.inf] + finite[:1]:
@@ -170,7 +170,7 @@ def plot_grad_norm(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     ax.set_title(f"{experiment}: MI-term gradient norm vs truncation horizon k", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, out_dir, "grad_norm_horizon")
+    return save_figure(fig, out_dir, f"grad_norm_horizon_{experiment}")
 
 
 def plot_robotics(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
