@@ -342,6 +342,8 @@ def validate(cfg) -> None:
 
 def validate_robotics(cfg) -> None:
     p, m = cfg.ppo, cfg.mi
+    if cfg.env.backend not in ("mjx", "generalized", "positional"):
+        raise UserError(f"env.backend must be one of ('mjx', 'generalized', 'positional'), got {cfg.env.backend!r}")
     for key, value in {"ppo.num_envs": p.num_envs, "ppo.unroll_length": p.unroll_length,
                        "ppo.num_minibatches": p.num_minibatches, "ppo.update_epochs": p.update_epochs,
                        "mi.k": m.k, "mi.rollouts": m.rollouts, "mi.windows": m.windows, "mi.eval_steps": m.eval_steps,

@@ -1,0 +1,76 @@
+"""`mipriv run/sweep/plot/audit/report` on ant and pusher (CPU smoke configuration, +preset=robotics_smoke).
+
+Bad input is rejected before anything compiles (default suite). The end-to-end smoke runs compile MJX
+programs (the PPO step, the reverse-mode k-step unroll, the evaluation), minutes on 2 CPU cores: slow."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+SMOKE = ["+preset=robotics_smoke", "progress=false"]
+
+
+def mipriv(*args, timeout=3000):
+    return subprocess.run([sys.executable, "-m", "mipriv", *args], capture_output=True, text=True,
+                          env=dict(os.environ), timeout=timeout)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("ppo.num_envs=5", "must be a multiple of ppo.num_minibatches"),
+    ("mi.k=9", "mi.k=9 must be <= ppo.unroll_length"),
+    ("env.backend=spring", "env.backend must be one of"),
+    ("mi.grad_norm_ks=[0]", "mi.grad_norm_ks must be > 0"),
+])
+def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, message):
+    from mipriv.cli import main
+
+    assert main(["run", "ant", *SMOKE, override, f"hydra.run.dir={tmp_path / 'r'}"]) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("mipriv: error")]
+    assert len(lines) == 1 and message in lines[0], err
+    assert not (tmp_path / "r").exists()  # rejected before a run directory is made
+
+
+@pytest.mark.slow
+def test_ant_smoke_run_plot_audit_report(tmp_path):
+    run_dir = tmp_path / "ant"
+    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads((run_dir / "results.json").read_text())
+    assert set(results["arms"]) == {"unconstrained", "constrained"}
+    for arm in results["arms"].values():
+        assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"]))
+        assert np.isfinite(arm["reward_mean"])
+    with np.load(run_dir / "evaluation.npz") as ev:
+        assert ev["unconstrained::0::traj::x"].shape == (2, 10, 2)  # torso xy per step
+    assert (run_dir / "checkpoint" / "LATEST.json").exists()
+    header = (run_dir / "metrics.csv").read_text().splitlines()[0]
+    assert "mi_grad_norm_k1" in header and "mi_grad_norm_k2" in header and "lam" in header
+    plot = mipriv("plot", "ant", "--runs", str(run_dir))
+    assert plot.returncode == 0, plot.stderr
+    for stem in ("robotics_mi_reward_ant", "ant_qualitative", "grad_norm_horizon_ant"):
+        assert (run_dir / "figures" / f"{stem}.png").is_file(), stem
+    audit = mipriv("audit", str(run_dir), "--threat", "a_t", "--n", "100")
+    assert audit.returncode == 0, audit.stderr
+    report = mipriv("report", "--runs", str(tmp_path))
+    assert report.returncode == 0 and "turning-ant" in report.stdout
+
+
+@pytest.mark.slow
+def test_pusher_sweep_with_unconstrained_member(tmp_path):
+    root = tmp_path / "sweep"
+    proc = mipriv("sweep", "pusher", "--eps", "0.01,inf", *SMOKE, f"hydra.sweep.dir={root}")
+    assert proc.returncode == 0, proc.stderr
+    free = json.loads((root / "eps=inf_seed=0" / "results.json").read_text())["arms"]["eps=inf"]
+    assert free["lam_final"] == 0.0  # eps = inf: lambda stays at lam_init
+    plot = mipriv("plot", "pusher", "--runs", str(root))
+    assert plot.returncode == 0, plot.stderr
+    figs = root / "eps=0.01_seed=0" / "figures"
+    figs = figs if figs.exists() else root / "eps=inf_seed=0" / "figures"
+    assert (figs / "robotics_mi_reward_pusher.png").is_file() and (figs / "pusher_qualitative.png").is_file()

@@ -1,0 +1,69 @@
+"""The Brax robotics envs on MJX: reverse-mode gradients through k steps are finite (the pusher's XML
+solver settings would need a lax.while_loop), u is in the observation and picks the rewarded axis / ball.
+
+One compile per env (a vmapped value_and_grad over the two values of u); these are the slow-to-compile
+tests of the default suite (MJX on CPU)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mipriv.envs.robotics import EpisodeEnv, MultiPusher, TurningAnt, _set_u
+
+K = 2
+
+
+def _grads_both_u(env, k: int = K):
+    s0 = env.reset(jax.random.PRNGKey(0))
+    starts = jax.tree.map(lambda a, b: jnp.stack([a, b]), _set_u(s0, jnp.int32(0)), _set_u(s0, jnp.int32(1)))
+    actions = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (k, env.action_size))
+
+    def ret(acts, s):
+        def body(carry, a):
+            st, alive = carry
+            st2 = env.step(st, a)
+            return (st2, alive * (1.0 - st2.done)), (st2.reward * alive, st2.metrics, st2.obs)
+
+        _, (r, metrics, obs) = jax.lax.scan(body, (s, 1.0), acts)
+        return jnp.sum(r), (r, metrics, obs)
+
+    f = jax.jit(jax.vmap(jax.value_and_grad(ret, has_aux=True), in_axes=(None, 0)))
+    (total, (r, metrics, obs)), g = f(actions, starts)
+    return s0, actions, np.asarray(total), np.asarray(r), jax.tree.map(np.asarray, metrics), np.asarray(obs), np.asarray(g)
+
+
+def test_turning_ant_gradients_and_reward_axis():
+    env = TurningAnt(backend="mjx")
+    s0, actions, total, r, metrics, obs, g = _grads_both_u(env)
+    assert np.all(np.isfinite(g)) and np.all(np.abs(g).sum(axis=(1, 2)) > 0)
+    np.testing.assert_array_equal(obs[:, :, -1], [[0.0] * K, [1.0] * K])  # u is the last observation entry
+    ctrl = 0.5 * np.sum(np.asarray(actions) ** 2, -1)
+    for u in (0, 1):  # same physics, the rewarded axis follows u
+        vel = metrics["x_velocity"][u] if u == 1 else metrics["y_velocity"][u]
+        np.testing.assert_allclose(r[u], vel + 1.0 - ctrl, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(metrics["x_velocity"][0], metrics["x_velocity"][1], rtol=1e-5, atol=1e-5)
+    assert EpisodeEnv(env, 100).obs_size == 28
+
+
+def test_multi_pusher_gradients_and_active_ball():
+    env = MultiPusher(backend="mjx")
+    assert env.sys.opt.iterations == 1 and env.sys.opt.ls_iterations == 4  # reverse-differentiable solver
+    s0, actions, total, r, metrics, obs, g = _grads_both_u(env)
+    assert np.all(np.isfinite(g)) and np.all(np.abs(g).sum(axis=(1, 2)) > 0)
+    np.testing.assert_array_equal(obs[:, :, -1], [[0.0] * K, [1.0] * K])
+    # obs: q[:7], qd[:7], fingertip, ball 0, ball 1, goal (xyz each), u
+    ball0, ball1, goal = np.asarray(s0.obs[17:20]), np.asarray(s0.obs[20:23]), np.asarray(s0.obs[23:26])
+    assert np.linalg.norm(ball0[:2] - ball1[:2]) > 1e-3  # two balls, drawn independently
+    np.testing.assert_allclose(metrics["reward_dist"][0, 0], -np.linalg.norm(ball0 - goal), rtol=1e-4)
+    np.testing.assert_allclose(metrics["reward_dist"][1, 0], -np.linalg.norm(ball1 - goal), rtol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["generalized", "positional"])
+def test_other_backends_differentiate(backend):
+    for cls in (TurningAnt, MultiPusher):
+        *_, g = _grads_both_u(cls(backend=backend))
+        assert np.all(np.isfinite(g))
