@@ -159,19 +159,28 @@ def test_mi_ppo_chunk_runs_under_vmap_and_the_pid_moves_lambda():
     assert np.asarray(ev["trajectories"]["u"]).shape == (4, 4, 8)
 
 
-def test_mi_ppo_learns_the_toy_task_and_the_fresh_predictor_reads_u():
-    """Unconstrained PPO on the toy turning task: reward rises, and its actions reveal u (the evaluation
-    predictor, trained afresh on held-out episodes, finds I(a_1:t; u_t) well above 0 late in the episode)."""
+def test_mi_constraint_hides_u_on_the_toy_turning_task():
+    """Algorithm 3 end to end on the toy turning task (the turning-ant in miniature): unconstrained PPO
+    moves along the active axis and its actions reveal u (fresh held-out predictor: I(a_1:t; u_t) ~ log 2);
+    with eps = 0.01 and the PID lambda it moves diagonally for both u, I ~ 0, at little cost in reward."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    cfg = toy_cfg(**{"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
-                     "ppo.num_minibatches": 4, "mi.enabled": False, "mi.eval_steps": 150, "mi.eval_d_model": 16,
-                     "eval.episodes": 256})
+    cfg = toy_cfg(**{"train.epochs": 120, "train.log_every": 120, "ppo.num_envs": 64, "ppo.unroll_length": 8,
+                     "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64, "mi.d_model": 16,
+                     "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
-    m = _member()
-    state = jax.jit(algo.init)(m)
-    state, metrics, _ = jax.jit(algo.run_chunk)(state, m)
-    ret = np.asarray(metrics["return"])
-    assert ret[-5:].mean() > ret[:5].mean() + 1.0
-    ev = jax.jit(lambda p, k: algo.evaluate(p, k, 256, 4))(state.policy_params, jax.random.PRNGKey(5))
-    assert float(np.mean(np.asarray(ev["mi_per_t"])[-3:])) > 0.3  # close to log 2 = 0.69 when fully revealed
+    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(eps=0.01, dual_lr=1.0))
+    state = jax.jit(jax.vmap(algo.init))(members)
+    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+    ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 64)))(state.policy_params, members.key)
+    mi = np.asarray(ev["mi_per_t"])
+    ret = np.asarray(ev["return_mean"])
+    assert mi[0, -4:].mean() > 0.5  # unconstrained: u read off the actions (log 2 = 0.69)
+    assert mi[1].mean() < 0.08  # constrained: hidden over the whole trajectory, not just k steps
+    assert np.asarray(state.lagrange.lam)[1] > 0 and np.asarray(state.lagrange.lam)[0] == 0
+    assert ret[1] > 0.75 * ret[0] and ret[0] > 8.0
+    x = np.asarray(ev["trajectories"]["x"])[:, :, -1]  # final positions [member, episode, 2]
+    u = np.asarray(ev["trajectories"]["u"])[:, :, 0]
+    ends = [[x[m][u[m] == v].mean(0) for v in (0, 1)] for m in range(2)]
+    assert np.linalg.norm(ends[0][0] - ends[0][1]) > 1.0  # unconstrained: the paths part by u
+    assert np.linalg.norm(ends[1][0] - ends[1][1]) < 0.5 and np.all(ends[1][0] > 0.3)  # constrained: one diagonal
