@@ -135,6 +135,10 @@ def global_norm(tree):
 class MIPPO:
     """Algorithm 3 (reparameterised MI-constrained PPO) for an EpisodeEnv (mipriv.envs.robotics)."""
 
+    # TrainState fields whose leaves carry the env axis first (per member): the runner's
+    # `parallel=data` splits them over devices and replicates the rest
+    data_parallel_fields = ("env_state",)
+
     def __init__(self, env, cfg):
         self.env = env  # EpisodeEnv
         self.cfg = cfg
