@@ -1,8 +1,10 @@
 """The Brax robotics envs on MJX: reverse-mode gradients through k steps are finite (the pusher's XML
 solver settings would need a lax.while_loop), u is in the observation and picks the rewarded axis / ball.
 
-One compile per env (a vmapped value_and_grad over the two values of u); these are the slow-to-compile
-tests of the default suite (MJX on CPU)."""
+The gradient tests compile a reverse-mode MJX program (one per env, vmapped over the two values of u):
+about 6 and 9 minutes on the shared 2-core machine (load ~8), so they are marked slow; the default
+suite checks the solver options that make MJX reverse-differentiable (MJX keeps a lax.while_loop in
+its solver unless opt.iterations == 1) and, with the toy env of test_robotics.py, the unroll itself."""
 
 from __future__ import annotations
 
@@ -35,6 +37,14 @@ def _grads_both_u(env, k: int = K):
     return s0, actions, np.asarray(total), np.asarray(r), jax.tree.map(np.asarray, metrics), np.asarray(obs), np.asarray(g)
 
 
+def test_mjx_solver_options_are_reverse_differentiable():
+    for env in (TurningAnt(backend="mjx"), MultiPusher(backend="mjx")):
+        opt = env.sys.opt
+        assert int(opt.iterations) == 1 and int(opt.ls_iterations) == 4 and int(opt.solver) == 2  # Newton
+    assert int(MultiPusher(backend="generalized").sys.opt.iterations) == 20  # the XML's own setting
+
+
+@pytest.mark.slow
 def test_turning_ant_gradients_and_reward_axis():
     env = TurningAnt(backend="mjx")
     s0, actions, total, r, metrics, obs, g = _grads_both_u(env)
@@ -48,6 +58,7 @@ def test_turning_ant_gradients_and_reward_axis():
     assert EpisodeEnv(env, 100).obs_size == 28
 
 
+@pytest.mark.slow
 def test_multi_pusher_gradients_and_active_ball():
     env = MultiPusher(backend="mjx")
     assert env.sys.opt.iterations == 1 and env.sys.opt.ls_iterations == 4  # reverse-differentiable solver
