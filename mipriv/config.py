@@ -190,6 +190,7 @@ class ReparamMIConfig:
     k: int = 10  # truncation horizon of the differentiable unrolls and predictor windows
     rollouts: int = 128  # truncated rollouts r per gradient step
     windows: int = 256  # (a_{t-k:t}, u) windows per gradient step for the predictor's likelihood
+    every: int = 1  # the k-step unrolls (and PID update) on every n-th gradient step only (1 = Algorithm 3)
     d_model: int = 256  # predictor (paper: 6 layers, embedding 256, 4 heads)
     num_heads: int = 4
     num_layers: int = 6
@@ -346,7 +347,7 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"env.backend must be one of ('mjx', 'generalized', 'positional'), got {cfg.env.backend!r}")
     for key, value in {"ppo.num_envs": p.num_envs, "ppo.unroll_length": p.unroll_length,
                        "ppo.num_minibatches": p.num_minibatches, "ppo.update_epochs": p.update_epochs,
-                       "mi.k": m.k, "mi.rollouts": m.rollouts, "mi.windows": m.windows, "mi.eval_steps": m.eval_steps,
+                       "mi.k": m.k, "mi.rollouts": m.rollouts, "mi.every": m.every, "mi.windows": m.windows, "mi.eval_steps": m.eval_steps,
                        "mi.num_layers": m.num_layers, "mi.eval_layers": m.eval_layers}.items():
         if value <= 0:
             raise UserError(f"{key} must be > 0, got {value}")
@@ -354,6 +355,9 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"ppo.num_envs={p.num_envs} must be a multiple of ppo.num_minibatches={p.num_minibatches}")
     if m.enabled and m.k > p.unroll_length:
         raise UserError(f"mi.k={m.k} must be <= ppo.unroll_length={p.unroll_length} (predictor windows come from the unrolls)")
+    if (p.update_epochs * p.num_minibatches) % m.every:
+        raise UserError(f"mi.every={m.every} must divide ppo.update_epochs x ppo.num_minibatches = "
+                        f"{p.update_epochs * p.num_minibatches} (gradient steps per iteration)")
     if m.d_model % m.num_heads or m.eval_d_model % m.num_heads:
         raise UserError(f"mi.d_model / mi.eval_d_model must be multiples of mi.num_heads={m.num_heads}")
     if any(k <= 0 for k in m.grad_norm_ks):

@@ -159,6 +159,7 @@ class MIPPO:
         self.k = int(m.k)
         self.r = int(m.rollouts)
         self.W = int(m.windows)
+        self.mi_every = int(m.every)
         self.grad_norm_ks = [int(k) for k in m.grad_norm_ks]
         self.policy_net = SwishMLP(tuple(p.hidden), 2 * self.A)
         self.value_net = SwishMLP(tuple(p.critic_hidden), 1)
@@ -277,7 +278,7 @@ class MIPPO:
         use_pid = (member.dual_lr > 0) & jnp.isfinite(eps)  # eps = inf: the unconstrained sweep member
         lam0 = member.lam0[0]
 
-        def grad_step(carry, inp):
+        def grad_step(carry, inp, with_mi: bool):
             params, opt_state, pid = carry
             idx, k = inp
             mb = jax.tree.map(lambda x: x[:, idx], tr)
@@ -287,19 +288,19 @@ class MIPPO:
                 params["policy"], params["value"], norm, mb, a_mb, t_mb)
             grads = {"policy": g[0], "value": g[1], "predictor": jax.tree.map(jnp.zeros_like, params["predictor"])}
             lam = pid.lam
-            if self.mi_on:
+            mi = l_psi = mi_gn = jnp.zeros(())
+            if self.mi_on:  # the predictor's likelihood every step (cheap), the k-step unrolls on MI steps
+                l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], mb, k_psi)
+            if with_mi:
                 starts = jax.tree.map(lambda x: x[idx], start_states)
                 mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi)
-                l_psi, g_psi = jax.value_and_grad(self.predictor_loss)(params["predictor"], mb, k_psi)
                 grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
-                grads["predictor"] = g_psi
                 mi_gn = global_norm(g_mi)
-            else:
-                mi = l_psi = mi_gn = jnp.zeros(())
             updates, opt_state = self.tx.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
-            new_pid = pid_update(pid, mi, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
-            pid = jax.tree.map(lambda a, b: jnp.where(use_pid, a, b), new_pid, init_pid(lam0))
+            if with_mi:  # Algorithm 4 after each gradient step that measured I
+                new_pid = pid_update(pid, mi, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
+                pid = jax.tree.map(lambda a, b: jnp.where(use_pid, a, b), new_pid, init_pid(lam0))
             out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
                    "mi_grad_norm": mi_gn, "grad_norm": global_norm(grads), "lam": lam}
             return (params, opt_state, pid), out
@@ -307,9 +308,22 @@ class MIPPO:
         n_steps = self.epochs_per_batch * self.M
         perms = jax.vmap(lambda kk: jax.random.permutation(kk, self.N))(jax.random.split(k_perm, self.epochs_per_batch))
         idxs = perms.reshape(n_steps, self.N // self.M)
+        keys = jax.random.split(k_steps, n_steps)
         params = {"policy": state.policy_params["net"], "value": state.critic_params, "predictor": state.predictor_params}
-        (params, opt_state, pid), out = jax.lax.scan(
-            grad_step, (params, state.opt_state, state.lagrange), (idxs, jax.random.split(k_steps, n_steps)))
+        carry = (params, state.opt_state, state.lagrange)
+        every = self.mi_every if self.mi_on else 1
+        if every == 1:
+            carry, out = jax.lax.scan(lambda c, x: grad_step(c, x, self.mi_on), carry, (idxs, keys))
+        else:  # mi.every > 1: the MI term on every `every`-th step only (metrics: those steps)
+            def group(c, x):
+                ig, kg = x
+                c, out = grad_step(c, (ig[0], kg[0]), True)
+                c, _ = jax.lax.scan(lambda c2, x2: grad_step(c2, x2, False), c, (ig[1:], kg[1:]))
+                return c, out
+
+            shape = lambda z: z.reshape((n_steps // every, every) + z.shape[1:])
+            carry, out = jax.lax.scan(group, carry, (shape(idxs), shape(keys)))
+        params, opt_state, pid = carry
         new_norm = update_norm(norm, tr.obs) if self.use_norm else norm
         # the fault injection of the failure-path tests (debug.nan_at_iteration)
         bad = jnp.where(state.iteration == self.cfg.debug.nan_at_iteration, jnp.nan, 1.0)
