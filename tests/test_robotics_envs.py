@@ -19,8 +19,9 @@ K = 2
 
 
 def _grads_both_u(env, k: int = K):
+    """Gradients of a k-step return w.r.t. the actions, from one start state with u = 0 and u = 1
+    (one compile: the same jitted function on both starts)."""
     s0 = env.reset(jax.random.PRNGKey(0))
-    starts = jax.tree.map(lambda a, b: jnp.stack([a, b]), _set_u(s0, jnp.int32(0)), _set_u(s0, jnp.int32(1)))
     actions = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (k, env.action_size))
 
     def ret(acts, s):
@@ -32,9 +33,11 @@ def _grads_both_u(env, k: int = K):
         _, (r, metrics, obs) = jax.lax.scan(body, (s, 1.0), acts)
         return jnp.sum(r), (r, metrics, obs)
 
-    f = jax.jit(jax.vmap(jax.value_and_grad(ret, has_aux=True), in_axes=(None, 0)))
-    (total, (r, metrics, obs)), g = f(actions, starts)
-    return s0, actions, np.asarray(total), np.asarray(r), jax.tree.map(np.asarray, metrics), np.asarray(obs), np.asarray(g)
+    f = jax.jit(jax.value_and_grad(ret, has_aux=True))
+    outs = [f(actions, _set_u(s0, jnp.int32(u))) for u in (0, 1)]
+    stack = lambda *x: np.stack([np.asarray(v) for v in x])
+    (total, (r, metrics, obs)), g = jax.tree.map(stack, *outs)
+    return s0, actions, total, r, metrics, obs, g
 
 
 def test_mjx_solver_options_are_reverse_differentiable():
