@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 from mipriv.config import Config, RoboticsEnvConfig
 from mipriv.envs.robotics import EpisodeEnv
 from mipriv.estimators.predictor import CausalTransformerPredictor
-from mipriv.estimators.reparameterized import truncated_mi_term, unroll_actions
+from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, unroll_actions
 
 
 class ToyTurning:
@@ -113,11 +113,17 @@ def test_truncated_mi_gradient_is_pathwise_through_the_dynamics():
                                  jax.random.PRNGKey(3))[0]
 
     w = 0.3 * jax.random.normal(jax.random.PRNGKey(4), (2, 5))
-    g_w, g_psi = jax.grad(mi, argnums=(0, 1))(w, psi)
+    g_w, g_psi = jax.jit(jax.grad(mi, argnums=(0, 1)))(w, psi)
+    mi = jax.jit(mi)
     assert np.all(np.isfinite(np.asarray(g_w))) and float(jnp.linalg.norm(g_w)) > 0
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g_psi))  # stop-gradient on psi
     # velocity columns get gradient only through the dynamics (obs velocity depends on earlier actions)
     assert float(jnp.abs(g_w[:, 2:4]).max()) > 0
+    # the several-k curve (gradient-norm diagnostic) shares one unroll: its last entry is I at k = max(ks)
+    policy = lambda obs, zeta: jnp.tanh(w @ obs + 0.1 * zeta)
+    curve = truncated_mi_curve(env, policy, pred.apply, psi, starts, jnp.zeros(6, jnp.int32), u, (1, 3), 10, 2,
+                               jax.random.PRNGKey(3))
+    np.testing.assert_allclose(float(curve[1]), float(mi(w, psi)), rtol=1e-5, atol=1e-6)
     eps = 1e-3
     e = jnp.zeros_like(w).at[0, 4].set(eps)
     fd = (mi(w + e, psi) - mi(w - e, psi)) / (2 * eps)
@@ -131,34 +137,6 @@ def _member(lam0=0.0, eps=0.0, dual_lr=0.0):
                   dual_lr=jnp.asarray(dual_lr))
 
 
-def test_mi_ppo_chunk_runs_under_vmap_and_the_pid_moves_lambda():
-    from mipriv.algorithms.mi_ppo import MIPPO
-    from mipriv.lagrange import init_pid, pid_update
-
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
-    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(eps=0.0, dual_lr=0.05),
-                           _member(eps=float("inf"), dual_lr=0.05), _member(lam0=2.0))
-    state = jax.jit(jax.vmap(algo.init))(members)
-    assert np.all(np.asarray(state.env_state.t) >= 0) and len(np.unique(np.asarray(state.env_state.t))) > 1
-    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
-    for key in ("return", "mi_batch", "loss_policy", "loss_critic", "grad_norm", "mi_grad_norm", "loss_predictor"):
-        assert np.all(np.isfinite(np.asarray(metrics[key]))), key
-    lam = np.asarray(state.lagrange.lam)
-    assert lam[0] == 0.0 and lam[2] == 0.0 and lam[3] == 2.0  # fixed arms and the eps = inf member keep lam0
-    assert lam[1] >= 0.0
-    # the budget arm's lambda is the PID of Algorithm 4 run over its measured truncated MI (eps = 0 -> lam > 0
-    # whenever any measurement was positive)
-    assert np.asarray(state.iteration).tolist() == [3, 3, 3, 3]
-    assert float(np.asarray(metrics["mi_grad_norm"])[1].max()) > 0
-    pid = init_pid(0.0)
-    assert float(pid_update(pid, 0.2, 0.0).lam) == pytest.approx(0.2 + 0.1 * 0.2 + 0.001 * 0.2)
-    # evaluation: fresh predictor on held-out episodes, trajectories for the figures
-    ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 16, 4)))(state.policy_params, members.key)
-    assert np.asarray(ev["mi_per_t"]).shape == (4, 8) and np.all(np.isfinite(np.asarray(ev["mi_per_t"])))
-    assert np.asarray(ev["trajectories"]["x"]).shape == (4, 4, 8, 2)
-    assert np.asarray(ev["trajectories"]["u"]).shape == (4, 4, 8)
-
-
 def test_mi_constraint_hides_u_on_the_toy_turning_task():
     """Algorithm 3 end to end on the toy turning task (the turning-ant in miniature): unconstrained PPO
     moves along the active axis and its actions reveal u (fresh held-out predictor: I(a_1:t; u_t) ~ log 2);
@@ -167,17 +145,28 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
 
     cfg = toy_cfg(**{"train.epochs": 120, "train.log_every": 120, "ppo.num_envs": 64, "ppo.unroll_length": 8,
                      "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64, "mi.d_model": 16,
-                     "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512})
+                     "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512, "mi.grad_norm_ks": [1, 4]})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
-    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(eps=0.01, dual_lr=1.0))
+    # members: unconstrained, eps = 0.01 (PID), eps = inf (the sweep's unconstrained member), fixed lambda = 2
+    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(eps=0.01, dual_lr=1.0),
+                           _member(eps=float("inf"), dual_lr=1.0), _member(lam0=2.0))
     state = jax.jit(jax.vmap(algo.init))(members)
+    assert len(np.unique(np.asarray(state.env_state.t))) > 1  # desynchronised episode clocks
     state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+    for key in ("return", "mi_batch", "loss_policy", "loss_critic", "grad_norm", "mi_grad_norm", "loss_predictor",
+                "mi_grad_norm_k1", "mi_grad_norm_k4"):
+        assert np.all(np.isfinite(np.asarray(metrics[key]))), key
+    assert np.asarray(metrics["mi_grad_norm_k4"])[:, :5].min() > 0
+    assert np.asarray(state.iteration).tolist() == [120] * 4
+    lam = np.asarray(state.lagrange.lam)
+    assert lam[0] == 0.0 and lam[2] == 0.0 and lam[3] == 2.0  # fixed multipliers and eps = inf keep lam0
+    assert lam[1] > 0.0
     ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 64)))(state.policy_params, members.key)
+    assert np.asarray(ev["trajectories"]["x"]).shape == (4, 64, 8, 2)
     mi = np.asarray(ev["mi_per_t"])
     ret = np.asarray(ev["return_mean"])
     assert mi[0, -4:].mean() > 0.5  # unconstrained: u read off the actions (log 2 = 0.69)
     assert mi[1].mean() < 0.08  # constrained: hidden over the whole trajectory, not just k steps
-    assert np.asarray(state.lagrange.lam)[1] > 0 and np.asarray(state.lagrange.lam)[0] == 0
     assert ret[1] > 0.75 * ret[0] and ret[0] > 8.0
     x = np.asarray(ev["trajectories"]["x"])[:, :, -1]  # final positions [member, episode, 2]
     u = np.asarray(ev["trajectories"]["u"])[:, :, 0]

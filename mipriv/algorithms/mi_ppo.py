@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import optax
 
 from mipriv.estimators.predictor import CausalTransformerPredictor, fit_predictor, heldout_mi, predictor_nll
-from mipriv.estimators.reparameterized import truncated_mi_term
+from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term
 from mipriv.lagrange import PIDState, init_pid, pid_update
 
 LOG_2PI = float(jnp.log(2 * jnp.pi))
@@ -238,9 +238,9 @@ class MIPPO:
         loss = loss_pi + p.value_cost * loss_v - p.entropy_cost * entropy
         return loss, (loss_pi, loss_v, entropy)
 
-    def mi_loss(self, net, norm, psi, starts, key, k=None):
+    def mi_loss(self, net, norm, psi, starts, key):
         """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n]."""
-        k = self.k if k is None else k
+        k = self.k
         k_idx, k_roll = jax.random.split(key)
         n = starts.t.shape[0]
         idx = jax.random.randint(k_idx, (self.r,), 0, n)
@@ -248,6 +248,14 @@ class MIPPO:
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
                                   s.env.info["u"], k, self.T, self.num_u, k_roll)
         return mi
+
+    def mi_curve(self, net, norm, psi, starts, key):
+        """I_k for k in ``mi.grad_norm_ks`` on r start states of ``starts`` (one unroll of max k)."""
+        k_idx, k_roll = jax.random.split(key)
+        idx = jax.random.randint(k_idx, (self.r,), 0, starts.t.shape[0])
+        s = jax.tree.map(lambda x: x[idx], starts)
+        return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
+                                  s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll)
 
     def predictor_loss(self, psi, mb: Transition, key):
         """L_psi: NLL of u on W windows (a_{t..t+k-1}, t) of the minibatch; positions after an
@@ -351,9 +359,10 @@ class MIPPO:
             "episodes_done": jnp.sum(tr.done),
             "fell": jnp.sum(tr.terminal),
         }
-        for kk, k_key in zip(self.grad_norm_ks, jax.random.split(k_diag, max(1, len(self.grad_norm_ks)))):
-            g = jax.grad(self.mi_loss)(params["policy"], new_norm, params["predictor"], start_states, k_key, kk)
-            metrics[f"mi_grad_norm_k{kk}"] = global_norm(g)
+        if self.grad_norm_ks:  # diagnostic: d I_k / d phi for several k, one unroll and one reverse pass
+            jac = jax.jacrev(self.mi_curve)(params["policy"], new_norm, params["predictor"], start_states, k_diag)
+            for i, kk in enumerate(self.grad_norm_ks):
+                metrics[f"mi_grad_norm_k{kk}"] = global_norm(jax.tree.map(lambda x: x[i], jac))
         return new_state, metrics
 
     def run_chunk(self, state: TrainState, member):

@@ -57,3 +57,18 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
     log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, k]
     mi = truncated_mi_estimate(log_p, -jnp.log(float(num_u)), mask)
     return mi, (actions, t_index, mask)
+
+
+def truncated_mi_curve(env, policy_action, predictor_apply, predictor_params, starts, t0, u, ks, horizon: int,
+                       num_u: int, key):
+    """I of Algorithm 3 for every horizon k in ``ks`` (float [len(ks)]) from ONE unroll of max(ks) steps:
+    I_k averages the first k positions. Differentiating this vector (``jax.jacrev``) gives the MI
+    gradient for every k with one reverse-mode program (the appendix's gradient-norm-vs-k figure)."""
+    kmax = max(ks)
+    keys = jax.random.split(key, u.shape[0])
+    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, kmax, horizon, kk))(
+        starts, t0, keys)
+    params = jax.lax.stop_gradient(predictor_params)
+    log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, kmax]
+    positions = jnp.arange(kmax)
+    return jnp.stack([truncated_mi_estimate(log_p, -jnp.log(float(num_u)), mask * (positions < k)) for k in ks])
