@@ -7,6 +7,8 @@ Parts (``--parts``, comma-separated; each prints a table row and goes into ``--o
   brax   brax.training's PPO on Brax's ant (``--envs`` 4096, ``--batch`` 2048, ``--minibatches`` 32,
          unroll 5, 4 updates per batch, episode length 1000: Brax's ant example settings); jax >= 0.11
          removed ``jax.device_put_replicated``, which it needs: a shim puts it back (below);
+  compile  trace and XLA-compile time of our PPO's chunk for several variants (MI off/on, predictor size,
+         gradient-norm diagnostics), without running it;
   ours   our PPO (mipriv.algorithms.mi_ppo through the ``ant`` experiment) with the MI term off and on
          (k = 10, PID on, eps 0.01), timed as ``mipriv run`` executes it (compiled chunks, metrics fetched
          per chunk); 4096 envs x unroll 20, minibatches holding as many env steps as brax.training's
@@ -52,6 +54,12 @@ def parse(argv=None):
                         "(minibatches chosen so a minibatch holds as many env steps as brax.training's)")
     p.add_argument("--ours-mi-off", default="mi.enabled=false", help="overrides for the unconstrained run")
     p.add_argument("--ours-mi-on", default="mi.enabled=true;mi.k={k}", help="overrides for the MI run (k formatted)")
+    p.add_argument("--compile-experiments", default="ant")
+    p.add_argument("--compile-base", default="ppo.num_envs=64;ppo.num_minibatches=4;train.log_every=1",
+                   help="overrides shared by the compile variants (sizes barely change compile time)")
+    p.add_argument("--compile-variants", default="mi_off:mi.enabled=false|mi_on:mi.enabled=true|"
+                   "mi_on_small_predictor:mi.num_layers=2;mi.d_model=64|mi_on_grad_norm_ks:mi.grad_norm_ks=[5,20]",
+                   help="LABEL:override;override|... (compile part)")
     p.add_argument("--out", default="", help="write all numbers as JSON here")
     return p.parse_args(argv)
 
@@ -237,6 +245,28 @@ def bench_ours(label, experiment, overrides, chunks, eps=None):
             "train_s": train_s, "env_steps": steps, "steps_per_s": steps / train_s, "last_metrics": last}
 
 
+def bench_compile(label, experiment, overrides):
+    """Trace (lower) and XLA-compile times of one member's compiled chunk, without running it: the
+    compile of the MI program is what dominates a short device call (see benchmarks/RESULTS.md)."""
+    import jax
+
+    from mipriv.cli import _setup
+    from mipriv.runner import MemberSpec, stack_members
+
+    _, cfg, _, algo, _, _ = _setup(experiment, overrides)
+    members = stack_members([MemberSpec("bench", 0, [0.0], [0.01], None)], 1.0)
+    t0 = time.perf_counter()
+    state = jax.jit(jax.vmap(algo.init))(members)
+    jax.block_until_ready(state)
+    t1 = time.perf_counter()
+    lowered = jax.jit(jax.vmap(algo.run_chunk)).lower(state, members)
+    t2 = time.perf_counter()
+    lowered.compile()
+    t3 = time.perf_counter()
+    return {"part": "compile", "label": label, "experiment": experiment, "overrides": overrides,
+            "init_s": t1 - t0, "lower_s": t2 - t1, "compile_s": t3 - t2}
+
+
 # ------------------------------------------------------------------------------ main
 def main(argv=None):
     args = parse(argv)
@@ -296,6 +326,12 @@ def main(argv=None):
             for label, mi, eps in (("mi_off", args.ours_mi_off, None),
                                    ("mi_on", args.ours_mi_on.format(k=args.ours_mi_k), 0.01)):
                 attempt(bench_ours, label, "ant", base + [o for o in mi.split(";") if o], args.ours_chunks, eps)
+        elif part == "compile":
+            base = [o for o in args.compile_base.split(";") if o]
+            for variant in args.compile_variants.split("|"):
+                label, _, extra = variant.partition(":")
+                for experiment in args.compile_experiments.split(","):
+                    attempt(bench_compile, label, experiment, base + [o for o in extra.split(";") if o])
         else:
             print(f"unknown part {part!r}", flush=True)
 
@@ -308,6 +344,8 @@ def main(argv=None):
         elif r["part"] == "brax":
             print(f"| brax.training PPO | ant x{r['envs']}, batch {r['batch']}, {r['minibatches']} mb | {r['backend']} | "
                   f"{r['steps_per_s']:,.0f} | incl. eval {r['steps_per_s_incl_eval']:,.0f}; {r['num_timesteps']:,} steps in {r['total_s']:.0f} s |")
+        elif r["part"] == "compile":
+            print(f"| compile {r['label']} | {r['experiment']} | | | trace {r['lower_s']:.0f} s, XLA compile {r['compile_s']:.0f} s |")
         elif r["part"] == "grad":
             print(f"| grad k={r['k']} | {r['env']} x{r['envs']} | {r['backend']} | | finite {r['finite']}, "
                   f"norm median {r['grad_norm_median']:.3g} max {r['grad_norm_max']:.3g}; compile {r['compile_s']:.1f} s, run {r['run_s']*1e3:.1f} ms |")
