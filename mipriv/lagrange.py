@@ -70,11 +70,13 @@ def pid_update(state: PIDState, measurement, eps, kp=1.0, ki=0.1, kd=0.001) -> P
         lambda = max{0, k_p delta + k_i sigma + k_d d}
 
     ``measurement`` is the (truncated) MI estimate I after this gradient step; the paper's gains are
-    k_p, k_i, k_d = 1, 0.1, 0.001 (PPO hyperparameter table).
+    k_p, k_i, k_d = 1, 0.1, 0.001 (PPO hyperparameter table). An infinite budget eps = inf (the
+    unconstrained member of a sweep) keeps lambda at 0.
     """
     measurement = jnp.asarray(measurement, jnp.float32)
     delta = measurement - jnp.asarray(eps, jnp.float32)
-    derivative = jnp.maximum(0.0, delta - state.prev_error)
+    change = delta - state.prev_error  # nan only for eps = inf (inf - inf): no constraint, no D term
+    derivative = jnp.where(jnp.isnan(change), 0.0, jnp.maximum(0.0, change))
     integral = jnp.maximum(0.0, state.integral + delta)
     lam = jnp.maximum(0.0, kp * delta + ki * integral + kd * derivative)
     return PIDState(integral=integral, prev_error=delta, lam=lam)

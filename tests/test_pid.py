@@ -49,6 +49,11 @@ def test_lambda_and_integral_never_negative():
         assert np.all(np.asarray(state.lam) >= 0.0) and np.all(np.asarray(state.integral) >= 0.0)
     assert np.any(np.asarray(state.lam) > 0.0) and np.any(np.asarray(state.lam) == 0.0)
     assert float(init_pid(-1.0).lam) == 0.0
+    # an infinite budget (the unconstrained sweep member) keeps lambda at exactly 0, never NaN
+    s = init_pid(0.0)
+    for mi in (0.5, 0.7, 0.1):
+        s = pid_update(s, mi, jnp.inf)
+        assert float(s.lam) == 0.0 and float(s.integral) == 0.0
 
 
 def test_vmaps_over_budgets_and_matches_the_loop():
