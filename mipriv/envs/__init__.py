@@ -7,7 +7,15 @@ from mipriv.envs.particle import make_particle
 from mipriv.envs.snap import make_snap
 from mipriv.envs.vpn import make_vpn
 
-ENV_BUILDERS = {"vpn": make_vpn, "customer": make_customer, "particle": make_particle, "snap": make_snap}
+
+def _robotics(cfg):  # imported lazily: brax/mujoco are only needed by the robotics experiments
+    from mipriv.envs.robotics import make_robotics_env
+
+    return make_robotics_env(cfg)
+
+
+ENV_BUILDERS = {"vpn": make_vpn, "customer": make_customer, "particle": make_particle, "snap": make_snap,
+                "ant": _robotics, "pusher": _robotics}
 
 
 def make_env(cfg):

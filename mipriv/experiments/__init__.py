@@ -45,8 +45,9 @@ EXPERIMENTS = {
         ),
         ExperimentInfo("snap", "SNAP benefit allocation on ACS income data, race protected (appendix)",
                        "mipriv.experiments.snap"),
-        ExperimentInfo("pusher", "multi-pusher on MJX: reparameterised MI-constrained PPO (paper 5.5)", None, "issue 5"),
-        ExperimentInfo("ant", "turning-ant on MJX: reparameterised MI-constrained PPO (paper 5.5)", None, "issue 5"),
+        ExperimentInfo("pusher", "multi-pusher on MJX: reparameterised MI-constrained PPO (paper 5.5)",
+                       "mipriv.experiments.pusher"),
+        ExperimentInfo("ant", "turning-ant on MJX: reparameterised MI-constrained PPO (paper 5.5)", "mipriv.experiments.ant"),
     ]
 }
 
