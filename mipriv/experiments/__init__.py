@@ -40,7 +40,7 @@ EXPERIMENTS = {
             "mipriv.experiments.particle",
         ),
         ExperimentInfo(
-            "customer", "Customer service: per-timestep lambda vectors control I(a_t;u) (appendix; model-free part: issue 4)",
+            "customer", "Customer service: per-timestep lambdas control I(a_t;u); model-free arms (Algorithm 2) (appendix)",
             "mipriv.experiments.customer",
         ),
         ExperimentInfo("snap", "SNAP benefit allocation on ACS income data, race protected (appendix)",
