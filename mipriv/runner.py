@@ -39,6 +39,9 @@ from mipriv.checkpoint import load_checkpoint, save_checkpoint
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
+# what an arm's policy and its "mi_mean" are, unless the algorithm says otherwise (METHOD / MI_QUANTITY)
+DEFAULT_METHOD = "ours (model-based MI policy gradient)"
+DEFAULT_MI_QUANTITY = "mean I(a_t;u_t)"
 STATUS = "status.json"
 
 
@@ -342,6 +345,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             ev = algo.finish_evaluation(ev)
         spec.result = {
             "evaluation": ev,
+            "method": getattr(algo, "METHOD", DEFAULT_METHOD),
+            "mi_quantity": getattr(algo, "MI_QUANTITY", DEFAULT_MI_QUANTITY),
             "lam_final": final_lam[i].tolist(),
             "params": {
                 "policy": _take(state.policy_params, i),
@@ -454,7 +459,8 @@ def summarize_arm(specs: list[MemberSpec]) -> dict:
     per_seed = [member_seed_row(s) for s in specs]
     return arm_from_seeds(
         per_seed,
-        method="ours (model-based MI policy gradient)",
+        method=specs[0].result.get("method", DEFAULT_METHOD),
+        mi_quantity=specs[0].result.get("mi_quantity", DEFAULT_MI_QUANTITY),
         lam=specs[0].lam if specs[0].eps is None else None,
         eps=specs[0].eps,
         lam_final=np.mean([r["lam_final"] for r in per_seed], axis=0).tolist(),
@@ -478,7 +484,7 @@ def results_table(results: dict) -> str:
             f" {arm['sampled']['reward_mean']:>15.3f} {pr_s:>14}"
         )
         lines.append(
-            f"{'':<{w}} {'mean I(a_t;u_t)':<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
+            f"{'':<{w}} {arm.get('mi_quantity', DEFAULT_MI_QUANTITY):<18} {arm['mi_mean']:>9.4f} ± {arm['mi_std']:<6.4f}"
             f" {arm['sampled']['mi_mean']:>15.4f} {('-' if pm is None else f'{pm:.4f}'):>14}"
         )
         if arm.get("mi_traj") is not None:  # model-free arms: the trajectory-level quantity they constrain

@@ -138,6 +138,8 @@ class MIPPO:
     # TrainState fields whose leaves carry the env axis first (per member): the runner's
     # `parallel=data` splits them over devices and replicates the rest
     data_parallel_fields = ("env_state",)
+    METHOD = "ours (PPO + reparameterised truncated MI term, PID lambda; Algorithms 3-4)"
+    MI_QUANTITY = "mean I(a_1:t;u_t)"  # full-trajectory MI from a fresh held-out predictor
 
     def __init__(self, env, cfg):
         self.env = env  # EpisodeEnv
