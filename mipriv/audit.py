@@ -51,20 +51,27 @@ def count_classifier(x: np.ndarray, u: np.ndarray, seed: int = 0, alpha: float =
             "base_rate": float(prior.max()), "losses": -np.log(p_test), "hits": hits, "h_u": h_u}
 
 
-def _estimate_continuous(x, u, n_boot=200, seed=0) -> dict:
-    """Continuous observations: Ross kNN estimate (bootstrap CI) and an MLP classifier bound."""
-    from mipriv.mi_estimators import classifier_mi_bound, fold_ci, knn_mi_discrete
+def _knn_and_heldout_bound(cont, disc, bound, n_boot, seed) -> dict:
+    """Ross kNN estimate of I(cont; disc) with its fold interval, and the held-out bound
+    ``bound(cont, disc)`` (a classifier of disc from cont; H(disc) - its cross-entropy) with a
+    bootstrap interval; its accuracy is the adversary's. The table's plug-in column shows the kNN."""
+    from mipriv.mi_estimators import fold_ci, knn_mi_discrete
 
-    x = np.asarray(x, float).reshape(len(x), -1)
-    us = _symbols(u)
-    out = {"knn": knn_mi_discrete(x, us)}
-    out["knn_ci"] = list(fold_ci(knn_mi_discrete, x, us, seed=seed))
-    clf = classifier_mi_bound(x, us, seed=seed)
+    out = {"knn": knn_mi_discrete(cont, disc)}
+    out["knn_ci"] = list(fold_ci(knn_mi_discrete, cont, disc, seed=seed))
+    clf = bound(cont, disc, seed=seed)
     lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), clf["test_losses"], n_boot=n_boot, seed=seed)
     out.update({"classifier_bound": clf["mi"], "classifier_bound_ci": [clf["h_u"] - hi, clf["h_u"] - lo],
                 "adversary_accuracy": clf["accuracy"], "base_rate": clf["base_rate"]})
     out["plugin_mm"], out["plugin_mm_ci"] = out["knn"], out["knn_ci"]  # the table's column: nonparametric
     return out
+
+
+def _estimate_continuous(x, u, n_boot=200, seed=0) -> dict:
+    """Continuous observations: Ross kNN estimate (fold CI) and an MLP classifier bound."""
+    from mipriv.mi_estimators import classifier_mi_bound
+
+    return _knn_and_heldout_bound(np.asarray(x, float).reshape(len(x), -1), _symbols(u), classifier_mi_bound, n_boot, seed)
 
 
 def _estimate_continuous_secret(a, u, n_boot=200, seed=0) -> dict:
@@ -72,18 +79,10 @@ def _estimate_continuous_secret(a, u, n_boot=200, seed=0) -> dict:
     the continuous variable (fold CI), and a held-out Gaussian classifier of a from u: since
     I(a;u) = H(a) - H(a|u), H(a) - its cross-entropy is a lower bound. Its accuracy (predicting
     the action from u) stands in for the adversary's; the base rate is the commonest action."""
-    from mipriv.mi_estimators import fold_ci, gaussian_classifier_bound, knn_mi_discrete
+    from mipriv.mi_estimators import gaussian_classifier_bound
 
-    a_sym = _symbols(a)
-    u = np.asarray(u, float).reshape(len(u), -1)
-    out = {"knn": knn_mi_discrete(u, a_sym)}
-    out["knn_ci"] = list(fold_ci(knn_mi_discrete, u, a_sym, seed=seed))
-    clf = gaussian_classifier_bound(u, a_sym, seed=seed)
-    lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), clf["test_losses"], n_boot=n_boot, seed=seed)
-    out.update({"classifier_bound": clf["mi"], "classifier_bound_ci": [clf["h_u"] - hi, clf["h_u"] - lo],
-                "adversary_accuracy": clf["accuracy"], "base_rate": clf["base_rate"]})
-    out["plugin_mm"], out["plugin_mm_ci"] = out["knn"], out["knn_ci"]  # the table's column: nonparametric
-    return out
+    return _knn_and_heldout_bound(np.asarray(u, float).reshape(len(u), -1), _symbols(a), gaussian_classifier_bound,
+                                  n_boot, seed)
 
 
 def _estimate(x, u, exact=None, n_boot=200, seed=0) -> dict:

@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from mipriv.algorithms.score_pg import global_norm, scan_iterations
 from mipriv.estimators.predictor import CausalTransformerPredictor, fit_predictor, heldout_mi, predictor_nll
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term
 from mipriv.lagrange import PIDState, init_pid, pid_update
@@ -126,10 +127,6 @@ def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
 
     _, adv = jax.lax.scan(back, (jnp.zeros_like(last_value), last_value), (reward, tr.value, tr.done), reverse=True)
     return adv, adv + tr.value
-
-
-def global_norm(tree):
-    return optax.global_norm(tree)
 
 
 class MIPPO:
@@ -370,15 +367,7 @@ class MIPPO:
     def run_chunk(self, state: TrainState, member):
         """``train.log_every`` iterations as one lax.scan; iterations past ``train.epochs`` are no-ops."""
 
-        def body(s, _):
-            new, metrics = self.update(s, member)
-            active = s.iteration < self.epochs
-            new = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s)
-            metrics["iteration"] = s.iteration
-            metrics["active"] = active
-            return new, metrics
-
-        state, metrics = jax.lax.scan(body, state, None, length=self.chunk)
+        state, metrics = scan_iterations(self.update, state, member, self.epochs, self.chunk)
         return state, metrics, {}
 
     # -------------------------------------------------------------- evaluation

@@ -31,8 +31,7 @@ import optax
 
 from mipriv.algorithms.score_pg import Batch, ScorePG, entropy_schedule
 from mipriv.estimators.model_free import model_free_mi_surrogate, trajectory_features
-from mipriv.information import plugin_mi_per_t
-from mipriv.lagrange import LagrangeState, dual_ascent_update, init_lagrange
+from mipriv.lagrange import LagrangeState, init_lagrange
 from mipriv.networks import MLP
 
 
@@ -113,11 +112,7 @@ class ModelFreePG(ScorePG):
             return model_free_mi_surrogate(log_pi_a, ratio, lam[0], baseline=cfg.estimator.mi_baseline)
 
         pp, vp, opt_pi, opt_v, info = self.policy_critic_step(state, batch, mi_term, beta)
-        do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
-        lagrange = dual_ascent_update(
-            state.lagrange, mi_estimate[None], member.eps, jnp.where(do_dual, member.dual_lr, 0.0),
-            cfg.lagrange.lam_max, cfg.lagrange.mi_ema, first=state.iteration == 0,
-        )
+        lagrange = self.dual_step(state, member, mi_estimate[None])
         new_state = ModelFreeTrainState(
             policy_params=pp,
             critic_params=vp,
@@ -151,19 +146,12 @@ class ModelFreePG(ScorePG):
         marginal = jax.scipy.special.logsumexp(per_u, axis=0) - jnp.log(self.num_u)
         return jnp.mean(own - marginal)
 
-    def evaluate(self, params, key, episodes: int, keep: int):
+    def evaluation(self, params, batch: Batch, keep: int) -> dict:
         """ScorePG's evaluation plus every episode's public trajectory (x, a) and u, from which
         the experiment estimates I(tau_a, tau_x; u) with a predictor trained afresh, and (envs
         with ``trajectory_log_prob``) the exact-likelihood Monte-Carlo value."""
-        batch = self.rollout(params, key, episodes)
-        ret = jnp.sum(batch.rewards, 1)
-        out = {
-            "return_mean": jnp.mean(ret),
-            "return_std": jnp.std(ret),
-            "mi_per_t": plugin_mi_per_t(batch.actions, batch.u, self.A, self.num_u),
-            "trajectories": {"u": batch.u[:keep], "x": batch.x[:keep], "a": batch.actions[:keep], "r": batch.rewards[:keep]},
-            "public": {"x": batch.x, "a": batch.actions, "u": batch.u[:, 0]},
-        }
+        out = super().evaluation(params, batch, keep)
+        out["public"] = {"x": batch.x, "a": batch.actions, "u": batch.u[:, 0]}
         if hasattr(self.env, "trajectory_log_prob"):
             out["mi_traj_exact"] = self.trajectory_mi(params, batch)
         return out

@@ -86,6 +86,22 @@ def global_norm(tree) -> jax.Array:
     return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
 
 
+def scan_iterations(update, state, member, epochs: int, length: int):
+    """``length`` calls of ``update(state, member) -> (state, metrics)`` as one lax.scan (a compiled
+    chunk); iterations at or past ``epochs`` leave the state unchanged and are marked inactive
+    (``metrics["active"]``), so members that finish early idle while the rest train."""
+
+    def body(s, _):
+        new, metrics = update(s, member)
+        active = s.iteration < epochs
+        new = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s)
+        metrics["iteration"] = s.iteration
+        metrics["active"] = active
+        return new, metrics
+
+    return jax.lax.scan(body, state, None, length=length)
+
+
 def entropy_schedule(iteration, epochs: int, coef: float, kind: str, until: float):
     i = jnp.asarray(iteration, jnp.float32)
     if kind == "constant":
@@ -208,16 +224,7 @@ class ScorePG:
 
         pp, vp, opt_pi, opt_v, info = self.policy_critic_step(state, batch, mi_term, beta)
 
-        do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
-        lagrange = dual_ascent_update(
-            state.lagrange,
-            mi_for_dual,
-            member.eps,
-            jnp.where(do_dual, member.dual_lr, 0.0),
-            cfg.lagrange.lam_max,
-            cfg.lagrange.mi_ema,
-            first=state.iteration == 0,
-        )
+        lagrange = self.dual_step(state, member, mi_for_dual)
         new_state = TrainState(
             policy_params=pp,
             critic_params=vp,
@@ -237,6 +244,21 @@ class ScorePG:
             **disc_metrics,
         }
         return new_state, metrics
+
+    def dual_step(self, state, member: Member, mi_estimate) -> LagrangeState:
+        """Projected dual ascent on lambda every ``lagrange.dual_every`` iterations (fixed-lambda
+        members have dual_lr = 0); ``mi_estimate`` has lambda's shape."""
+        cfg = self.cfg
+        do_dual = (state.iteration % cfg.lagrange.dual_every) == 0
+        return dual_ascent_update(
+            state.lagrange,
+            mi_estimate,
+            member.eps,
+            jnp.where(do_dual, member.dual_lr, 0.0),
+            cfg.lagrange.lam_max,
+            cfg.lagrange.mi_ema,
+            first=state.iteration == 0,
+        )
 
     def policy_critic_step(self, state, batch: Batch, mi_term, beta):
         """One Adam step on the policy and on the baseline (Algorithm 1 / 2, step 3):
@@ -276,16 +298,7 @@ class ScorePG:
 
     def run_chunk(self, state: TrainState, member: Member):
         """``train.log_every`` iterations as one lax.scan; iterations past ``train.epochs`` are no-ops."""
-
-        def body(s, _):
-            new, metrics = self.update(s, member)
-            active = s.iteration < self.epochs
-            new = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s)
-            metrics["iteration"] = s.iteration
-            metrics["active"] = active
-            return new, metrics
-
-        state, metrics = jax.lax.scan(body, state, None, length=self.chunk)
+        state, metrics = scan_iterations(self.update, state, member, self.epochs, self.chunk)
         summary = self.exact(state.policy_params) if self.tabular else {}
         return state, metrics, summary
 
@@ -309,7 +322,10 @@ class ScorePG:
         :func:`gaussian_mi`, plus the per-t variances of u and x; the episodes' (a, u) go to
         :meth:`finish_evaluation` for the nonparametric estimate outside jit.
         """
-        batch = self.rollout(params, key, episodes)
+        return self.evaluation(params, self.rollout(params, key, episodes), keep)
+
+    def evaluation(self, params, batch: Batch, keep: int) -> dict:
+        """The figures of :meth:`evaluate` from its evaluation episodes ``batch``."""
         ret = jnp.sum(batch.rewards, 1)
         if self.num_u is None:
             extra = {"mi_per_t": gaussian_mi(batch.actions, batch.u, self.A), "u_var_per_t": jnp.var(batch.u, 0),
