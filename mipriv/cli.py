@@ -142,7 +142,7 @@ def _resume(args) -> int:
     from mipriv.config import typed_config, validate
     from mipriv.errors import UserError
     from mipriv.experiments import load_experiment
-    from mipriv.runner import RESULTS, results_table, run_state
+    from mipriv.runner import RESULTS, results_table, run_state, time_limited
 
     run_dir = Path(args.resume)
     if not (run_dir / "config.yaml").is_file():
@@ -158,6 +158,8 @@ def _resume(args) -> int:
     if args.experiment and args.experiment != cfg.name:
         raise UserError(f"--resume {run_dir} is a {cfg.name!r} run, not {args.experiment!r}")
     state = run_state(run_dir)
+    if state == "completed" and time_limited(run_dir):
+        state = "time_limited"  # stopped at train.time_limit_s: continue from its checkpoint
     if state == "completed":
         print(f"[{cfg.name}] {run_dir} is already completed; nothing to resume", file=sys.stderr)
         import json
@@ -183,8 +185,10 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         RunOutput,
         results_table,
         save_member_arrays,
+        finish_status,
         summarize_arm,
         train_members,
+        training_block,
         write_json_atomic,
     )
 
@@ -213,10 +217,11 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
             "arms": {**ours, **extra_arms},
             "paper": module.paper_block(cfg, list(arms)),
             "reference": module.reference(cfg),
+            "training": training_block(timing),
         }
         write_json_atomic(run_dir / RESULTS, results)
         out.close()
-        out.status("completed", cfg.train.epochs, message=_timing_text(timing))
+        finish_status(out, timing, _timing_text(timing))
     except BaseException as e:
         out.close()
         interrupted = isinstance(e, KeyboardInterrupt)
@@ -224,6 +229,9 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
                    message="interrupted; resume with mipriv run --resume" if interrupted else f"{type(e).__name__}: {e}")
         raise
     print(results_table(results))
+    if timing.get("time_limited"):
+        print(f"[{module.NAME}] NOTE: trained {timing['iterations']} of {timing['epochs']} iterations "
+              f"(train.time_limit_s); continue with: mipriv run --resume {run_dir}", file=sys.stderr)
     print(f"[{module.NAME}] {_timing_text(timing)}; outputs in {run_dir}", file=sys.stderr)
     return 0
 

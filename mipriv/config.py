@@ -104,6 +104,10 @@ class TrainConfig:
     entropy_schedule: str = "linear"  # constant | linear (to 0 at entropy_until) | inv_log
     entropy_until: float = 0.5  # fraction of training after which a linear schedule is 0
     log_every: int = 100  # iterations per compiled chunk (metrics come back per chunk)
+    # wall-clock budget for training (seconds after compilation; 0 = none): when a chunk ends past
+    # it, the run checkpoints, evaluates and writes its results for the iterations done
+    # (results.json "training" says how many); `mipriv run --resume` / the sweep continue it
+    time_limit_s: float = 0.0
 
 
 @dataclass
@@ -403,6 +407,8 @@ def validate(cfg) -> None:
     for key, value in positive.items():
         if value <= 0:
             raise UserError(f"{key} must be > 0, got {value}")
+    if not t.time_limit_s >= 0:
+        raise UserError(f"train.time_limit_s must be >= 0 (0 = no limit), got {t.time_limit_s}")
     for key, value in {"train.lr": t.lr, "train.critic_lr": t.critic_lr}.items():
         if not value > 0:
             raise UserError(f"{key} must be > 0, got {value}")

@@ -23,6 +23,7 @@ import os
 import socket
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -85,6 +86,14 @@ def prepare_run_dir(path: Path, explicit: bool) -> Path:
     return path
 
 
+def time_limited(run_dir: Path) -> bool:
+    """A completed run that stopped at train.time_limit_s before train.epochs (resumable)."""
+    try:
+        return bool(json.loads((Path(run_dir) / STATUS).read_text()).get("time_limited"))
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
 def run_state(run_dir: Path) -> str:
     """completed / failed / running / interrupted (a 'running' run whose process is gone) / unknown."""
     try:
@@ -126,7 +135,7 @@ class RunOutput:
         if kept:
             self.log_rows(kept)
 
-    def status(self, state: str, iteration: int, message: str = "") -> None:
+    def status(self, state: str, iteration: int, message: str = "", time_limited: bool = False) -> None:
         self.iteration = int(iteration)
         write_json_atomic(
             self.dir / STATUS,
@@ -140,6 +149,7 @@ class RunOutput:
                 "pid": os.getpid(),
                 "host": socket.gethostname(),
                 "message": message,
+                **({"time_limited": True} if time_limited else {}),
             },
         )
 
@@ -311,8 +321,18 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     start = int(np.min(np.asarray(state.iteration)))
     compiled = run_chunk.lower(state, members).compile()
     compile_s = time.time() - t0
+    # the evaluation program compiles in a background thread while training runs (XLA releases
+    # the GIL); on a GPU this hides minutes of compilation of the evaluation rollouts
+    episodes, keep = int(cfg.eval.episodes), int(cfg.eval.log_episodes)
+    evaluate = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, episodes, keep)))
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(members.key)
+    pool = ThreadPoolExecutor(max_workers=1)
+    eval_compiled = pool.submit(lambda p0=state.policy_params: evaluate.lower(p0, eval_keys).compile())
+    pool.shutdown(wait=False)
     t1 = progress.t0 = time.time()
     n_chunks = -(-(algo.epochs - start) // algo.chunk)
+    limit = float(cfg.train.time_limit_s)
+    stopped = False
     for c in range(n_chunks):
         state, metrics, summary = compiled(state, members)
         metrics = jax.device_get(metrics)
@@ -322,21 +342,23 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             rows = metric_rows(spec.label, spec.seed, _take(metrics, i), _take(summary, i) if summary else None)
             spec.out.log_rows(rows)
         iterations = np.asarray(state.iteration)
+        stopped = bool(limit) and c < n_chunks - 1 and time.time() - t1 >= limit
         for out in outs:
             done = int(iterations[index[id(out)]].max())
-            if done % every == 0 or done >= algo.epochs:
+            if done % every == 0 or done >= algo.epochs or stopped:
                 save_checkpoint(out.dir, _gather(state, index[id(out)]), done, {"members": [
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
             out.status("running", done)
-        progress(int(iterations.max()), metrics, force=c == n_chunks - 1)
+        progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
+        if stopped:
+            print(f"[{name}] train.time_limit_s={limit:g} reached after {int(iterations.min())} of {algo.epochs} "
+                  "iterations: checkpointed; evaluating what was trained (resume to continue)", file=sys.stderr, flush=True)
+            break
     jax.block_until_ready(state)
     train_s = time.time() - t1
 
     t2 = time.time()
-    episodes, keep = int(cfg.eval.episodes), int(cfg.eval.log_episodes)
-    evaluate = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, episodes, keep)))
-    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(members.key)
-    evaluation = jax.device_get(evaluate(state.policy_params, eval_keys))
+    evaluation = jax.device_get(eval_compiled.result()(state.policy_params, eval_keys))
     eval_s = time.time() - t2
     final_lam = np.asarray(state.lagrange.lam)
     for i, spec in enumerate(specs):
@@ -355,7 +377,24 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         }
         spec.out.mcap.log_trajectories(spec.label, spec.seed, ev["trajectories"], algo.epochs)
         spec.out.rerun.log_trajectories(spec.label, spec.seed, ev["trajectories"])
-    return {"compile_s": compile_s, "train_s": train_s, "eval_s": eval_s, "devices": len(devices)}
+    return {"compile_s": compile_s, "train_s": train_s, "eval_s": eval_s, "devices": len(devices),
+            "iterations": int(np.min(np.asarray(state.iteration))), "epochs": int(algo.epochs), "time_limited": stopped}
+
+
+def training_block(timing: dict) -> dict:
+    """results.json "training": how much of ``train.epochs`` the reported policies trained for."""
+    return {"iterations": timing["iterations"], "epochs": timing["epochs"],
+            "stopped_by": "train.time_limit_s" if timing["time_limited"] else None}
+
+
+def finish_status(out: RunOutput, timing: dict, message: str = "") -> None:
+    """Mark a run whose results.json is written: ``completed``; a time-limited one also says
+    ``time_limited`` (``--resume`` and a rerun of its sweep continue it from its checkpoint)."""
+    if timing.get("time_limited"):
+        message = (f"stopped by train.time_limit_s after {timing['iterations']} of {timing['epochs']} iterations; "
+                   + message).rstrip("; ")
+    out.status("completed", timing.get("iterations", out.iteration), message=message,
+               time_limited=bool(timing.get("time_limited")))
 
 
 # ------------------------------------------------------------------------ results
@@ -501,6 +540,10 @@ def results_table(results: dict) -> str:
     n_seeds = max(len(a["seeds"]) for a in results["arms"].values())
     estimator = next(iter(results["arms"].values()))["sampled"]["estimator"]
     lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = {estimator}")
+    training = results.get("training") or {}
+    if training.get("stopped_by"):
+        lines.append(f"PARTIAL: trained {training['iterations']} of {training['epochs']} iterations "
+                     f"(stopped by {training['stopped_by']})")
     if any(a.get("mi_traj") is not None for a in results["arms"].values()):
         lines.append("I(u;tau_a,tau_x): ours = exact-likelihood Monte Carlo, 'sampled' column = held-out fresh-predictor bound")
     return "\n".join(lines)

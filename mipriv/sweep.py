@@ -26,6 +26,9 @@ from mipriv.runner import (
     RunOutput,
     prepare_run_dir,
     run_state,
+    time_limited,
+    training_block,
+    finish_status,
     save_member_arrays,
     summarize_arm,
     train_members,
@@ -90,6 +93,8 @@ def plan_members(root: Path, eps_list: list, seeds: int, seed0: int, again: bool
             seed = seed0 + k
             mdir = root / f"{label}_seed={seed}"
             state = run_state(mdir) if again and mdir.exists() else "new"
+            if state == "completed" and time_limited(mdir):  # stopped at train.time_limit_s: continue it
+                state = "time_limited"
             if state == "completed":  # finished by an earlier invocation: skip
                 arm = json.loads((mdir / RESULTS).read_text())["arms"][label]
                 rows[(eps, seed)] = _member_row(arm, eps, seed, mdir.name)
@@ -136,10 +141,11 @@ def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, mem
             "paper": module.paper_block(cfg, [s.label]),
             "reference": module.reference(cfg),
             "sweep": {"eps": s.eps[0], "seed": s.seed, "root": str(root)},
+            "training": training_block(timing),
         }
         write_json_atomic(s.out.dir / RESULTS, results)
         s.out.close()
-        s.out.status("completed", cfg.train.epochs)
+        finish_status(s.out, timing)
     return timing
 
 
@@ -204,4 +210,7 @@ def summary_table(rows: list[dict], name: str, timing: dict) -> str:
     how = f"{timing['jobs']} launcher job(s)" if "jobs" in timing else "one program"
     lines += ["", f"this invocation: compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, "
               f"evaluate {timing['eval_s']:.1f}s ({how})"]
+    if timing.get("time_limited"):
+        lines.append(f"stopped by train.time_limit_s after {timing['iterations']} of {timing['epochs']} iterations; "
+                     "rerun the same sweep command to continue")
     return "\n".join(lines)

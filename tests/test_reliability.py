@@ -197,3 +197,30 @@ def test_bad_inputs(tmp_path, capsys):
         assert code != 0, argv
         assert len(lines) == 1 and fragment in lines[0], (argv, err)
         assert "Traceback" not in err, argv
+
+
+def test_time_limited_run_reports_partial_training_and_resumes_to_the_uninterrupted_result(tmp_path):
+    """train.time_limit_s: each invocation stops after its first chunk past the limit, writes
+    results marked partial, and --resume continues to exactly the uninterrupted run."""
+    args = ["train.epochs=300", "train.log_every=100", "checkpoint_every=1000", "seeds=1", "eval.episodes=512",
+            "eval.log_episodes=2", "progress=false"]
+    ref = tmp_path / "ref"
+    assert mipriv("run", "vpn", *args, f"hydra.run.dir={ref}").returncode == 0
+    run_dir = tmp_path / "limited"
+    first = mipriv("run", "vpn", *args, "train.time_limit_s=1e-9", f"hydra.run.dir={run_dir}")
+    assert first.returncode == 0, first.stderr
+    assert "PARTIAL: trained 100 of 300 iterations" in first.stdout
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["training"] == {"iterations": 100, "epochs": 300, "stopped_by": "train.time_limit_s"}
+    status = json.loads((run_dir / "status.json").read_text())
+    assert status["state"] == "completed" and status["time_limited"] and status["iteration"] == 100
+    assert checkpoint_iteration(run_dir) == 100
+    for expected in (200, 300):
+        resumed = mipriv("run", "--resume", str(run_dir))
+        assert resumed.returncode == 0, resumed.stderr
+        assert f"from the checkpoint at iteration {expected - 100}" in resumed.stderr
+    assert json.loads((run_dir / "results.json").read_text())["training"]["stopped_by"] is None
+    assert "time_limited" not in json.loads((run_dir / "status.json").read_text())
+    assert (run_dir / "results.json").read_text() == (ref / "results.json").read_text()
+    assert (run_dir / "metrics.csv").read_text() == (ref / "metrics.csv").read_text()
+    assert "already completed" in mipriv("run", "--resume", str(run_dir)).stderr

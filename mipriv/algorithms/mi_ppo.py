@@ -398,6 +398,11 @@ class MIPPO:
 
     tabular = False  # no exact evaluation; ``mipriv audit`` uses ``rollout`` below
 
+    def finish_evaluation(self, ev: dict) -> dict:
+        """Host side: name the MI estimator of ``evaluate`` for results.json and the run table."""
+        return {**ev, "mi_estimator": "fresh predictor of u from a_1:t, fit on half the evaluation episodes, "
+                                      "scored on the other half (a lower bound)"}
+
     def rollout(self, params, key, n: int) -> EvalBatch:
         a, u, _, _, pos, _ = self.episodes(params, key, n)
         return EvalBatch(a, jnp.broadcast_to(u[:, None], (n, self.T)), pos)

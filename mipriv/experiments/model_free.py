@@ -29,7 +29,7 @@ from mipriv.envs import make_env
 from mipriv.loggers import read_metric_rows
 from mipriv.mi_estimators import bootstrap_ci, classifier_mi_bound
 from mipriv.runner import (MemberSpec, RunOutput, _flat_key, arm_from_seeds, member_seed_row, save_member_arrays,
-                           train_members)
+                           finish_status, train_members)
 
 
 def sub_config(cfg):
@@ -70,7 +70,7 @@ def model_free_arms(cfg, out, subdir: str) -> tuple[dict, dict]:
     try:
         timing = train_members(algo, scfg, specs, f"{cfg.name}/{subdir}")
         save_member_arrays(sub_dir, specs)  # params.npz: `mipriv audit RUN` audits these arms too
-        sub.status("completed", scfg.train.epochs)
+        finish_status(sub, timing)
     finally:
         sub.close()
     t0 = time.time()
