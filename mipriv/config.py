@@ -104,8 +104,8 @@ class TrainConfig:
     entropy_schedule: str = "linear"  # constant | linear (to 0 at entropy_until) | inv_log
     entropy_until: float = 0.5  # fraction of training after which a linear schedule is 0
     log_every: int = 100  # iterations per compiled chunk (metrics come back per chunk)
-    # wall-clock budget for training (seconds after compilation; 0 = none): when a chunk ends past
-    # it, the run checkpoints, evaluates and writes its results for the iterations done
+    # wall-clock budget for training (seconds from its start, compilation included; 0 = none): when a
+    # chunk ends past it, the run checkpoints, evaluates and writes its results for the iterations done
     # (results.json "training" says how many); `mipriv run --resume` / the sweep continue it
     time_limit_s: float = 0.0
 

@@ -342,7 +342,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             rows = metric_rows(spec.label, spec.seed, _take(metrics, i), _take(summary, i) if summary else None)
             spec.out.log_rows(rows)
         iterations = np.asarray(state.iteration)
-        stopped = bool(limit) and c < n_chunks - 1 and time.time() - t1 >= limit
+        stopped = bool(limit) and c < n_chunks - 1 and time.time() - t0 >= limit  # compile included
         for out in outs:
             done = int(iterations[index[id(out)]].max())
             if done % every == 0 or done >= algo.epochs or stopped:
