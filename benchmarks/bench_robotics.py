@@ -52,8 +52,10 @@ def parse(argv=None):
                    "ppo.update_epochs=4;train.log_every=5",
                    help="overrides that set our PPO's size, ';'-separated, formatted with envs/unroll/minibatches "
                         "(minibatches chosen so a minibatch holds as many env steps as brax.training's)")
-    p.add_argument("--ours-mi-off", default="mi.enabled=false", help="overrides for the unconstrained run")
-    p.add_argument("--ours-mi-on", default="mi.enabled=true;mi.k={k}", help="overrides for the MI run (k formatted)")
+    p.add_argument("--ours-variants", default="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}",
+                   help="LABEL:override;override|... timed in order ({k} formatted; every variant but mi_off "
+                        "runs with the PID controller on, eps 0.01); e.g. add "
+                        "'|mi_on_every8:mi.k={k};mi.every=8;mi.rollouts=1024' (+preset=robotics_fast's MI schedule)")
     p.add_argument("--compile-experiments", default="ant")
     p.add_argument("--compile-base", default="ppo.num_envs=64;ppo.num_minibatches=4;train.log_every=1",
                    help="overrides shared by the compile variants (sizes barely change compile time)")
@@ -323,9 +325,11 @@ def main(argv=None):
             ours_mb = max(1, args.envs * args.ours_unroll // (args.batch * 5))
             base = [o.format(envs=args.envs, unroll=args.ours_unroll, minibatches=ours_mb)
                     for o in args.ours_size.split(";") if o] + extra
-            for label, mi, eps in (("mi_off", args.ours_mi_off, None),
-                                   ("mi_on", args.ours_mi_on.format(k=args.ours_mi_k), 0.01)):
-                attempt(bench_ours, label, "ant", base + [o for o in mi.split(";") if o], args.ours_chunks, eps)
+            for variant in args.ours_variants.split("|"):
+                label, _, mi = variant.partition(":")
+                eps = None if label == "mi_off" else 0.01
+                attempt(bench_ours, label, "ant", base + [o for o in mi.format(k=args.ours_mi_k).split(";") if o],
+                        args.ours_chunks, eps)
         elif part == "compile":
             base = [o for o in args.compile_base.split(";") if o]
             for variant in args.compile_variants.split("|"):

@@ -280,6 +280,7 @@ class ReparamMIConfig:
     d_model: int = 256  # predictor (paper: 6 layers, embedding 256, 4 heads)
     num_heads: int = 4
     num_layers: int = 6
+    dropout: float = 0.1  # predictor dropout while it trains by maximum likelihood (paper; off in the MI term)
     kp: float = 1.0
     ki: float = 0.1
     kd: float = 0.001
@@ -487,6 +488,8 @@ def validate_robotics(cfg) -> None:
                         f"{p.update_epochs * p.num_minibatches} (gradient steps per iteration)")
     if m.d_model % m.num_heads or m.eval_d_model % m.num_heads:
         raise UserError(f"mi.d_model / mi.eval_d_model must be multiples of mi.num_heads={m.num_heads}")
+    if not 0.0 <= m.dropout < 1.0:
+        raise UserError(f"mi.dropout must be in [0, 1), got {m.dropout}")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):

@@ -184,17 +184,18 @@ def run_sweep(args, setup, parse_floats, explicit) -> int:
         w = csv.DictWriter(f, fieldnames=list(ordered[0]))
         w.writeheader()
         w.writerows(ordered)
-    table = summary_table(ordered, module.NAME, timing)
+    table = summary_table(ordered, module.NAME, timing, getattr(algo, "MI_QUANTITY", "mean I(a_t;u_t)"))
     (root / "summary.md").write_text(table + "\n")
     print(table)
     return 0
 
 
-def summary_table(rows: list[dict], name: str, timing: dict) -> str:
+def summary_table(rows: list[dict], name: str, timing: dict, quantity: str = "mean I(a_t;u_t)") -> str:
+    per_t = quantity.removeprefix("mean ")
     lines = [
-        f"# {name} sweep: reward vs mean I(a_t;u_t) per budget ({rows[0]['source']} values, mean ± std over seeds)",
+        f"# {name} sweep: reward vs {quantity} per budget ({rows[0]['source']} values, mean ± std over seeds)",
         "",
-        "| eps | seeds | reward | mean_t I(a_t;u_t) | max_t I(a_t;u_t) (worst seed) | final lambda (mean over t) |",
+        f"| eps | seeds | reward | mean_t {per_t} | max_t {per_t} (worst seed) | final lambda (mean over t) |",
         "|---:|---:|---:|---:|---:|---:|",
     ]
     for eps in dict.fromkeys(r["eps"] for r in rows):

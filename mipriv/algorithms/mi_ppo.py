@@ -10,7 +10,8 @@ env rows. Each gradient step (Algorithm 3's inner loop) minimises
 with L_PPO the clipped surrogate + value loss - entropy bonus, I the truncated MI of k-step
 differentiable rollouts from r start states of the minibatch (mipriv.estimators.reparameterized;
 one start state per env and unroll is kept, not every physics state), and L_psi the predictor's
-negative log-likelihood on (a_{t-k:t}, u) windows of the minibatch. One AdamW (weight decay,
+negative log-likelihood on (a_{t-k:t}, u) windows of the minibatch (with dropout ``mi.dropout``,
+0.1 as in the paper; the MI term scores with the deterministic predictor). One AdamW (weight decay,
 global-norm clipping) steps all three parameter sets, as in the paper. After each step the PID
 controller (mipriv.lagrange.pid_update, Algorithm 4) moves lambda to hold I under eps; arms with
 a fixed multiplier (dual_lr = 0, e.g. the unconstrained one) keep lambda = lam0.
@@ -163,7 +164,8 @@ class MIPPO:
         self.policy_net = SwishMLP(tuple(p.hidden), 2 * self.A)
         self.value_net = SwishMLP(tuple(p.critic_hidden), 1)
         self.predictor = CausalTransformerPredictor(num_u=self.num_u, horizon=self.T, d_model=int(m.d_model),
-                                                    num_heads=int(m.num_heads), num_layers=int(m.num_layers))
+                                                    num_heads=int(m.num_heads), num_layers=int(m.num_layers),
+                                                    dropout=float(m.dropout))
         self.tx = optax.chain(optax.clip_by_global_norm(p.max_grad_norm),
                               optax.adamw(cfg.train.lr, weight_decay=p.weight_decay))
 
@@ -259,7 +261,7 @@ class MIPPO:
     def predictor_loss(self, psi, mb: Transition, key):
         """L_psi: NLL of u on W windows (a_{t..t+k-1}, t) of the minibatch; positions after an
         episode boundary inside a window are masked (their u belongs to another episode)."""
-        k_env, k_off = jax.random.split(key)
+        k_env, k_off, k_drop = jax.random.split(key, 3)
         n = mb.t.shape[1]
         cols = jax.random.randint(k_env, (self.W,), 0, n)
         offs = jax.random.randint(k_off, (self.W,), 0, self.L - self.k + 1)
@@ -270,7 +272,8 @@ class MIPPO:
 
         acts, ts, us = jax.vmap(window)(cols, offs)  # [W, k, A], [W, k], [W, k]
         mask = (ts == ts[:, :1] + jnp.arange(self.k)[None]).astype(jnp.float32)
-        return predictor_nll(self.predictor.apply, psi, acts, ts, us, mask)
+        train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": k_drop})
+        return predictor_nll(train_apply, psi, acts, ts, us, mask)
 
     # ------------------------------------------------------------------ update
     def update(self, state: TrainState, member):
