@@ -26,7 +26,7 @@ from flax.traverse_util import unflatten_dict
 from omegaconf import OmegaConf
 
 from mipriv.errors import UserError
-from mipriv.mi_estimators import bootstrap_ci, entropy_plugin, plugin_mi_mm, _symbols
+from mipriv.mi_estimators import bootstrap_ci, bound_ci, entropy_plugin, plugin_mi_mm, _symbols
 
 THREATS = ("a_t", "a_1:t", "tau_a", "tau_a,tau_x")
 AUDIT = "audit.json"
@@ -60,8 +60,7 @@ def _knn_and_heldout_bound(cont, disc, bound, n_boot, seed) -> dict:
     out = {"knn": knn_mi_discrete(cont, disc)}
     out["knn_ci"] = list(fold_ci(knn_mi_discrete, cont, disc, seed=seed))
     clf = bound(cont, disc, seed=seed)
-    lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), clf["test_losses"], n_boot=n_boot, seed=seed)
-    out.update({"classifier_bound": clf["mi"], "classifier_bound_ci": [clf["h_u"] - hi, clf["h_u"] - lo],
+    out.update({"classifier_bound": clf["mi"], "classifier_bound_ci": bound_ci(clf["h_u"], clf["test_losses"], n_boot, seed),
                 "adversary_accuracy": clf["accuracy"], "base_rate": clf["base_rate"]})
     out["plugin_mm"], out["plugin_mm_ci"] = out["knn"], out["knn_ci"]  # the table's column: nonparametric
     return out
@@ -95,8 +94,7 @@ def _estimate(x, u, exact=None, n_boot=200, seed=0) -> dict:
     clf = count_classifier(x, u, seed=seed)
     losses = clf["losses"]
     out["classifier_bound"] = clf["mi"]
-    lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), losses, n_boot=n_boot, seed=seed)
-    out["classifier_bound_ci"] = [clf["h_u"] - hi, clf["h_u"] - lo]
+    out["classifier_bound_ci"] = bound_ci(clf["h_u"], losses, n_boot, seed)
     out["adversary_accuracy"] = clf["accuracy"]
     out["base_rate"] = clf["base_rate"]
     if exact is not None:

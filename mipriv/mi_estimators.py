@@ -220,3 +220,10 @@ def bootstrap_ci(stat, *arrays, n_boot: int = 200, level: float = 0.95, seed: in
         vals.append(stat(*(a[idx] for a in arrays)))
     lo, hi = np.quantile(vals, [(1 - level) / 2, 1 - (1 - level) / 2])
     return float(lo), float(hi)
+
+
+def bound_ci(h_u: float, test_losses, n_boot: int = 200, seed: int = 0) -> list:
+    """Bootstrap interval [lo, hi] of a held-out cross-entropy bound H(U) - mean(test_losses)
+    (``classifier_mi_bound``, ``count_classifier``): the loss interval, reflected."""
+    lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), np.asarray(test_losses), n_boot=n_boot, seed=seed)
+    return [h_u - hi, h_u - lo]

@@ -27,7 +27,7 @@ from mipriv.checkpoint import checkpoint_iteration
 from mipriv.config import model_free_arms as configured_arms
 from mipriv.envs import make_env
 from mipriv.loggers import read_metric_rows
-from mipriv.mi_estimators import bootstrap_ci, classifier_mi_bound
+from mipriv.mi_estimators import bound_ci, classifier_mi_bound
 from mipriv.runner import (MemberSpec, RunOutput, _flat_key, arm_from_seeds, member_seed_row, save_member_arrays,
                            finish_status, train_members)
 
@@ -46,9 +46,8 @@ def heldout_mi(x: np.ndarray, a: np.ndarray, u: np.ndarray, seed: int, steps: in
     out = {}
     for name, feats in (("mi_traj", np.concatenate([x, a.astype(float)], 1)), ("mi_actions", a)):
         clf = classifier_mi_bound(feats, u, seed=seed, steps=steps)
-        lo, hi = bootstrap_ci(lambda z: float(np.mean(z)), clf["test_losses"], seed=seed)
         out[name] = clf["mi"]
-        out[name + "_ci"] = [clf["h_u"] - hi, clf["h_u"] - lo]
+        out[name + "_ci"] = bound_ci(clf["h_u"], clf["test_losses"], seed=seed)
         out[name + "_accuracy"] = clf["accuracy"]
     return out
 
