@@ -290,6 +290,7 @@ class ReparamMIConfig:
     eval_d_model: int = 64
     eval_layers: int = 2
     eval_lr: float = 1.0e-3
+    eval_validation: float = 0.25  # of the fitting half, held out for early stopping (0 = none)
 
 
 @dataclass
@@ -488,6 +489,8 @@ def validate_robotics(cfg) -> None:
                         f"{p.update_epochs * p.num_minibatches} (gradient steps per iteration)")
     if m.d_model % m.num_heads or m.eval_d_model % m.num_heads:
         raise UserError(f"mi.d_model / mi.eval_d_model must be multiples of mi.num_heads={m.num_heads}")
+    if not 0.0 <= m.eval_validation < 1.0:
+        raise UserError(f"mi.eval_validation must be in [0, 1), got {m.eval_validation}")
     if not 0.0 <= m.dropout < 1.0:
         raise UserError(f"mi.dropout must be in [0, 1), got {m.dropout}")
     if any(k <= 0 for k in m.grad_norm_ks):

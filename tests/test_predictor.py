@@ -85,3 +85,22 @@ def test_uses_absolute_timestep_embeddings():
     # windows start anywhere in [0, 14): only the absolute timestep tells the two apart
     _, per_t, mean = _fit_and_score(2, reveal_at=list(range(K)), t0_max=14, flip_after=10)
     assert mean > LOG2 - 0.08, per_t
+
+
+def test_early_stopping_keeps_an_overfitting_predictor_near_zero_where_u_is_not_recoverable():
+    """Few long sequences carrying no information about u: trained to convergence the predictor
+    memorises its training set and the held-out estimate falls far below 0 nats (what the GPU ant
+    evaluation showed before early stopping); with a validation split it stays near 0."""
+    rng = np.random.default_rng(7)
+    n, k = 96, 20
+    make = lambda: (rng.normal(size=(n, k, A)).astype(np.float32), np.arange(k), rng.integers(0, 2, n))
+    train, test = make(), make()
+    fit = dict(FIT, steps=400, batch_size=64, d_model=32, horizon=k)
+    scores = {}
+    for validation in (0.0, 0.25):
+        fitted = fit_predictor(jax.random.PRNGKey(3), *train, validation=validation, **fit)
+        scores[validation] = float(heldout_mi(fitted, *test, log_p_u=jnp.log(0.5))[1])
+    assert scores[0.0] < -0.1, scores
+    assert scores[0.25] > -0.03, scores
+    with pytest.raises(UserError):
+        fit_predictor(jax.random.PRNGKey(0), *train, validation=0.001, **fit)

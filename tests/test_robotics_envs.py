@@ -47,6 +47,43 @@ def test_mjx_solver_options_are_reverse_differentiable():
     assert int(MultiPusher(backend="generalized").sys.opt.iterations) == 20  # the XML's own setting
 
 
+def test_multi_pusher_arm_is_brax_pushers_with_a_shallow_body_tree():
+    """Same arm kinematics as Brax's pusher.xml (fingertip and wrist-roll capsules at random joint
+    angles, MuJoCo C forward kinematics), with a body tree of depth 5 instead of 10: the deep chain
+    compiles into a pathologically slow MJX program (5 env steps/s on 2 CPU cores)."""
+    import os
+
+    import brax
+    import mujoco
+
+    from mipriv.envs.robotics import ASSETS
+
+    ours = mujoco.MjModel.from_xml_path(str(ASSETS / "multi_pusher.xml"))
+    ref = mujoco.MjModel.from_xml_path(os.path.join(os.path.dirname(brax.__file__), "envs", "assets", "pusher.xml"))
+
+    def depth(m):
+        d = [0] * m.nbody
+        for b in range(1, m.nbody):
+            d[b] = d[m.body_parentid[b]] + 1
+        return max(d)
+
+    assert depth(ours) <= 5 < depth(ref)
+    name = lambda m, kind, i: mujoco.mj_id2name(m, kind, i)
+    arm = [name(ref, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(7)]
+    assert [name(ours, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(7)] == arm
+    np.testing.assert_allclose(ours.body_mass.sum() - ours.body_mass[ours.body("object2").id], ref.body_mass.sum(), rtol=1e-6)
+    rng = np.random.default_rng(0)
+    d_ours, d_ref = mujoco.MjData(ours), mujoco.MjData(ref)
+    for _ in range(5):
+        q = rng.uniform(ref.jnt_range[:7, 0], ref.jnt_range[:7, 1])
+        d_ours.qpos[:7], d_ref.qpos[:7] = q, q
+        mujoco.mj_kinematics(ours, d_ours)
+        mujoco.mj_kinematics(ref, d_ref)
+        for geom in ("tip_arml", "tip_armr", "r_wrist_roll1", "r_wrist_roll2", "r_wrist_roll3", "fa", "ua", "sl"):
+            np.testing.assert_allclose(d_ours.geom(geom).xpos, d_ref.geom(geom).xpos, atol=1e-6)
+            np.testing.assert_allclose(d_ours.geom(geom).xmat, d_ref.geom(geom).xmat, atol=1e-6)
+
+
 @pytest.mark.slow
 def test_turning_ant_gradients_and_reward_axis():
     env = TurningAnt(backend="mjx")

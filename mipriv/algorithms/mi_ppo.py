@@ -412,7 +412,8 @@ class MIPPO:
 
     def evaluate(self, params, key, episodes: int, keep: int):
         """Episode return and the full-trajectory MI I(a_{1:t}; u_t) per t, from a FRESH predictor
-        (``fit_predictor``) trained on one half of the evaluation episodes and scored on the other."""
+        (``fit_predictor``) trained on one half of the evaluation episodes (early-stopped on
+        ``mi.eval_validation`` of that half) and scored on the other."""
         m = self.cfg.mi
         k_ep, k_fit = jax.random.split(key)
         a, u, r, alive, pos, fwd = self.episodes(params, k_ep, episodes)
@@ -421,7 +422,7 @@ class MIPPO:
         ts = jnp.arange(self.T)
         fitted = fit_predictor(k_fit, a[:h], ts, u[:h], num_u=self.num_u, horizon=self.T, steps=int(m.eval_steps),
                                lr=float(m.eval_lr), d_model=int(m.eval_d_model), num_heads=int(m.num_heads),
-                               num_layers=int(m.eval_layers), mask=alive[:h])
+                               num_layers=int(m.eval_layers), mask=alive[:h], validation=float(m.eval_validation))
         mi_per_t, _ = heldout_mi(fitted, a[h:], ts, u[h:], -jnp.log(float(self.num_u)), mask=alive[h:])
         keep = min(keep, episodes)
         return {

@@ -17,6 +17,14 @@ scan of ``ls_iterations``): both envs use Newton, ``iterations=1``, ``ls_iterati
 does; the pusher keeps it, because its balls are light (mass ~ 1e-3) and explicit damping
 0.5 at dt = 0.01 would be unstable (dt * b / m >> 2).
 
+The pusher's arm is Brax's with a shallower body tree (depth 5 instead of 10; same 13 joints
+in the same order, same geoms and masses): jointless links are folded into their parents and
+the elbow-flex/forearm-roll and wrist-flex/wrist-roll pairs, which share an origin, are one
+body with two hinges. On MJX the forward kinematics of a 10-deep chain, vmapped, compiles
+(XLA fusion recomputes each parent transform) into a program that ran at 5 env steps/s on a
+2-core CPU; the shallow tree runs at ~1300 (tests/test_robotics_envs.py checks the depth). The
+only physical change: the small ``ef`` / ``wf`` capsules now also turn with the roll joints.
+
 :class:`EpisodeEnv` adds the episode structure training needs: a step counter t, a time
 limit (episode length T), and auto-reset that restores the episode's first physics state
 (as Brax's ``AutoResetWrapper`` does, which avoids a second ``reset`` per step) but *redraws

@@ -120,10 +120,14 @@ class FittedPredictor(NamedTuple):
 
 
 def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_size=256, lr=3e-3,
-                  d_model=32, num_heads=4, num_layers=2, mask=None) -> FittedPredictor:
+                  d_model=32, num_heads=4, num_layers=2, mask=None, validation: float = 0.0) -> FittedPredictor:
     """Train a fresh predictor by maximum likelihood (Adam, minibatches drawn with replacement).
 
     actions float [N, K, act_dim], t_index int [N, K] (or [K]), u int [N] or [N, K], mask [N, K] or None.
+    ``validation`` in (0, 1): that fraction of the sequences (the last ones) is held out of training
+    and the parameters with the lowest validation NLL over the steps are returned (early stopping:
+    without it a predictor that overfits sequences carrying no information about u scores far
+    below 0 nats on new data, an uninformative lower bound).
     """
     actions = jnp.asarray(actions, jnp.float32)
     n = actions.shape[0]
@@ -132,29 +136,40 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     mask = jnp.ones(t_index.shape, jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
     model = CausalTransformerPredictor(num_u=num_u, horizon=horizon, d_model=d_model, num_heads=num_heads,
                                        num_layers=num_layers)
-    params, losses = _fit_jit(model, steps, min(batch_size, n), key, actions, t_index, u, mask, lr)
+    n_val = int(n * validation) if validation > 0 else 0
+    if validation and not (0 < n_val < n):
+        raise UserError(f"fit_predictor: validation={validation} leaves no training or validation sequences of {n}")
+    params, losses = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u, mask, lr)
     return FittedPredictor(model, params, losses)
 
 
-def _make_fit(model, steps, batch_size):
+def _make_fit(model, steps, batch_size, n_val):
     def fit(key, actions, t_index, u, mask, lr):
         init_key, key = jax.random.split(key)
         params = model.init(init_key, actions[:1], t_index[:1])
         tx = optax.adam(lr)
         opt_state = tx.init(params)
-
-        def loss_fn(p, idx):
-            return predictor_nll(model.apply, p, actions[idx], t_index[idx], u[idx], mask[idx])
+        n_train = actions.shape[0] - n_val
+        nll = lambda p, sl: predictor_nll(model.apply, p, actions[sl], t_index[sl], u[sl], mask[sl])
+        val = slice(n_train, None)
 
         def step(carry, k):
-            p, o = carry
-            idx = jax.random.randint(k, (batch_size,), 0, actions.shape[0])
-            loss, grads = jax.value_and_grad(loss_fn)(p, idx)
+            p, o, best, best_loss = carry
+            idx = jax.random.randint(k, (batch_size,), 0, n_train)
+            loss, grads = jax.value_and_grad(nll)(p, idx)
             updates, o = tx.update(grads, o, p)
-            return (optax.apply_updates(p, updates), o), loss
+            p = optax.apply_updates(p, updates)
+            if n_val:  # keep the parameters with the lowest validation NLL (early stopping)
+                v = nll(p, val)
+                better = v < best_loss
+                best = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best)
+                best_loss = jnp.minimum(v, best_loss)
+            return (p, o, best, best_loss), loss
 
-        (params, _), losses = jax.lax.scan(step, (params, opt_state), jax.random.split(key, steps))
-        return params, losses
+        init_loss = nll(params, val) if n_val else jnp.inf
+        (params, _, best, _), losses = jax.lax.scan(step, (params, opt_state, params, init_loss),
+                                                    jax.random.split(key, steps))
+        return (best if n_val else params), losses
 
     return fit
 
@@ -162,10 +177,10 @@ def _make_fit(model, steps, batch_size):
 _FIT_CACHE: dict = {}
 
 
-def _fit_jit(model, steps, batch_size, key, actions, t_index, u, mask, lr):
-    cache_key = (model, steps, batch_size)
+def _fit_jit(model, steps, batch_size, n_val, key, actions, t_index, u, mask, lr):
+    cache_key = (model, steps, batch_size, n_val)
     if cache_key not in _FIT_CACHE:
-        _FIT_CACHE[cache_key] = jax.jit(_make_fit(model, steps, batch_size))
+        _FIT_CACHE[cache_key] = jax.jit(_make_fit(model, steps, batch_size, n_val))
     return _FIT_CACHE[cache_key](key, actions, t_index, u, mask, jnp.float32(lr))
 
 

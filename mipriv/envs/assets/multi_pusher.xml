@@ -33,48 +33,36 @@
       <geom name="sp" type="capsule" fromto="0 0 -0.4 0 0 0.2" size="0.1" />
       <joint name="r_shoulder_pan_joint" type="hinge" pos="0 0 0" axis="0 0 1" range="-2.2854 1.714602" damping="1.0" />
 
+      <!-- jointless r_upper_arm_link folded into r_upper_arm_roll_link (same origin) -->
       <body name="r_shoulder_lift_link" pos="0.1 0 0">
-        <geom name="sl" type="capsule" fromto="0 -0.1 0 0 0.1 0" size="0.1" />
         <joint name="r_shoulder_lift_joint" type="hinge" pos="0 0 0" axis="0 1 0" range="-0.5236 1.3963" damping="1.0" />
+        <geom name="sl" type="capsule" fromto="0 -0.1 0 0 0.1 0" size="0.1" />
+       <body name="r_upper_arm_roll_link" pos="0 0 0">
+        <joint name="r_upper_arm_roll_joint" type="hinge" pos="0 0 0" axis="1 0 0" range="-1.5 1.7" damping="0.1" />
+        <geom name="uar" type="capsule" fromto="-0.1 0 0 0.1 0 0" size="0.02" />
+        <geom name="ua" type="capsule" fromto="0 0 0 0.4 0 0" size="0.06" />
 
-        <body name="r_upper_arm_roll_link" pos="0 0 0">
-          <geom name="uar" type="capsule" fromto="-0.1 0 0 0.1 0 0" size="0.02" />
-          <joint name="r_upper_arm_roll_joint" type="hinge" pos="0 0 0" axis="1 0 0" range="-1.5 1.7" damping="0.1" />
+        <!-- merged: r_elbow_flex_link + r_forearm_roll_link + r_forearm_link -->
+        <body name="r_elbow_flex_link" pos="0.4 0 0">
+          <joint name="r_elbow_flex_joint" type="hinge" pos="0 0 0" axis="0 1 0" range="-2.3213 0" damping="0.1" />
+          <joint name="r_forearm_roll_joint" type="hinge" limited="true" pos="0 0 0" axis="1 0 0" damping=".1" range="-1.5 1.5"/>
+          <geom name="ef" type="capsule" fromto="0 -0.02 0 0.0 0.02 0" size="0.06" />
+          <geom name="fr" type="capsule" fromto="-0.1 0 0 0.1 0 0" size="0.02" />
+          <geom name="fa" type="capsule" fromto="0 0 0 0.291 0 0" size="0.05" />
 
-          <body name="r_upper_arm_link" pos="0 0 0">
-            <geom name="ua" type="capsule" fromto="0 0 0 0.4 0 0" size="0.06" />
-
-            <body name="r_elbow_flex_link" pos="0.4 0 0">
-              <geom name="ef" type="capsule" fromto="0 -0.02 0 0.0 0.02 0" size="0.06" />
-              <joint name="r_elbow_flex_joint" type="hinge" pos="0 0 0" axis="0 1 0" range="-2.3213 0" damping="0.1" />
-
-              <body name="r_forearm_roll_link" pos="0 0 0">
-                <geom name="fr" type="capsule" fromto="-0.1 0 0 0.1 0 0" size="0.02" />
-                <joint name="r_forearm_roll_joint" type="hinge" limited="true" pos="0 0 0" axis="1 0 0" damping=".1" range="-1.5 1.5"/>
-
-                <body name="r_forearm_link" pos="0 0 0">
-                  <geom name="fa" type="capsule" fromto="0 0 0 0.291 0 0" size="0.05" />
-
-                  <body name="r_wrist_flex_link" pos="0.321 0 0">
-                    <geom name="wf" type="capsule" fromto="0 -0.02 0 0 0.02 0" size="0.01" />
-                    <joint name="r_wrist_flex_joint" type="hinge" pos="0 0 0" axis="0 1 0" range="-1.094 0" damping=".1" />
-
-                    <body name="r_wrist_roll_link" pos="0 0 0">
-                      <joint name="r_wrist_roll_joint" type="hinge" pos="0 0 0" limited="true" axis="1 0 0" damping="0.1" range="-1.5 1.5"/>
-                      <body name="tips_arm" pos="0 0 0">
-                        <geom name="tip_arml" type="sphere" pos="0.1 -0.1 0." size="0.01" />
-                        <geom name="tip_armr" type="sphere" pos="0.1 0.1 0." size="0.01" />
-                      </body>
-                      <geom name="r_wrist_roll1" type="capsule" fromto="0 -0.1 0. 0.0 +0.1 0" size="0.02" contype="0" conaffinity="1" />
-                      <geom name="r_wrist_roll2" type="capsule" fromto="0 -0.1 0. 0.1 -0.1 0" size="0.02" contype="0" conaffinity="1" />
-                      <geom name="r_wrist_roll3" type="capsule" fromto="0 +0.1 0. 0.1 +0.1 0." size="0.02" contype="0" conaffinity="1" />
-                    </body>
-                  </body>
-                </body>
-              </body>
-            </body>
+          <!-- merged: r_wrist_flex_link + r_wrist_roll_link + tips_arm -->
+          <body name="r_wrist_flex_link" pos="0.321 0 0">
+            <joint name="r_wrist_flex_joint" type="hinge" pos="0 0 0" axis="0 1 0" range="-1.094 0" damping=".1" />
+            <joint name="r_wrist_roll_joint" type="hinge" pos="0 0 0" limited="true" axis="1 0 0" damping="0.1" range="-1.5 1.5"/>
+            <geom name="wf" type="capsule" fromto="0 -0.02 0 0 0.02 0" size="0.01" />
+            <geom name="tip_arml" type="sphere" pos="0.1 -0.1 0." size="0.01" />
+            <geom name="tip_armr" type="sphere" pos="0.1 0.1 0." size="0.01" />
+            <geom name="r_wrist_roll1" type="capsule" fromto="0 -0.1 0. 0.0 +0.1 0" size="0.02" contype="0" conaffinity="1" />
+            <geom name="r_wrist_roll2" type="capsule" fromto="0 -0.1 0. 0.1 -0.1 0" size="0.02" contype="0" conaffinity="1" />
+            <geom name="r_wrist_roll3" type="capsule" fromto="0 +0.1 0. 0.1 +0.1 0." size="0.02" contype="0" conaffinity="1" />
           </body>
         </body>
+       </body>
       </body>
     </body>
 
