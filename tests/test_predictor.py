@@ -103,4 +103,4 @@ def test_early_stopping_keeps_an_overfitting_predictor_near_zero_where_u_is_not_
     assert scores[0.0] < -0.1, scores
     assert scores[0.25] > -0.03, scores
     with pytest.raises(UserError):
-        fit_predictor(jax.random.PRNGKey(0), *train, validation=0.001, **fit)
+        fit_predictor(jax.random.PRNGKey(0), train[0][:1], train[1], train[2][:1], validation=0.25, **fit)

@@ -136,8 +136,8 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     mask = jnp.ones(t_index.shape, jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
     model = CausalTransformerPredictor(num_u=num_u, horizon=horizon, d_model=d_model, num_heads=num_heads,
                                        num_layers=num_layers)
-    n_val = int(n * validation) if validation > 0 else 0
-    if validation and not (0 < n_val < n):
+    n_val = max(1, int(round(n * validation))) if validation > 0 else 0
+    if validation and not n_val < n:
         raise UserError(f"fit_predictor: validation={validation} leaves no training or validation sequences of {n}")
     params, losses = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u, mask, lr)
     return FittedPredictor(model, params, losses)
