@@ -269,6 +269,12 @@ def cmd_audit(args) -> int:
     return audit_command(args)
 
 
+def cmd_evaluate(args) -> int:
+    from mipriv.evaluate import evaluate_command
+
+    return evaluate_command(args)
+
+
 def cmd_report(args) -> int:
     from mipriv.report import report_command
 
@@ -310,6 +316,10 @@ def build_parser() -> _Parser:
     au.add_argument("--n", type=int, default=20000, help="fresh evaluation episodes per policy")
     au.add_argument("--seed", type=int, default=12345, help="seed of the fresh rollouts")
     au.set_defaults(func=cmd_audit)
+    ev = sub.add_parser("evaluate", help="evaluate a completed run's (or sweep's) saved policies again with the current code")
+    ev.add_argument("run_dir")
+    ev.add_argument("--episodes", type=int, default=None, help="evaluation episodes per policy (default: the run's eval.episodes)")
+    ev.set_defaults(func=cmd_evaluate)
     rp = sub.add_parser("report", help="paper results beside ours, with verdicts, into RUNS/report.md")
     rp.add_argument("--runs", default="outputs", help="folder of runs (default: outputs)")
     rp.set_defaults(func=cmd_report)

@@ -234,3 +234,23 @@ def test_report_and_every_figure_from_smoke_runs(smoke_run, tmp_path):
     assert f"| {expected} |" in free_reward
     assert "| dpql-compare |" in report and "not run (`mipriv run dpql-compare`)" in report
     assert "| snap |" in report and "not run (`mipriv run snap`)" in report
+
+
+def test_evaluate_rewrites_a_sweeps_results_keeping_what_it_replaced(tmp_path):
+    """`mipriv evaluate` re-runs the evaluation of saved policies with the training's evaluation
+    keys: with unchanged code the arms come out identical, the old numbers are kept beside them."""
+    root = tmp_path / "sweep"
+    assert mipriv("sweep", "vpn", "--eps", "0,1.4", "--seeds", "1", "train.epochs=200", "eval.episodes=256",
+                  "progress=false", f"hydra.sweep.dir={root}").returncode == 0
+    member = root / "eps=1.4_seed=0"
+    before = json.loads((member / "results.json").read_text())
+    summary = (root / "summary.csv").read_text()
+    done = mipriv("evaluate", str(root))
+    assert done.returncode == 0, done.stderr
+    after = json.loads((member / "results.json").read_text())
+    previous = after.pop("reevaluation")["previous"]["eps=1.4"]
+    assert after == before
+    assert previous["mi_mean"] == before["arms"]["eps=1.4"]["mi_mean"]
+    assert (root / "summary.csv").read_text() == summary
+    bad = mipriv("evaluate", str(tmp_path / "nothing"))
+    assert bad.returncode == 2 and "neither a completed run" in bad.stderr

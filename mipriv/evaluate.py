@@ -1,0 +1,158 @@
+"""``mipriv evaluate RUN``: evaluate a completed run's saved policies again with the current code.
+
+For when the evaluation itself changes after training (e.g. a better full-trajectory MI
+estimator): loads ``params.npz`` of the run (or of every member of a sweep directory), runs the
+algorithm's ``evaluate`` under ``vmap`` with the same evaluation keys as training used (same
+episodes where the environment code is unchanged), and rewrites ``results.json`` and
+``evaluation.npz``. The numbers it replaces are kept in ``results.json["reevaluation"]
+["previous"]``; training metrics, checkpoints and parameters are untouched. A sweep's
+``summary.csv`` / ``summary.md`` are rebuilt from its members.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from omegaconf import OmegaConf
+
+from mipriv.errors import UserError
+
+PREVIOUS_KEYS = ("reward_mean", "reward_std", "mi_mean", "mi_per_t")
+
+
+def _run_dirs(path: Path) -> tuple[list[Path], bool]:
+    """(run directories to evaluate, whether PATH is a sweep directory)."""
+    from mipriv.sweep import SWEEP_MARKER
+
+    if (path / SWEEP_MARKER).is_file():
+        members = sorted(d for d in path.iterdir() if d.is_dir() and (d / "results.json").is_file())
+        if not members:
+            raise UserError(f"sweep directory {path} has no completed members")
+        return members, True
+    if not (path / "results.json").is_file():
+        raise UserError(f"{path} is neither a completed run (no results.json) nor a sweep directory")
+    return [path], False
+
+
+def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
+    """Re-evaluate every policy of the run / sweep at PATH (one compiled, vmapped program)."""
+    from mipriv.audit import load_policies
+    from mipriv.config import typed_config, validate
+    from mipriv.experiments import load_experiment
+    from mipriv.runner import (RESULTS, MemberSpec, _take, run_state, save_member_arrays, summarize_arm,
+                               write_json_atomic)
+
+    path = Path(path)
+    run_dirs, is_sweep = _run_dirs(path)
+    for d in run_dirs:
+        if run_state(d) != "completed":
+            raise UserError(f"{d} is not completed (status {run_state(d)}); finish or resume it first")
+    cfg = typed_config(OmegaConf.load(run_dirs[0] / "config.yaml"))
+    validate(cfg)
+    module = load_experiment(cfg.name)
+    _, algo = module.build(cfg)
+    n = int(episodes or cfg.eval.episodes)
+    keep = int(cfg.eval.log_episodes)
+    if n < 2:
+        raise UserError(f"--episodes must be >= 2, got {n}")
+    # (run dir, label, seed) of every policy, and its parameters
+    entries, params = [], []
+    for d in run_dirs:
+        policies = load_policies(d, algo)
+        critics = _load_critics(d)
+        for (label, seed), p in sorted(policies.items()):
+            entries.append((d, label, seed, critics.get((label, seed), {})))
+            params.append(p)
+    stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *params)
+    keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), 2**31 - 1) for _, _, seed, _ in entries])
+    print(f"[{cfg.name}] evaluating {len(entries)} saved polic{'y' if len(entries) == 1 else 'ies'} "
+          f"({n} episodes each) from {path}", file=sys.stderr)
+    t0 = time.time()
+    evaluation = jax.device_get(jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, n, keep)))(stacked, keys))
+    print(f"[{cfg.name}] evaluated in {time.time() - t0:.1f}s", file=sys.stderr)
+
+    written = []
+    for d in run_dirs:
+        results = json.loads((d / RESULTS).read_text())
+        specs = []
+        for i, (dd, label, seed, critic) in enumerate(entries):
+            if dd != d:
+                continue
+            ev = _take(evaluation, i)
+            if hasattr(algo, "finish_evaluation"):
+                ev = algo.finish_evaluation(ev)
+            old = results["arms"][label]
+            lam_final = next((r["lam_final"] for r in old.get("per_seed", []) if r["seed"] == seed), old.get("lam_final"))
+            spec = MemberSpec(label=label, seed=seed, lam=old.get("lam"), eps=old.get("eps"), out=None)
+            spec.result = {"evaluation": ev, "method": old.get("method"), "mi_quantity": old.get("mi_quantity"),
+                           "lam_final": lam_final, "params": {"policy": params[i], "critic": critic}}
+            specs.append(spec)
+        previous = {}
+        for label in dict.fromkeys(s.label for s in specs):
+            old = results["arms"][label]
+            previous[label] = {k: old[k] for k in PREVIOUS_KEYS if k in old}
+            previous[label]["estimator"] = old.get("sampled", {}).get("estimator")
+            new = summarize_arm([s for s in specs if s.label == label])
+            stale = sorted(set(old) - set(new) - {"per_seed"})
+            results["arms"][label] = {**{k: old[k] for k in stale}, **new}
+            if stale:
+                previous[label]["kept_from_training_evaluation"] = stale
+        earlier = results.get("reevaluation", {}).get("previous")
+        results["reevaluation"] = {"when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "episodes": n,
+                                   "previous": earlier or previous}
+        save_member_arrays(d, specs)
+        write_json_atomic(d / RESULTS, results)
+        written.append(d)
+    if is_sweep:
+        _rebuild_sweep_summary(path, run_dirs, cfg.name, getattr(algo, "MI_QUANTITY", "mean I(a_t;u_t)"))
+    return written
+
+
+def _load_critics(run_dir: Path) -> dict:
+    from flax.traverse_util import unflatten_dict
+
+    groups: dict = {}
+    with np.load(Path(run_dir) / "params.npz", allow_pickle=False) as data:
+        for key in data.files:
+            label, seed, name = key.split("::", 2)
+            if name.startswith("critic/"):
+                groups.setdefault((label, int(seed)), {})[tuple(name.split("/")[1:])] = data[key]
+    return {k: unflatten_dict(v) for k, v in groups.items()}
+
+
+def _rebuild_sweep_summary(root: Path, members: list[Path], name: str, quantity: str) -> None:
+    import csv
+
+    from mipriv.sweep import _member_row, summary_table
+
+    rows = []
+    for d in members:
+        res = json.loads((d / "results.json").read_text())
+        for label, arm in res["arms"].items():
+            rows.append(_member_row(arm, float(res["sweep"]["eps"]), int(res["sweep"]["seed"]), d.name))
+    rows.sort(key=lambda r: (r["eps"], r["seed"]))
+    with open(root / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    timing = {"compile_s": 0.0, "train_s": 0.0, "eval_s": 0.0}
+    table = summary_table(rows, name, timing, quantity).rsplit("\n\nthis invocation", 1)[0]
+    (root / "summary.md").write_text(table + "\n\n(re-evaluated with `mipriv evaluate`)\n")
+    print(table)
+
+
+def evaluate_command(args) -> int:
+    from mipriv.runner import results_table
+
+    written = reevaluate(Path(args.run_dir), args.episodes)
+    if len(written) == 1:
+        print(results_table(json.loads((written[0] / "results.json").read_text())))
+    print(f"[evaluate] rewrote results.json and evaluation.npz of {len(written)} run(s) under {args.run_dir}",
+          file=sys.stderr)
+    return 0
