@@ -56,7 +56,7 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
     cfg = typed_config(OmegaConf.load(run_dirs[0] / "config.yaml"))
     validate(cfg)
     module = load_experiment(cfg.name)
-    _, algo = module.build(cfg)
+    env, algo = module.build(cfg)
     n = int(episodes or cfg.eval.episodes)
     keep = int(cfg.eval.log_episodes)
     if n < 2:
@@ -93,12 +93,14 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
             spec.result = {"evaluation": ev, "method": old.get("method"), "mi_quantity": old.get("mi_quantity"),
                            "lam_final": lam_final, "params": {"policy": params[i], "critic": critic}}
             specs.append(spec)
+        more, arrays = module.arm_extras(cfg, env, algo, specs) if hasattr(module, "arm_extras") else ({}, {})
         previous = {}
         for label in dict.fromkeys(s.label for s in specs):
             old = results["arms"][label]
             previous[label] = {k: old[k] for k in PREVIOUS_KEYS if k in old}
             previous[label]["estimator"] = old.get("sampled", {}).get("estimator")
             new = summarize_arm([s for s in specs if s.label == label])
+            new.update(more.get(label, {}))  # what the experiment measures afresh on its trained policies
             stale = sorted(set(old) - set(new) - {"per_seed"})
             results["arms"][label] = {**{k: old[k] for k in stale}, **new}
             if stale:
@@ -106,7 +108,7 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
         earlier = results.get("reevaluation", {}).get("previous")
         results["reevaluation"] = {"when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "episodes": n,
                                    "previous": earlier or previous}
-        save_member_arrays(d, specs)
+        save_member_arrays(d, specs, arrays)
         write_json_atomic(d / RESULTS, results)
         written.append(d)
     if is_sweep:

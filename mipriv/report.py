@@ -119,8 +119,8 @@ def _robotics(results, which: str, key: str):
         members = sweep_members(results)
     except OSError:
         return None
-    free = [a[key] for e, _, a, _ in members if e == float("inf")]
-    finite = sorted((e, a[key]) for e, _, a, _ in members if e != float("inf"))
+    free = [a[key] for e, _, a, _ in members if e == float("inf") and a.get(key) is not None]
+    finite = sorted((e, a[key]) for e, _, a, _ in members if e != float("inf") and a.get(key) is not None)
     if which == "free":
         return float(free[0]) if free else None
     return float(finite[0][1]) if finite else None
@@ -187,6 +187,10 @@ CLAIMS = [
           "high (figure)", lambda r: _robotics(r, "free", "mi_mean"), lambda v: v >= 0.2, ">= 0.2", "robotics_mi_reward_ant"),
     Claim("ant", "Figures 3-4, turning-ant: tightest budget hides u (full-trajectory MI near 0)",
           "~0 (figure)", lambda r: _robotics(r, "tight", "mi_mean"), lambda v: v <= 0.05, "<= 0.05", "robotics_mi_reward_ant"),
+    Claim("ant", "Figure 3, turning-ant unconstrained: moves along the active axis (|heading(u=0) - heading(u=1)|, degrees)",
+          "~90 (figure)", lambda r: _robotics(r, "free", "heading_gap_deg"), lambda v: v >= 60, ">= 60", "ant_qualitative"),
+    Claim("ant", "Figure 3, turning-ant at the tightest budget: moves diagonally whatever u (heading gap, degrees)",
+          "~0 (figure)", lambda r: _robotics(r, "tight", "heading_gap_deg"), lambda v: v <= 15, "<= 15", "ant_qualitative"),
     Claim("ant", "Figure 4, turning-ant: reward at the tightest budget over the unconstrained reward (diagonal: ~0.7 of the progress)",
           "trade-off (figure)", lambda r: _robotics_ratio(r, "reward_mean"), lambda v: v >= 0.5, ">= 0.5", "robotics_mi_reward_ant"),
 ]

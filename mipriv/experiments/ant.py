@@ -25,6 +25,30 @@ def reference(cfg) -> dict:
                                       "from the unconstrained arm's evaluation episodes"}
 
 
+def arm_extras(cfg, env, algo, specs):
+    """Where the torso goes, by u, over the logged evaluation episodes (``eval.log_episodes``):
+    mean final displacement (x, y) and the median heading in degrees (0 = +x, 90 = +y) for u = 0
+    and u = 1. Moving along the active axis: headings ~90 apart; diagonally: both ~45."""
+    import numpy as np
+
+    extras = {}
+    for label in dict.fromkeys(s.label for s in specs):
+        disp, us = [], []
+        for s in (s for s in specs if s.label == label):
+            tr = s.result["evaluation"]["trajectories"]
+            disp.append(np.asarray(tr["x"])[:, -1, :2] - np.asarray(tr["x"])[:, 0, :2])
+            us.append(np.asarray(tr["u"])[:, 0])
+        disp, us = np.concatenate(disp), np.concatenate(us)
+        heading = np.degrees(np.arctan2(disp[:, 1], disp[:, 0]))
+        per_u = {f"u={u}": {"episodes": int((us == u).sum()),
+                            "displacement_xy": disp[us == u].mean(0).tolist() if (us == u).any() else None,
+                            "heading_deg": float(np.median(heading[us == u])) if (us == u).any() else None}
+                 for u in (0, 1)}
+        h0, h1 = per_u["u=0"]["heading_deg"], per_u["u=1"]["heading_deg"]
+        extras[label] = {"torso_by_u": per_u, "heading_gap_deg": None if h0 is None or h1 is None else abs(h0 - h1)}
+    return extras, {}
+
+
 def figures(run_dir, out_dir):
     from mipriv.plots.robotics import plot_robotics
 
