@@ -173,3 +173,28 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
     ends = [[x[m][u[m] == v].mean(0) for v in (0, 1)] for m in range(2)]
     assert np.linalg.norm(ends[0][0] - ends[0][1]) > 1.0  # unconstrained: the paths part by u
     assert np.linalg.norm(ends[1][0] - ends[1][1]) < 0.5 and np.all(ends[1][0] > 0.3)  # constrained: one diagonal
+
+
+def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
+    """experiments.ant.arm_extras: median heading of the torso's displacement per u, and the gap."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from mipriv.experiments import ant
+
+    T = 5
+    u = np.repeat([[0], [1]], 4, axis=0).repeat(T, axis=1)  # 4 episodes of each u
+    line = np.linspace(0.0, 1.0, T)[:, None]
+
+    def spec(label, direction):
+        x = np.stack([line * np.asarray(direction(ui)) for ui in u[:, 0]])  # [8, T, 2]
+        return SimpleNamespace(label=label, result={"evaluation": {"trajectories": {"x": x, "u": u}}})
+
+    axis = spec("free", lambda ui: (0.0, 1.0) if ui == 0 else (1.0, 0.0))
+    diagonal = spec("tight", lambda ui: (1.0, 1.0))
+    extras, _ = ant.arm_extras(None, None, None, [axis, diagonal])
+    assert extras["free"]["torso_by_u"]["u=0"]["heading_deg"] == pytest.approx(90.0)
+    assert extras["free"]["torso_by_u"]["u=1"]["displacement_xy"] == pytest.approx([1.0, 0.0])
+    assert extras["free"]["heading_gap_deg"] == pytest.approx(90.0)
+    assert extras["tight"]["heading_gap_deg"] == pytest.approx(0.0)
