@@ -159,16 +159,19 @@ def plot_grad_norm(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     if not cols:
         return []
     plt, _, _ = figure_inputs(run_dir, out_dir)
-    fig, ax = plt.subplots(figsize=(5.5, 3.5))
-    for c in cols:
-        its = sorted({r["iteration"] for r in rows if c in r})
-        vals = [np.mean([r[c] for r in rows if r["iteration"] == i and c in r]) for i in its]
-        ax.plot(its, vals, label=f"k = {c[len('mi_grad_norm_k'):]}")
-    ax.set_yscale("log")
-    ax.set_xlabel("PPO iteration")
-    ax.set_ylabel("norm of d I / d phi")
-    ax.set_title(f"{experiment}: MI-term gradient norm vs truncation horizon k", fontsize=9)
-    ax.legend(fontsize=8)
+    arms = sorted({r["arm"] for r in rows if any(c in r for c in cols)})
+    fig, axes = plt.subplots(1, len(arms), figsize=(5.5 * len(arms), 3.5), squeeze=False, sharey=True)
+    for ax, arm in zip(axes[0], arms):
+        arm_rows = [r for r in rows if r["arm"] == arm]
+        for c in cols:  # mean over seeds per iteration
+            its = sorted({r["iteration"] for r in arm_rows if c in r})
+            vals = [np.mean([r[c] for r in arm_rows if r["iteration"] == i and c in r]) for i in its]
+            ax.plot(its, vals, label=f"k = {c[len('mi_grad_norm_k'):]}")
+        ax.set_yscale("log")
+        ax.set_xlabel("PPO iteration")
+        ax.set_title(f"{experiment}, {arm}: MI-term gradient norm vs horizon k", fontsize=9)
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("norm of d I_k / d phi")
     fig.tight_layout()
     return save_figure(fig, out_dir, f"grad_norm_horizon_{experiment}")
 
