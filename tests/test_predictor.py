@@ -48,6 +48,12 @@ def test_causal_mask_and_shapes():
     t_index = jnp.broadcast_to(jnp.arange(2, 9), (4, 7))
     params = jax.jit(model.init)(jax.random.PRNGKey(1), actions, t_index)
     apply = jax.jit(model.apply)
+    # untrained: exactly the uniform prior (zero head), whatever the actions
+    np.testing.assert_array_equal(np.asarray(apply(params, actions, t_index)), 0.0)
+    # a trained-like head (random) to test what the body passes through
+    head = params["params"]["head"]
+    params = {"params": {**params["params"], "head": {
+        "kernel": jax.random.normal(jax.random.PRNGKey(2), head["kernel"].shape), "bias": head["bias"]}}}
     logits = apply(params, actions, t_index)
     assert logits.shape == (4, 7, 3)
     changed = apply(params, actions.at[:, 4].add(5.0), t_index)
@@ -102,5 +108,22 @@ def test_early_stopping_keeps_an_overfitting_predictor_near_zero_where_u_is_not_
         scores[validation] = float(heldout_mi(fitted, *test, log_p_u=jnp.log(0.5))[1])
     assert scores[0.0] < -0.1, scores
     assert scores[0.25] > -0.03, scores
+    assert scores[0.25] <= 0.03, scores  # no information to find
     with pytest.raises(UserError):
         fit_predictor(jax.random.PRNGKey(0), train[0][:1], train[1], train[2][:1], validation=0.25, **fit)
+
+
+def test_early_stopped_estimate_starts_from_the_no_information_floor():
+    """Long action sequences (T = 100, 8-dim: the ant's evaluation) that carry nothing about u, few
+    episodes: the early-stopped held-out estimate is ~0, never the -0.1 to -0.2 nats that a randomly
+    initialised head (NLL 0.9-1.1 before training) left when no checkpoint beat it on validation."""
+    rng = np.random.default_rng(11)
+    n, T, dim = 96, 100, 8
+    make = lambda: (np.tanh(rng.normal(size=(n, T, dim))).astype(np.float32), np.arange(T), rng.integers(0, 2, n))
+    scores = []
+    for seed in range(2):
+        train, test = make(), make()
+        fitted = fit_predictor(jax.random.PRNGKey(seed), *train, num_u=2, horizon=T, steps=100, lr=1e-3,
+                               d_model=32, num_heads=4, num_layers=2, validation=0.25)
+        scores.append(float(heldout_mi(fitted, *test, log_p_u=jnp.log(0.5))[1]))
+    assert min(scores) > -0.06 and np.mean(scores) > -0.03, scores

@@ -73,7 +73,11 @@ class CausalTransformerPredictor(nn.Module):
             x = x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
             h = nn.Dense(self.d_model)(nn.gelu(nn.Dense(4 * self.d_model)(nn.LayerNorm()(x))))
             x = x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
-        return nn.Dense(self.num_u, name="head")(nn.LayerNorm()(x))
+        # zero-initialised head: an untrained predictor is the uniform prior (NLL log num_u exactly, MI
+        # estimate 0), the floor early stopping starts from; a random head scored ~0.9-1.1 nats on fair
+        # binary u (0.2-0.4 below the no-information estimate)
+        head = nn.Dense(self.num_u, kernel_init=nn.initializers.zeros, bias_init=nn.initializers.zeros, name="head")
+        return head(nn.LayerNorm()(x))
 
 
 def _per_position_u(u, t_index):
