@@ -9,6 +9,9 @@
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules)
 #   brax      bench_robotics.py --parts brax: brax.training's PPO baseline alone (needs > 120 s)
+# Budget: a device call is at most 600 s. pusher and ant (400 s of training + ~150 s compile each)
+# and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
+# need a call of their own; gradnorm fits beside nothing else either.
 # A sweep stopped by its time limit checkpoints and is marked partial; the same command resumes it.
 # The persistent compilation cache is $OUT/jaxcache: carry it back as .jaxcache to reuse it.
 # CHECK=1 bash benchmarks/gpu/call.sh JOB ...: the same command lines at smoke size on this CPU
@@ -33,9 +36,9 @@ export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$OUT/jaxcache JAX_PERSISTENT
 EPS=${EPS:-0.001,0.01,0.1,0.3,inf}
 # MI schedules: every step (Algorithm 3, r=128), every 8th step with 8x the rollouts (robotics_fast),
 # once per iteration (32 gradient steps) with 32x; the check's 4 gradient steps scale them down
-E1=$([ "${CHECK:-0}" = 1 ] && echo 2 || echo 8); E2=$([ "${CHECK:-0}" = 1 ] && echo 4 || echo 32)
-VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.rollouts=1024"
-VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.rollouts=4096"
+if [ "${CHECK:-0}" = 1 ]; then E1=2 R1=16 E2=4 R2=32; else E1=8 R1=1024 E2=32 R2=4096; fi
+VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.rollouts=$R1"
+VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.rollouts=$R2"
 status=0
 for job in "$@"; do
   echo "=== $job $(date -u +%T)"; t0=$SECONDS
@@ -45,9 +48,9 @@ for job in "$@"; do
         "${SIZE[@]}" train.time_limit_s="$tl" ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ;;
-    bench) timeout "${TL_BENCH:-400}" python3 benchmarks/bench_robotics.py --parts env,ours --out "$OUT/bench.json" \
+    bench) timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts env,ours --out "$OUT/bench.json" \
         --ours-variants "$VARIANTS" "${BENCH[@]}" ;;
-    brax) timeout "${TL_BRAX:-400}" python3 benchmarks/bench_robotics.py --parts brax --out "$OUT/bench_brax.json" "${BENCH[@]}" ;;
+    brax) timeout "${TL_BRAX:-540}" python3 benchmarks/bench_robotics.py --parts brax --out "$OUT/bench_brax.json" "${BENCH[@]}" ;;
     *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax)"; exit 2 ;;
   esac
   rc=$?; [ $rc = 0 ] || status=$rc
