@@ -3,12 +3,21 @@
 from __future__ import annotations
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 from omegaconf import OmegaConf
 
 from mipriv.config import Config, VPNEnvConfig
 from mipriv.envs.base import TabularMDP
 from mipriv.envs.tabular import TabularEnv
+
+
+def with_random_predictor_head(params, key):
+    """Predictor variables with a random output head in place of the zero-initialised one: an
+    untrained predictor is the uniform prior, so this stands in for a trained one where a test needs
+    logits (and MI gradients) that depend on the actions."""
+    head = params["params"]["head"]
+    return {**params, "params": {**params["params"], "head": {**head, "kernel": jax.random.normal(key, head["kernel"].shape)}}}
 
 
 def vpn_cfg(**overrides):

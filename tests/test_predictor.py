@@ -15,6 +15,7 @@ from mipriv.estimators.predictor import (
     predictor_nll,
     truncated_mi_estimate,
 )
+from tests.helpers import with_random_predictor_head
 
 N, K, A = 1024, 6, 2
 LOG2 = float(np.log(2.0))
@@ -50,10 +51,7 @@ def test_causal_mask_and_shapes():
     apply = jax.jit(model.apply)
     # untrained: exactly the uniform prior (zero head), whatever the actions
     np.testing.assert_array_equal(np.asarray(apply(params, actions, t_index)), 0.0)
-    # a trained-like head (random) to test what the body passes through
-    head = params["params"]["head"]
-    params = {"params": {**params["params"], "head": {
-        "kernel": jax.random.normal(jax.random.PRNGKey(2), head["kernel"].shape), "bias": head["bias"]}}}
+    params = with_random_predictor_head(params, jax.random.PRNGKey(2))  # to test what the body passes through
     logits = apply(params, actions, t_index)
     assert logits.shape == (4, 7, 3)
     changed = apply(params, actions.at[:, 4].add(5.0), t_index)

@@ -16,6 +16,7 @@ from mipriv.config import Config, RoboticsEnvConfig
 from mipriv.envs.robotics import EpisodeEnv
 from mipriv.estimators.predictor import CausalTransformerPredictor
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, unroll_actions
+from tests.helpers import with_random_predictor_head
 
 
 class ToyTurning:
@@ -103,11 +104,7 @@ def test_truncated_mi_gradient_is_pathwise_through_the_dynamics():
     env = ToyTurning()
     pred = CausalTransformerPredictor(num_u=2, horizon=10, d_model=8, num_heads=2, num_layers=1)
     psi = pred.init(jax.random.PRNGKey(0), jnp.zeros((1, 3, 2)), jnp.zeros((1, 3), jnp.int32))
-    # an untrained predictor is the uniform prior (zero head, no gradient to phi): a random head stands
-    # in for a trained one
-    head = psi["params"]["head"]
-    psi = {"params": {**psi["params"], "head": {**head, "kernel": jax.random.normal(jax.random.PRNGKey(1),
-                                                                                    head["kernel"].shape)}}}
+    psi = with_random_predictor_head(psi, jax.random.PRNGKey(1))  # untrained = uniform: no gradient to phi
     starts = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), 6))
     u = starts.info["u"]
 
