@@ -13,7 +13,11 @@
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
 # need a call of their own; gradnorm fits beside nothing else either.
 # A sweep stopped by its time limit checkpoints and is marked partial; the same command resumes it.
-# The persistent compilation cache is $OUT/jaxcache: carry it back as .jaxcache to reuse it.
+# PAR=1 runs the listed jobs at once (one GPU, memory not preallocated; their compiles overlap the
+# others' training; never for bench/brax, whose timings that would pollute), each logging to its file.
+# At the end each job's outputs are packed into $OUT/JOB.tgz (checkpoints left out: they hold every
+# env's physics state; split into 15 MB parts if larger), since files deeper than $OUT/a/b/ and more
+# than 8 files do not come back. The compilation cache is /tmp/jaxcache (kept while the machine is warm).
 # CHECK=1 bash benchmarks/gpu/call.sh JOB ...: the same command lines at smoke size on this CPU
 # (no wheels, OUT=/tmp/gpu_check), to catch a broken script before it costs device time.
 set -uo pipefail
@@ -35,26 +39,55 @@ else
   export JAX_DEFAULT_MATMUL_PRECISION=highest XLA_FLAGS=--xla_gpu_autotune_level=0
   nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$OUT/card.txt"
 fi
-export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$OUT/jaxcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
-[ -d .jaxcache ] && cp -r .jaxcache/. "$OUT/jaxcache/" 2>/dev/null
+export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
+[ "${PAR:-0}" = 1 ] && export XLA_PYTHON_CLIENT_PREALLOCATE=false
 EPS=${EPS:-0.001,0.01,0.1,0.3,inf}
 VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.rollouts=$R1"
 VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.rollouts=$R2"
-status=0
-for job in "$@"; do
-  echo "=== $job $(date -u +%T)"; t0=$SECONDS
+VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
+run_job() {
+  local job=$1 tl
   case $job in
     pusher|ant) tl=$([ "$job" = ant ] && echo "${TL_ANT:-400}" || echo "${TL_PUSHER:-400}")
       timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" hydra.sweep.dir="$OUT/runs/$job" \
         "${SIZE[@]}" train.time_limit_s="$tl" ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
-        "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ;;
-    bench) timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts env,ours --out "$OUT/bench.json" \
+        "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ;;
+    bench) timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts "${BENCH_PARTS:-env,ours}" --out "$OUT/bench.json" \
         --ours-variants "$VARIANTS" "${BENCH[@]}" ;;
-    brax) timeout "${TL_BRAX:-540}" python3 benchmarks/bench_robotics.py --parts brax --out "$OUT/bench_brax.json" "${BENCH[@]}" ;;
-    *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax)"; exit 2 ;;
+    brax) timeout "${TL_BRAX:-540}" python3 benchmarks/bench_robotics.py --parts brax --out "$OUT/bench_brax.json" "${BENCH[@]}" \
+        ${BRAX_STEPS:+--brax-steps $BRAX_STEPS} ;;
+    *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax)"; return 2 ;;
   esac
-  rc=$?; [ $rc = 0 ] || status=$rc
-  echo "=== $job rc=$rc $((SECONDS - t0)) s"
-done
+}
+pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints
+  local job=$1 f=$OUT/$1.tgz
+  [ -d "$OUT/runs/$job" ] || [ -f "$OUT/$job.log" ] || return 0
+  tar czf "$f" --exclude=checkpoint -C "$OUT" $( [ -d "$OUT/runs/$job" ] && echo "runs/$job") \
+    $( [ -f "$OUT/$job.log" ] && echo "$job.log") && rm -rf "$OUT/runs/$job" "$OUT/$job.log"
+  if [ "$(stat -c %s "$f")" -gt 15000000 ]; then split -b 15000000 -d "$f" "$f."; rm "$f"; fi
+  ls -l "$OUT" | grep " $job.tgz" || true
+}
+status=0
+if [ "${PAR:-0}" = 1 ]; then
+  declare -A pids
+  for job in "$@"; do
+    echo "=== $job started $(date -u +%T) (log: $job.log)"
+    ( t0=$SECONDS; run_job "$job"; rc=$?; echo "=== $job rc=$rc $((SECONDS - t0)) s"; exit $rc ) >"$OUT/$job.log" 2>&1 &
+    pids[$job]=$!
+  done
+  for job in "$@"; do
+    wait "${pids[$job]}"; rc=$?; [ $rc = 0 ] || status=$rc
+    echo "=== $job finished $(date -u +%T) rc=$rc; last lines:"; tail -n 25 "$OUT/$job.log"
+  done
+else
+  for job in "$@"; do
+    echo "=== $job $(date -u +%T)"; t0=$SECONDS
+    run_job "$job"; rc=$?; [ $rc = 0 ] || status=$rc
+    echo "=== $job rc=$rc $((SECONDS - t0)) s"
+  done
+fi
+for job in "$@"; do pack "$job"; done
+rmdir "$OUT/runs" 2>/dev/null
+[ "${PAR:-0}" = 1 ] && nvidia-smi --query-gpu=memory.used --format=csv 2>/dev/null | tail -1
 exit $status
