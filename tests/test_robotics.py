@@ -177,6 +177,30 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
     assert np.linalg.norm(ends[1][0] - ends[1][1]) < 0.5 and np.all(ends[1][0] > 0.3)  # constrained: one diagonal
 
 
+def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
+    """mi.hold with mi.every = n: the unroll's d I / d phi, times lambda, is added on the n - 1 steps
+    after it too. With lambda = 0 holding changes nothing (up to float rounding); with a fixed lambda = 2 the
+    held policy differs from the unheld one and reveals less about u on the toy turning task."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    base = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
+            "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 64, "mi.windows": 64, "mi.d_model": 16,
+            "mi.every": 8, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
+    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(lam0=2.0))
+    out = {}
+    for hold in (False, True):
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **{"mi.hold": hold}))
+        state = jax.jit(jax.vmap(algo.init))(members)
+        state, _, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+        ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
+        out[hold] = (jax.tree.leaves(state.policy_params["net"]), np.asarray(ev["mi_per_t"]).mean(-1))
+    (p0, mi0), (p1, mi1) = out[False], out[True]
+    for a, b in zip(p0, p1):
+        np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[0], rtol=1e-4, atol=1e-5)  # lambda = 0: same
+    assert max(float(np.abs(np.asarray(a)[1] - np.asarray(b)[1]).max()) for a, b in zip(p0, p1)) > 1e-3
+    assert mi1[1] < mi0[1] and mi1[1] < 0.5 * mi1[0], (mi0, mi1)  # held: the penalty acts 8x as often
+
+
 def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
     """experiments.ant.arm_extras: median heading of the torso's displacement per u, and the gap."""
     from types import SimpleNamespace

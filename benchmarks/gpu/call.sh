@@ -42,8 +42,8 @@ fi
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=5
 [ "${PAR:-0}" = 1 ] && export XLA_PYTHON_CLIENT_PREALLOCATE=false
 EPS=${EPS:-0.001,0.01,0.1,0.3,inf}
-VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.rollouts=$R1"
-VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.rollouts=$R2"
+VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.hold=true;mi.rollouts=$R1"
+VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
 run_job() {
   local job=$1 tl

@@ -2,7 +2,10 @@
 # Throughput/compile settings for a short GPU budget: `mipriv sweep ant +preset=robotics_fast ...`.
 # Not Algorithm 3 verbatim: the k-step reverse-mode unroll (sequential, latency-bound on a GPU) runs
 # once per epoch (every 8th of the 16 gradient steps) with 8x the start states, i.e. as many simulated
-# rollouts per iteration as r=128 on every step; a smaller predictor (2 x 64 instead of 6 x 256) and
+# rollouts per iteration as r=128 on every step, and that MI gradient is held (applied, times the
+# current lambda) on the 7 steps after it too (mi.hold: without it the penalty acts on 1/8 of the
+# steps; on the toy turning task, fixed lambda = 2, every = 8: MI 0.67 unheld vs 0.04 held); a
+# smaller predictor (2 x 64 instead of 6 x 256) and
 # no mid-run checkpoints (a checkpoint holds every env's MJX state). On an H100 the paper-sized MI
 # program did not finish compiling in 370 s (ant, mjx, 5 sweep members); see README.
 ppo:
@@ -11,6 +14,7 @@ ppo:
   update_epochs: 2
 mi:
   every: 8
+  hold: true
   rollouts: 1024
   d_model: 64
   num_layers: 2

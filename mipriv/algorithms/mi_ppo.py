@@ -16,6 +16,12 @@ global-norm clipping) steps all three parameter sets, as in the paper. After eac
 controller (mipriv.lagrange.pid_update, Algorithm 4) moves lambda to hold I under eps; arms with
 a fixed multiplier (dual_lr = 0, e.g. the unconstrained one) keep lambda = lam0.
 
+GPU schedules (not Algorithm 3 verbatim; the k-step reverse-mode unroll is sequential and
+latency-bound): ``mi.every = n`` runs the unroll (and the PID step) on every n-th gradient step
+only; ``mi.hold`` then adds that step's d I / d phi, times the current lambda, on the n - 1 steps
+after it as well (a gradient at most n steps stale, as PPO's samples are), so the constraint acts
+on every step at the unroll cost of 1/n of them.
+
 The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
 uses the Gaussian log-density of the pre-tanh sample (the tanh Jacobian does not depend on phi
 and cancels), the entropy bonus the Gaussian entropy. Observations are normalised by running
@@ -160,6 +166,7 @@ class MIPPO:
         self.r = int(m.rollouts)
         self.W = int(m.windows)
         self.mi_every = int(m.every)
+        self.mi_hold = bool(m.hold)
         self.grad_norm_ks = [int(k) for k in m.grad_norm_ks]
         self.policy_net = SwishMLP(tuple(p.hidden), 2 * self.A)
         self.value_net = SwishMLP(tuple(p.critic_hidden), 1)
@@ -288,7 +295,9 @@ class MIPPO:
         use_pid = (member.dual_lr > 0) & jnp.isfinite(eps)  # eps = inf: the unconstrained sweep member
         lam0 = member.lam0[0]
 
-        def grad_step(carry, inp, with_mi: bool):
+        def grad_step(carry, inp, with_mi: bool, held=None):
+            """One minibatch step; ``held``: an earlier step's d I / d phi, added (times the current
+            lambda) on a step without its own unroll (``mi.hold``). Returns the step's d I / d phi too."""
             params, opt_state, pid = carry
             idx, k = inp
             mb = jax.tree.map(lambda x: x[:, idx], tr)
@@ -306,6 +315,11 @@ class MIPPO:
                 mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi)
                 grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
                 mi_gn = global_norm(g_mi)
+            elif held is not None:
+                g_mi = held
+                grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], held)
+            else:
+                g_mi = None
             updates, opt_state = self.tx.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
             if with_mi:  # Algorithm 4 after each gradient step that measured I
@@ -313,7 +327,7 @@ class MIPPO:
                 pid = jax.tree.map(lambda a, b: jnp.where(use_pid, a, b), new_pid, init_pid(lam0))
             out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
                    "mi_grad_norm": mi_gn, "grad_norm": global_norm(grads), "lam": lam}
-            return (params, opt_state, pid), out
+            return (params, opt_state, pid), out, g_mi
 
         n_steps = self.epochs_per_batch * self.M
         perms = jax.vmap(lambda kk: jax.random.permutation(kk, self.N))(jax.random.split(k_perm, self.epochs_per_batch))
@@ -323,12 +337,14 @@ class MIPPO:
         carry = (params, state.opt_state, state.lagrange)
         every = self.mi_every if self.mi_on else 1
         if every == 1:
-            carry, out = jax.lax.scan(lambda c, x: grad_step(c, x, self.mi_on), carry, (idxs, keys))
-        else:  # mi.every > 1: the MI term on every `every`-th step only (metrics: those steps)
+            carry, out = jax.lax.scan(lambda c, x: grad_step(c, x, self.mi_on)[:2], carry, (idxs, keys))
+        else:  # mi.every > 1: the k-step unrolls on every `every`-th step only (metrics: those steps);
+            # mi.hold: that step's MI gradient is also applied on the steps up to the next unroll
             def group(c, x):
                 ig, kg = x
-                c, out = grad_step(c, (ig[0], kg[0]), True)
-                c, _ = jax.lax.scan(lambda c2, x2: grad_step(c2, x2, False), c, (ig[1:], kg[1:]))
+                c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
+                held = g_mi if self.mi_hold else None
+                c, _ = jax.lax.scan(lambda c2, x2: grad_step(c2, x2, False, held)[:2], c, (ig[1:], kg[1:]))
                 return c, out
 
             shape = lambda z: z.reshape((n_steps // every, every) + z.shape[1:])
