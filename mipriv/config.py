@@ -278,6 +278,7 @@ class ReparamMIConfig:
     windows: int = 256  # (a_{t-k:t}, u) windows per gradient step for the predictor's likelihood
     every: int = 1  # the k-step unrolls (and PID update) on every n-th gradient step only (1 = Algorithm 3)
     hold: bool = False  # with every > 1: apply each unroll's MI gradient on the steps until the next one too
+    remat: bool = False  # recompute each simulated step in the reverse pass (less memory, ~1 more forward step)
     d_model: int = 256  # predictor (paper: 6 layers, embedding 256, 4 heads)
     num_heads: int = 4
     num_layers: int = 6

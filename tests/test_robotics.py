@@ -126,6 +126,12 @@ def test_truncated_mi_gradient_is_pathwise_through_the_dynamics():
     curve = truncated_mi_curve(env, policy, pred.apply, psi, starts, jnp.zeros(6, jnp.int32), u, (1, 3), 10, 2,
                                jax.random.PRNGKey(3))
     np.testing.assert_allclose(float(curve[1]), float(mi(w, psi)), rtol=1e-5, atol=1e-6)
+    # mi.remat (recompute each step in the reverse pass) gives the same value and gradient
+    remat = lambda w: truncated_mi_term(env, lambda obs, zeta: jnp.tanh(w @ obs + 0.1 * zeta), pred.apply, psi, starts,
+                                        jnp.zeros(6, jnp.int32), u, 3, 10, 2, jax.random.PRNGKey(3), remat=True)[0]
+    v_r, g_r = jax.jit(jax.value_and_grad(remat))(w)
+    np.testing.assert_allclose(float(v_r), float(mi(w, psi)), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(g_r), np.asarray(g_w), rtol=1e-5, atol=1e-7)
     eps = 1e-3
     e = jnp.zeros_like(w).at[0, 4].set(eps)
     fd = (mi(w + e, psi) - mi(w - e, psi)) / (2 * eps)

@@ -18,6 +18,8 @@
 # At the end each job's outputs are packed into $OUT/JOB.tgz (checkpoints left out: they hold every
 # env's physics state; split into 15 MB parts if larger), since files deeper than $OUT/a/b/ and more
 # than 8 files do not come back. The compilation cache is /tmp/jaxcache (kept while the machine is warm).
+# EXTRA="mi.remat=true ...": more overrides for the pusher/ant/gradnorm runs (mi.remat cuts the MI
+# gradient's memory ~10x; see benchmarks/bench_mi_memory.py).
 # CHECK=1 bash benchmarks/gpu/call.sh JOB ...: the same command lines at smoke size on this CPU
 # (no wheels, OUT=/tmp/gpu_check), to catch a broken script before it costs device time.
 set -uo pipefail
@@ -50,9 +52,9 @@ run_job() {
   case $job in
     pusher|ant) tl=$([ "$job" = ant ] && echo "${TL_ANT:-400}" || echo "${TL_PUSHER:-400}")
       timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" hydra.sweep.dir="$OUT/runs/$job" \
-        "${SIZE[@]}" train.time_limit_s="$tl" ;;
+        "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
-        "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ;;
+        "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;
     bench) timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts "${BENCH_PARTS:-env,ours}" --out "$OUT/bench.json" \
         --ours-variants "$VARIANTS" "${BENCH[@]}" ;;
     brax) timeout "${TL_BRAX:-540}" python3 benchmarks/bench_robotics.py --parts brax --out "$OUT/bench_brax.json" "${BENCH[@]}" \

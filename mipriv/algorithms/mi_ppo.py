@@ -167,6 +167,7 @@ class MIPPO:
         self.W = int(m.windows)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
+        self.mi_remat = bool(m.remat)
         self.grad_norm_ks = [int(k) for k in m.grad_norm_ks]
         self.policy_net = SwishMLP(tuple(p.hidden), 2 * self.A)
         self.value_net = SwishMLP(tuple(p.critic_hidden), 1)
@@ -254,7 +255,7 @@ class MIPPO:
         idx = jax.random.randint(k_idx, (self.r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
-                                  s.env.info["u"], k, self.T, self.num_u, k_roll)
+                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat)
         return mi
 
     def mi_curve(self, net, norm, psi, starts, key):
@@ -263,7 +264,7 @@ class MIPPO:
         idx = jax.random.randint(k_idx, (self.r,), 0, starts.t.shape[0])
         s = jax.tree.map(lambda x: x[idx], starts)
         return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
-                                  s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll)
+                                  s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat)
 
     def predictor_loss(self, psi, mb: Transition, key):
         """L_psi: NLL of u on W windows (a_{t..t+k-1}, t) of the minibatch; positions after an

@@ -22,18 +22,22 @@ import jax.numpy as jnp
 from mipriv.estimators.predictor import predictor_log_prob, truncated_mi_estimate
 
 
-def unroll_actions(env, policy_action, start, t0, k: int, horizon: int, key):
+def unroll_actions(env, policy_action, start, t0, k: int, horizon: int, key, remat: bool = False):
     """k differentiable steps of ``env`` (un-wrapped: brax State -> State) from ``start``.
 
     ``policy_action(obs, zeta) -> action`` is the reparameterised policy. Returns
     (actions float [k, A], t_index int [k], mask float [k]): mask_c = 1 while the episode is
-    alive before step c and t0 + c < horizon.
+    alive before step c and t0 + c < horizon. ``remat``: the reverse pass recomputes each
+    physics step from its input state (``jax.checkpoint``) instead of storing the step's
+    intermediates (contacts, solver iterates): memory per step falls to one state, for about
+    one more forward step of time.
     """
+    step = jax.checkpoint(env.step) if remat else env.step
 
     def body(carry, zeta):
         s, alive, t = carry
         a = policy_action(s.obs, zeta)
-        s2 = env.step(s, a)
+        s2 = step(s, a)
         valid = alive * (t < horizon).astype(jnp.float32)
         alive2 = alive * (1.0 - s2.done.astype(jnp.float32))
         return (s2, alive2, t + 1), (a, t, valid)
@@ -44,14 +48,14 @@ def unroll_actions(env, policy_action, start, t0, k: int, horizon: int, key):
 
 
 def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, starts, t0, u, k: int, horizon: int,
-                      num_u: int, key):
+                      num_u: int, key, remat: bool = False):
     """Algorithm 3's approximate MI I over r rollouts (scalar), and the rollouts' (actions, t, mask).
 
     ``starts`` is a batch [r] of un-wrapped env states, ``t0`` int [r] their timesteps and
     ``u`` int [r] their sensitive values; p(u) is the uniform prior 1/num_u (u is drawn fairly
     at every reset in both robotics envs)."""
     keys = jax.random.split(key, u.shape[0])
-    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, k, horizon, kk))(
+    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, k, horizon, kk, remat))(
         starts, t0, keys)
     params = jax.lax.stop_gradient(predictor_params)
     log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, k]
@@ -60,13 +64,13 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
 
 
 def truncated_mi_curve(env, policy_action, predictor_apply, predictor_params, starts, t0, u, ks, horizon: int,
-                       num_u: int, key):
+                       num_u: int, key, remat: bool = False):
     """I of Algorithm 3 for every horizon k in ``ks`` (float [len(ks)]) from ONE unroll of max(ks) steps:
     I_k averages the first k positions. Differentiating this vector (``jax.jacrev``) gives the MI
     gradient for every k with one reverse-mode program (the appendix's gradient-norm-vs-k figure)."""
     kmax = max(ks)
     keys = jax.random.split(key, u.shape[0])
-    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, kmax, horizon, kk))(
+    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, kmax, horizon, kk, remat))(
         starts, t0, keys)
     params = jax.lax.stop_gradient(predictor_params)
     log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, kmax]
