@@ -26,11 +26,12 @@ def parse(argv=None):
     p.add_argument("--rollouts", type=int, default=1024, help="r, start states per MI evaluation")
     p.add_argument("--k", type=int, default=10)
     p.add_argument("--remat", default="false,true")
+    p.add_argument("--repeats", type=int, default=0, help="also time this many runs of the compiled gradient (0: compile only)")
     p.add_argument("--out", default="", help="write the rows as JSON here")
     return p.parse_args(argv)
 
 
-def measure(experiment: str, backend: str, rollouts: int, k: int, remat: bool) -> dict:
+def measure(experiment: str, backend: str, rollouts: int, k: int, remat: bool, repeats: int = 0) -> dict:
     import jax
 
     from mipriv.cli import _setup
@@ -44,33 +45,44 @@ def measure(experiment: str, backend: str, rollouts: int, k: int, remat: bool) -
     pp = state.policy_params
     grad = jax.jit(jax.value_and_grad(algo.mi_loss))
     t0 = time.perf_counter()
-    compiled = grad.lower(pp["net"], pp["norm"], state.predictor_params, state.env_state, jax.random.PRNGKey(0)).compile()
+    compiled = grad.lower(pp["net"], pp["norm"], state.predictor_params, state.env_state,
+                          jax.random.PRNGKey(0)).compile()
     compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
     get = lambda name: int(getattr(mem, name, 0) or 0) if mem is not None else None
+    args = (pp["net"], pp["norm"], state.predictor_params, state.env_state, jax.random.PRNGKey(0))
+    run_s = None
+    if repeats:
+        jax.block_until_ready(compiled(*args))  # warm-up
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            out = compiled(*args)
+        jax.block_until_ready(out)
+        run_s = (time.perf_counter() - t0) / repeats
     return {"experiment": experiment, "backend": backend, "rollouts": rollouts, "k": k, "remat": remat,
             "platform": jax.devices()[0].platform, "compile_s": round(compile_s, 1),
             "temp_bytes": get("temp_size_in_bytes"), "argument_bytes": get("argument_size_in_bytes"),
-            "output_bytes": get("output_size_in_bytes")}
+            "output_bytes": get("output_size_in_bytes"), "run_s": run_s}
 
 
 def main(argv=None) -> int:
     args = parse(argv)
     rows = []
-    print("| experiment | backend | r | k | remat | temporaries | arguments | compile |")
-    print("|---|---|---:|---:|---|---:|---:|---:|")
+    print("| experiment | backend | r | k | remat | temporaries | arguments | compile | one gradient |")
+    print("|---|---|---:|---:|---|---:|---:|---:|---:|")
     for experiment in args.experiments.split(","):
         for backend in args.backends.split(","):
             for remat in (r.strip().lower() == "true" for r in args.remat.split(",")):
                 try:
-                    row = measure(experiment, backend, args.rollouts, args.k, remat)
+                    row = measure(experiment, backend, args.rollouts, args.k, remat, args.repeats)
                 except Exception as e:  # noqa: BLE001 - a failing configuration is reported, the rest still run
                     row = {"experiment": experiment, "backend": backend, "remat": remat, "error": f"{type(e).__name__}: {e}"[:300]}
                     print(f"| {experiment} | {backend} | {args.rollouts} | {args.k} | {remat} | error: {row['error']} | | |", flush=True)
                 else:
                     gib = lambda b: "-" if b is None else f"{b / 2**30:.2f} GiB"
+                    run = "-" if row["run_s"] is None else f"{row['run_s']:.3f} s"
                     print(f"| {experiment} | {backend} | {args.rollouts} | {args.k} | {remat} | {gib(row['temp_bytes'])} | "
-                          f"{gib(row['argument_bytes'])} | {row['compile_s']} s |", flush=True)
+                          f"{gib(row['argument_bytes'])} | {row['compile_s']} s | {run} |", flush=True)
                 rows.append(row)
                 if args.out:
                     with open(args.out, "w") as f:
