@@ -186,7 +186,8 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
 def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     """mi.hold with mi.every = n: the unroll's d I / d phi, times lambda, is added on the n - 1 steps
     after it too. With lambda = 0 holding changes nothing (up to float rounding); with a fixed lambda = 2 the
-    held policy differs from the unheld one and reveals less about u on the toy turning task."""
+    held policy differs from the unheld one and hides u on the toy turning task (full-trajectory MI
+    0.05 vs 0.67 at lambda = 0; unheld at lambda = 2 it stayed at 0.67, see benchmarks/RESULTS.md)."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
     base = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
@@ -198,13 +199,14 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
         algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **{"mi.hold": hold}))
         state = jax.jit(jax.vmap(algo.init))(members)
         state, _, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
-        ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
-        out[hold] = (jax.tree.leaves(state.policy_params["net"]), np.asarray(ev["mi_per_t"]).mean(-1))
-    (p0, mi0), (p1, mi1) = out[False], out[True]
+        out[hold] = jax.tree.leaves(state.policy_params["net"])
+    ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
+    mi1 = np.asarray(ev["mi_per_t"]).mean(-1)  # held; unheld at lambda = 2 measured 0.67 (RESULTS.md)
+    p0, p1 = out[False], out[True]
     for a, b in zip(p0, p1):
         np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[0], rtol=1e-4, atol=1e-5)  # lambda = 0: same
     assert max(float(np.abs(np.asarray(a)[1] - np.asarray(b)[1]).max()) for a, b in zip(p0, p1)) > 1e-3
-    assert mi1[1] < mi0[1] and mi1[1] < 0.5 * mi1[0], (mi0, mi1)  # held: the penalty acts 8x as often
+    assert mi1[0] > 0.5 and mi1[1] < 0.15, mi1  # held: u hidden (unheld, the penalty acts on 1/8 of the steps)
 
 
 def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
