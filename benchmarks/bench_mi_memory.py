@@ -43,14 +43,12 @@ def measure(experiment: str, backend: str, rollouts: int, k: int, remat: bool, r
     member = jax.tree.map(lambda x: x[0], stack_members([MemberSpec("bench", 0, [0.0], [0.01], None)], 1.0))
     state = jax.jit(algo.init)(member)
     pp = state.policy_params
-    grad = jax.jit(jax.value_and_grad(algo.mi_loss))
+    args = (pp["net"], pp["norm"], state.predictor_params, state.env_state, jax.random.PRNGKey(0))
     t0 = time.perf_counter()
-    compiled = grad.lower(pp["net"], pp["norm"], state.predictor_params, state.env_state,
-                          jax.random.PRNGKey(0)).compile()
+    compiled = jax.jit(jax.value_and_grad(algo.mi_loss)).lower(*args).compile()
     compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
     get = lambda name: int(getattr(mem, name, 0) or 0) if mem is not None else None
-    args = (pp["net"], pp["norm"], state.predictor_params, state.env_state, jax.random.PRNGKey(0))
     run_s = None
     if repeats:
         jax.block_until_ready(compiled(*args))  # warm-up

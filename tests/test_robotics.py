@@ -108,14 +108,16 @@ def test_truncated_mi_gradient_is_pathwise_through_the_dynamics():
     starts = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), 6))
     u = starts.info["u"]
 
-    def mi(w, psi, obs_only=False):
+    def mi(w, psi, remat=False):
         # policy: a = tanh(W obs + zeta); obs holds u and the (action-driven) velocity
         policy = lambda obs, zeta: jnp.tanh(w @ obs + 0.1 * zeta)
         return truncated_mi_term(env, policy, pred.apply, psi, starts, jnp.zeros(6, jnp.int32), u, 3, 10, 2,
-                                 jax.random.PRNGKey(3))[0]
+                                 jax.random.PRNGKey(3), remat=remat)[0]
 
     w = 0.3 * jax.random.normal(jax.random.PRNGKey(4), (2, 5))
     g_w, g_psi = jax.jit(jax.grad(mi, argnums=(0, 1)))(w, psi)
+    # mi.remat (recompute each step in the reverse pass) gives the same value and gradient
+    v_r, g_r = jax.jit(jax.value_and_grad(lambda w: mi(w, psi, remat=True)))(w)
     mi = jax.jit(mi)
     assert np.all(np.isfinite(np.asarray(g_w))) and float(jnp.linalg.norm(g_w)) > 0
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(g_psi))  # stop-gradient on psi
@@ -126,10 +128,6 @@ def test_truncated_mi_gradient_is_pathwise_through_the_dynamics():
     curve = truncated_mi_curve(env, policy, pred.apply, psi, starts, jnp.zeros(6, jnp.int32), u, (1, 3), 10, 2,
                                jax.random.PRNGKey(3))
     np.testing.assert_allclose(float(curve[1]), float(mi(w, psi)), rtol=1e-5, atol=1e-6)
-    # mi.remat (recompute each step in the reverse pass) gives the same value and gradient
-    remat = lambda w: truncated_mi_term(env, lambda obs, zeta: jnp.tanh(w @ obs + 0.1 * zeta), pred.apply, psi, starts,
-                                        jnp.zeros(6, jnp.int32), u, 3, 10, 2, jax.random.PRNGKey(3), remat=True)[0]
-    v_r, g_r = jax.jit(jax.value_and_grad(remat))(w)
     np.testing.assert_allclose(float(v_r), float(mi(w, psi)), rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(np.asarray(g_r), np.asarray(g_w), rtol=1e-5, atol=1e-7)
     eps = 1e-3

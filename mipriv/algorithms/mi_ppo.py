@@ -311,16 +311,13 @@ class MIPPO:
             mi = l_psi = mi_gn = jnp.zeros(())
             if self.mi_on:  # the predictor's likelihood every step (cheap), the k-step unrolls on MI steps
                 l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], mb, k_psi)
+            g_mi = held
             if with_mi:
                 starts = jax.tree.map(lambda x: x[idx], start_states)
                 mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi)
-                grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
                 mi_gn = global_norm(g_mi)
-            elif held is not None:
-                g_mi = held
-                grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], held)
-            else:
-                g_mi = None
+            if g_mi is not None:
+                grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
             updates, opt_state = self.tx.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
             if with_mi:  # Algorithm 4 after each gradient step that measured I

@@ -47,6 +47,13 @@ def unroll_actions(env, policy_action, start, t0, k: int, horizon: int, key, rem
     return actions, t_index, mask
 
 
+def unroll_batch(env, policy_action, starts, t0, k: int, horizon: int, key, remat: bool = False):
+    """:func:`unroll_actions` from each of the r start states ``starts`` (t0 int [r]), one key each:
+    (actions [r, k, A], t_index [r, k], mask [r, k])."""
+    keys = jax.random.split(key, t0.shape[0])
+    return jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, k, horizon, kk, remat))(starts, t0, keys)
+
+
 def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, starts, t0, u, k: int, horizon: int,
                       num_u: int, key, remat: bool = False):
     """Algorithm 3's approximate MI I over r rollouts (scalar), and the rollouts' (actions, t, mask).
@@ -54,9 +61,7 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
     ``starts`` is a batch [r] of un-wrapped env states, ``t0`` int [r] their timesteps and
     ``u`` int [r] their sensitive values; p(u) is the uniform prior 1/num_u (u is drawn fairly
     at every reset in both robotics envs)."""
-    keys = jax.random.split(key, u.shape[0])
-    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, k, horizon, kk, remat))(
-        starts, t0, keys)
+    actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, k, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
     log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, k]
     mi = truncated_mi_estimate(log_p, -jnp.log(float(num_u)), mask)
@@ -69,9 +74,7 @@ def truncated_mi_curve(env, policy_action, predictor_apply, predictor_params, st
     I_k averages the first k positions. Differentiating this vector (``jax.jacrev``) gives the MI
     gradient for every k with one reverse-mode program (the appendix's gradient-norm-vs-k figure)."""
     kmax = max(ks)
-    keys = jax.random.split(key, u.shape[0])
-    actions, t_index, mask = jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, kmax, horizon, kk, remat))(
-        starts, t0, keys)
+    actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, kmax, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
     log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, kmax]
     positions = jnp.arange(kmax)
