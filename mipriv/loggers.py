@@ -155,12 +155,14 @@ class McapLogger:
     """``trajectories.mcap``: JSON-schema channels ``/train/metrics`` and ``/eval/step``."""
 
     def __init__(self, path: Path):
-        from mcap.writer import Writer
+        from mcap.writer import CompressionType, Writer
 
         self._file = open(path, "wb")
         # Unchunked: every message is on disk as soon as the file is flushed, so a killed run
-        # keeps all it logged (readers then find no summary section; read_mcap copes).
-        self._writer = Writer(self._file, use_chunking=False)
+        # keeps all it logged (readers then find no summary section; read_mcap copes). Chunks are
+        # what mcap compresses, so compression is NONE: asking for mcap's default (zstd) makes the
+        # writer require the optional `zstandard` package even though nothing would be compressed.
+        self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
         self._writer.start(profile="", library="mipriv")
         self._channels = {}
         for topic, schema in (("/train/metrics", _METRIC_SCHEMA), ("/eval/step", _STEP_SCHEMA)):

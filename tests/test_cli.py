@@ -254,3 +254,17 @@ def test_evaluate_rewrites_a_sweeps_results_keeping_what_it_replaced(tmp_path):
     assert (root / "summary.csv").read_text() == summary
     bad = mipriv("evaluate", str(tmp_path / "nothing"))
     assert bad.returncode == 2 and "neither a completed run" in bad.stderr
+
+
+def test_mcap_logger_needs_no_compression_library(tmp_path, monkeypatch):
+    """The GPU image lacks `zstandard`: the unchunked MCAP writer must not ask for it."""
+    import sys
+
+    from mipriv.loggers import McapLogger
+
+    monkeypatch.setitem(sys.modules, "zstandard", None)  # `import zstandard` now raises ImportError
+    monkeypatch.setitem(sys.modules, "lz4", None)
+    monkeypatch.setitem(sys.modules, "lz4.frame", None)
+    logger = McapLogger(tmp_path / "t.mcap")
+    logger.close()
+    assert read_mcap(tmp_path / "t.mcap") == {}
