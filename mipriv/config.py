@@ -300,6 +300,7 @@ class DebugConfig:
     """Fault injection for the tests of the failure path."""
 
     nan_at_iteration: int = -1  # >= 0: the policy loss becomes NaN at this iteration
+    nan_mi_at_iteration: int = -1  # >= 0 (MI-PPO): the MI term's value and gradient are NaN at this iteration
 
 
 @dataclass

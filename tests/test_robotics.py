@@ -230,3 +230,37 @@ def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
     assert extras["free"]["torso_by_u"]["u=1"]["displacement_xy"] == pytest.approx([1.0, 0.0])
     assert extras["free"]["heading_gap_deg"] == pytest.approx(90.0)
     assert extras["tight"]["heading_gap_deg"] == pytest.approx(0.0)
+
+
+class ToyDegenerate(ToyTurning):
+    """ToyTurning whose step has a NaN reverse pass (0 * d sqrt(z) at z = 0) but a finite forward one,
+    as the MJX pusher's contacts produced at GPU batch sizes."""
+
+    def step(self, s, a):
+        z = jnp.abs(a[0]) - jnp.abs(a[0])  # == 0, so d sqrt(z) / dz = inf and 0 * inf = NaN
+        return super().step(s, a + 0.0 * jnp.sqrt(z))
+
+
+def test_non_finite_simulator_gradients_are_confined_and_non_finite_unrolls_dropped():
+    """finite_cotangent zeroes the NaN cotangents a degenerate step returns (the unroll's d I / d phi stays
+    finite, and non-zero through the actions); an unroll whose I is NaN (debug.nan_mi_at_iteration) is
+    dropped: counted in mi_dropped, not applied, not fed to the PID, and training goes on finite."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.estimators.reparameterized import finite_cotangent
+
+    x = jnp.array([0.0, 4.0])
+    assert not np.isfinite(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(v)))(x))).all()
+    np.testing.assert_allclose(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(finite_cotangent(v))))(x)), [0.0, 0.25])
+
+    cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 4, "debug.nan_mi_at_iteration": 2})
+    algo = MIPPO(EpisodeEnv(ToyDegenerate(), 8), cfg)
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0), _member(eps=0.01, dual_lr=1.0))
+    state = jax.jit(jax.vmap(algo.init))(members)
+    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+    assert all(np.isfinite(np.asarray(v)).all() for v in jax.tree.leaves(state.policy_params))
+    assert np.isfinite(np.asarray(state.lagrange.lam)).all()
+    gn, dropped = np.asarray(metrics["mi_grad_norm"]), np.asarray(metrics["mi_dropped"])
+    steps = cfg.ppo.update_epochs * cfg.ppo.num_minibatches
+    assert (dropped[:, 2] == steps).all() and (dropped[:, [0, 1, 3]] == 0).all()
+    assert (gn[:, [0, 1, 3]] > 0).all() and (gn[:, 2] == 0).all()
+    assert (np.asarray(metrics["steps_skipped"]) == 0).all()

@@ -312,19 +312,33 @@ class MIPPO:
             if self.mi_on:  # the predictor's likelihood every step (cheap), the k-step unrolls on MI steps
                 l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], mb, k_psi)
             g_mi = held
+            mi_ok = jnp.asarray(True)
             if with_mi:
                 starts = jax.tree.map(lambda x: x[idx], start_states)
                 mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi)
+                fault = jnp.where(state.iteration == self.cfg.debug.nan_mi_at_iteration, jnp.nan, 1.0)  # tests
+                mi, g_mi = mi * fault, jax.tree.map(lambda x: x * fault, g_mi)
                 mi_gn = global_norm(g_mi)
+                # a non-finite unroll (value or gradient) is dropped, not applied and not fed to the PID
+                mi_ok = jnp.isfinite(mi) & jnp.isfinite(mi_gn)
+                mi, mi_gn = jnp.where(mi_ok, mi, 0.0), jnp.where(mi_ok, mi_gn, 0.0)
+                g_mi = jax.tree.map(lambda x: jnp.where(mi_ok, x, 0.0), g_mi)
             if g_mi is not None:
                 grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
-            updates, opt_state = self.tx.update(grads, opt_state, params)
-            params = optax.apply_updates(params, updates)
+            gn = global_norm(grads)
+            step_ok = jnp.isfinite(gn)  # a non-finite gradient skips the step (counted in steps_skipped)
+            updates, new_opt = self.tx.update(grads, opt_state, params)
+            new_params = optax.apply_updates(params, updates)
+            params, opt_state = jax.tree.map(lambda a, b: jnp.where(step_ok, a, b), (new_params, new_opt),
+                                             (params, opt_state))
             if with_mi:  # Algorithm 4 after each gradient step that measured I
                 new_pid = pid_update(pid, mi, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
-                pid = jax.tree.map(lambda a, b: jnp.where(use_pid, a, b), new_pid, init_pid(lam0))
+                keep = use_pid & mi_ok
+                pid = jax.tree.map(lambda a, b, c: jnp.where(keep, a, jnp.where(use_pid, c, b)), new_pid,
+                                   init_pid(lam0), pid)
             out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
-                   "mi_grad_norm": mi_gn, "grad_norm": global_norm(grads), "lam": lam}
+                   "mi_grad_norm": mi_gn, "grad_norm": jnp.where(step_ok, gn, 0.0), "lam": lam,
+                   "mi_dropped": 1.0 - mi_ok.astype(jnp.float32), "skipped": 1.0 - step_ok.astype(jnp.float32)}
             return (params, opt_state, pid), out, g_mi
 
         n_steps = self.epochs_per_batch * self.M
@@ -342,8 +356,8 @@ class MIPPO:
                 ig, kg = x
                 c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
                 held = g_mi if self.mi_hold else None
-                c, _ = jax.lax.scan(lambda c2, x2: grad_step(c2, x2, False, held)[:2], c, (ig[1:], kg[1:]))
-                return c, out
+                c, inner = jax.lax.scan(lambda c2, x2: grad_step(c2, x2, False, held)[:2], c, (ig[1:], kg[1:]))
+                return c, dict(out, skipped=out["skipped"] + jnp.sum(inner["skipped"]))
 
             shape = lambda z: z.reshape((n_steps // every, every) + z.shape[1:])
             carry, out = jax.lax.scan(group, carry, (shape(idxs), shape(keys)))
@@ -372,6 +386,8 @@ class MIPPO:
             "loss_predictor": mean(out["loss_psi"]),
             "grad_norm": mean(out["grad_norm"]),
             "mi_grad_norm": mean(out["mi_grad_norm"]),
+            "mi_dropped": jnp.sum(out["mi_dropped"]),  # unrolls with a non-finite I or d I / d phi (dropped)
+            "steps_skipped": jnp.sum(out["skipped"]),  # gradient steps skipped for a non-finite gradient
             "episodes_done": jnp.sum(tr.done),
             "fell": jnp.sum(tr.terminal),
         }

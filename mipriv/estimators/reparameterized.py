@@ -22,6 +22,28 @@ import jax.numpy as jnp
 from mipriv.estimators.predictor import predictor_log_prob, truncated_mi_estimate
 
 
+@jax.custom_vjp
+def finite_cotangent(x):
+    """Identity whose backward pass replaces non-finite cotangent entries by 0.
+
+    Around each simulated step's inputs it confines a NaN/inf that the simulator's reverse pass
+    produces at a degenerate contact configuration (seen on the MJX pusher at GPU batch sizes) to the
+    one rollout and step it came from, instead of poisoning the whole batch's d I / d phi."""
+    return x
+
+
+def _finite_fwd(x):
+    return x, None
+
+
+def _finite_bwd(_, g):
+    clean = lambda c: jnp.where(jnp.isfinite(c), c, 0.0) if jnp.issubdtype(c.dtype, jnp.inexact) else c
+    return (jax.tree.map(clean, g),)
+
+
+finite_cotangent.defvjp(_finite_fwd, _finite_bwd)
+
+
 def unroll_actions(env, policy_action, start, t0, k: int, horizon: int, key, remat: bool = False):
     """k differentiable steps of ``env`` (un-wrapped: brax State -> State) from ``start``.
 
@@ -30,14 +52,14 @@ def unroll_actions(env, policy_action, start, t0, k: int, horizon: int, key, rem
     alive before step c and t0 + c < horizon. ``remat``: the reverse pass recomputes each
     physics step from its input state (``jax.checkpoint``) instead of storing the step's
     intermediates (contacts, solver iterates): memory per step falls to one state, for about
-    one more forward step of time.
+    one more forward step of time. Each step's inputs pass through :func:`finite_cotangent`.
     """
     step = jax.checkpoint(env.step) if remat else env.step
 
     def body(carry, zeta):
         s, alive, t = carry
         a = policy_action(s.obs, zeta)
-        s2 = step(s, a)
+        s2 = step(finite_cotangent(s), finite_cotangent(a))
         valid = alive * (t < horizon).astype(jnp.float32)
         alive2 = alive * (1.0 - s2.done.astype(jnp.float32))
         return (s2, alive2, t + 1), (a, t, valid)
