@@ -136,6 +136,9 @@ def test_sweep_is_one_program_with_a_directory_per_member(tmp_path, monkeypatch,
     summary = pd.read_csv(root / "summary.csv")
     assert len(summary) == 4 and {"eps", "seed", "reward", "mi_mean"} <= set(summary.columns)
     assert "| eps |" in capsys.readouterr().out
+    assert main(["plot", "vpn", "--runs", str(root)]) == 0  # a sweep's figures go to SWEEP/figures
+    assert (root / "figures" / "vpn_trajectories.png").is_file()
+    assert not any((root / m / "figures").exists() for m in members)
 
 
 def test_list_names_every_experiment(capsys):

@@ -71,6 +71,5 @@ def test_pusher_sweep_with_unconstrained_member(tmp_path):
     assert free["lam_final"] == 0.0  # eps = inf: lambda stays at lam_init
     plot = mipriv("plot", "pusher", "--runs", str(root))
     assert plot.returncode == 0, plot.stderr
-    figs = root / "eps=0.01_seed=0" / "figures"
-    figs = figs if figs.exists() else root / "eps=inf_seed=0" / "figures"
+    figs = root / "figures"  # a sweep's figures: in the sweep directory
     assert (figs / "robotics_mi_reward_pusher.png").is_file() and (figs / "pusher_qualitative.png").is_file()

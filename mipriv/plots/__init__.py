@@ -82,7 +82,9 @@ def plot_command(experiment: str | None, runs: Path) -> int:
         found = completed_runs(runs, module.NAME)
         if not found:
             raise UserError(f"no completed {experiment} run under {runs}; make one with `mipriv run {experiment}`")
-        for p in module.figures(found[0], found[0] / FIGURE_DIR):
+        # a sweep's figures (they draw on all its members) go to SWEEP/figures, not into one member
+        out = Path(runs) / FIGURE_DIR if (Path(runs) / "sweep.json").is_file() else found[0] / FIGURE_DIR
+        for p in module.figures(found[0], out):
             print(p)
         return 0
     # every figure, from the newest runs, into one folder with an index page
