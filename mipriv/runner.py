@@ -196,8 +196,17 @@ class Progress:
         self.labels = list(dict.fromkeys(s.label for s in specs))
         self.index = {lab: [i for i, s in enumerate(specs) if s.label == lab] for lab in self.labels}
         self.t0 = self.last = time.time()
+        self.nonfinite = {"mi_dropped": 0.0, "steps_skipped": 0.0}  # MI-PPO's guards, summed over the run
+
+    def nonfinite_note(self) -> str:
+        d, k = self.nonfinite["mi_dropped"], self.nonfinite["steps_skipped"]
+        return f"non-finite: {d:g} MI unrolls dropped, {k:g} gradient steps skipped" if d or k else ""
 
     def __call__(self, iteration: int, metrics: dict, force: bool = False) -> None:
+        active = np.asarray(metrics.get("active", 1.0), np.float64)
+        for key in self.nonfinite:
+            if key in metrics:
+                self.nonfinite[key] += float(np.sum(np.asarray(metrics[key], np.float64) * active))
         now = time.time()
         if not self.enabled or (not force and now - self.last < self.every_s):
             return
@@ -211,6 +220,8 @@ class Progress:
             parts.append(f"{lab}: R {ret:.2f} MI {mi:.3f} lam {lam:.2f}")
         if len(self.labels) > 6:
             parts.append(f"... {len(self.labels) - 6} more")
+        if self.nonfinite_note():
+            parts.append(self.nonfinite_note())
         pct = 100.0 * iteration / self.epochs
         print(f"[{self.name}] it {iteration}/{self.epochs} ({pct:3.0f}%) {now - self.t0:6.1f}s | " + " | ".join(parts), file=sys.stderr, flush=True)
 
@@ -356,6 +367,9 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             break
     jax.block_until_ready(state)
     train_s = time.time() - t1
+    if progress.nonfinite_note():  # the guards kept training going; say so (per iteration: metrics.csv)
+        print(f"mipriv: warning: {progress.nonfinite_note()} (all members; per iteration in metrics.csv)",
+              file=sys.stderr, flush=True)
 
     t2 = time.time()
     evaluation = jax.device_get(eval_compiled.result()(state.policy_params, eval_keys))

@@ -264,3 +264,18 @@ def test_non_finite_simulator_gradients_are_confined_and_non_finite_unrolls_drop
     assert (dropped[:, 2] == steps).all() and (dropped[:, [0, 1, 3]] == 0).all()
     assert (gn[:, [0, 1, 3]] > 0).all() and (gn[:, 2] == 0).all()
     assert (np.asarray(metrics["steps_skipped"]) == 0).all()
+
+
+def test_progress_line_reports_the_non_finite_guards(capsys):
+    """Dropped MI unrolls / skipped steps (active iterations only) are summed over the run and shown."""
+    from mipriv.runner import MemberSpec, Progress
+
+    specs = [MemberSpec("a", 0, [0.0], None, None), MemberSpec("b", 0, [0.0], None, None)]
+    prog = Progress("ant", specs, epochs=4, enabled=True, every_s=0.0)
+    z = np.zeros((2, 2))
+    base = {"return": z, "mi_batch": z, "lam": z}
+    prog(2, dict(base, active=np.ones((2, 2)), mi_dropped=z, steps_skipped=z))
+    assert "non-finite" not in capsys.readouterr().err and prog.nonfinite_note() == ""
+    prog(4, dict(base, active=np.array([[1, 0], [1, 1]]), mi_dropped=np.array([[1, 5], [0, 2]]),
+                 steps_skipped=np.array([[0, 0], [3, 0]])))
+    assert "non-finite: 3 MI unrolls dropped, 3 gradient steps skipped" in capsys.readouterr().err
