@@ -318,6 +318,9 @@ class Config:
     only: List[str] = field(default_factory=list)  # train only these arms (keys); [] = all
     progress: bool = True  # periodic progress line on stderr
     checkpoint_every: int = 500  # iterations between full-state checkpoints (rounded up to train.log_every)
+    # false (MI-PPO): checkpoints leave out the environments' states (with MJX, ~12-16 kB per env,
+    # twice: hundreds of MB for a GPU sweep); a resumed run restarts its environments from reset
+    checkpoint_env: bool = True
     devices: int = 0  # local devices (GPUs) to use: 0 = all, 1 = the first only
     # how several devices share the work: members (each device trains some members) or data
     # (every member's environments are split across the devices; MI-PPO)

@@ -249,6 +249,23 @@ def _scatter(tree, idx, part):
     return jax.tree.map(lambda x, p: x.at[np.asarray(idx)].set(p), tree, part)
 
 
+def env_fields(algo, keep_env: bool) -> tuple:
+    """The state fields holding the environments' states (``algo.data_parallel_fields``, e.g. MI-PPO's
+    ``env_state``) that a checkpoint leaves out when ``checkpoint_env`` is false; () otherwise."""
+    return () if keep_env else tuple(getattr(algo, "data_parallel_fields", ()))
+
+
+def checkpointed_part(state, fields: tuple):
+    """What a checkpoint stores: ``state`` without ``fields`` (their leaves become None)."""
+    return state.replace(**{f: None for f in fields}) if fields else state
+
+
+def restored_state(fresh, part, fields: tuple):
+    """A checkpoint's ``part`` completed with ``fields`` from ``fresh`` (the run's initial state):
+    the environments restart from their first episodes, the learned state continues."""
+    return part.replace(**{f: getattr(fresh, f) for f in fields}) if fields else part
+
+
 def member_devices(requested: int) -> list:
     """The local devices the member axis is spread over: all of them for ``devices=0``."""
     available = jax.local_devices()
@@ -319,12 +336,15 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     index = {id(out): [i for i, s in enumerate(specs) if s.out is out] for out in outs}
     every = max(1, -(-int(cfg.checkpoint_every) // algo.chunk)) * algo.chunk
 
+    skip = env_fields(algo, bool(cfg.checkpoint_env))
+
     t0 = time.time()
     state = init(members)
     for out in outs:
         if out.resume_iteration is not None:
-            part, it, _ = load_checkpoint(out.dir, _gather(state, index[id(out)]))
-            state = _scatter(state, index[id(out)], part)
+            mine = _gather(state, index[id(out)])
+            part, it, _ = load_checkpoint(out.dir, checkpointed_part(mine, skip))
+            state = _scatter(state, index[id(out)], restored_state(mine, part, skip))
     if sharding is not None:  # (a checkpoint restored on the host) back onto the devices
         state = jax.device_put(state, sharding)
     if data_parallel:
@@ -357,7 +377,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         for out in outs:
             done = int(iterations[index[id(out)]].max())
             if done % every == 0 or done >= algo.epochs or stopped:
-                save_checkpoint(out.dir, _gather(state, index[id(out)]), done, {"members": [
+                save_checkpoint(out.dir, _gather(checkpointed_part(state, skip), index[id(out)]), done, {"members": [
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
             out.status("running", done)
         progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)

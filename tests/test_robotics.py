@@ -279,3 +279,30 @@ def test_progress_line_reports_the_non_finite_guards(capsys):
     prog(4, dict(base, active=np.array([[1, 0], [1, 1]]), mi_dropped=np.array([[1, 5], [0, 2]]),
                  steps_skipped=np.array([[0, 0], [3, 0]])))
     assert "non-finite: 3 MI unrolls dropped, 3 gradient steps skipped" in capsys.readouterr().err
+
+
+def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_path):
+    """checkpoint_env=false: the checkpoint leaves out MI-PPO's env_state (hundreds of MB of MJX
+    states on a GPU sweep); resuming restores parameters, optimiser, predictor, PID, key and
+    iteration exactly and restarts the environments from the run's initial states."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.checkpoint import load_checkpoint, save_checkpoint
+    from mipriv.runner import checkpointed_part, env_fields, restored_state
+
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"train.epochs": 3, "train.log_every": 3}))
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member(eps=0.01, dual_lr=1.0))
+    fresh = jax.jit(jax.vmap(algo.init))(members)
+    trained, _, _ = jax.jit(jax.vmap(algo.run_chunk))(fresh, members)
+    assert env_fields(algo, True) == () and env_fields(algo, False) == ("env_state",)
+    skip = env_fields(algo, False)
+    save_checkpoint(tmp_path, checkpointed_part(trained, skip), 3)
+    with np.load(next((tmp_path / "checkpoint").glob("state-*.npz"))) as data:
+        stored = len(data.files)
+    assert stored == len(jax.tree.leaves(trained)) - len(jax.tree.leaves(trained.env_state))
+    part, it, _ = load_checkpoint(tmp_path, checkpointed_part(fresh, skip))
+    resumed = restored_state(fresh, part, skip)
+    assert it == 3
+    for a, b in zip(jax.tree.leaves(resumed.replace(env_state=None)), jax.tree.leaves(trained.replace(env_state=None))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(jax.tree.leaves(resumed.env_state), jax.tree.leaves(fresh.env_state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

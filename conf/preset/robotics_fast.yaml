@@ -6,7 +6,8 @@
 # current lambda) on the 7 steps after it too (mi.hold: without it the penalty acts on 1/8 of the
 # steps; on the toy turning task, fixed lambda = 2, every = 8: MI 0.67 unheld vs 0.04 held); a
 # smaller predictor (2 x 64 instead of 6 x 256) and
-# no mid-run checkpoints (a checkpoint holds every env's MJX state). On an H100 the paper-sized MI
+# checkpoints every 50 iterations without the environments' MJX states (checkpoint_env=false: a
+# resumed run restarts its envs; with them a 5-member sweep's checkpoint is ~125 MB). On an H100 the paper-sized MI
 # program did not finish compiling in 370 s (ant, mjx, 5 sweep members); see README.
 ppo:
   num_envs: 1024
@@ -18,6 +19,7 @@ mi:
   rollouts: 1024
   d_model: 64
   num_layers: 2
-checkpoint_every: 100000
+checkpoint_every: 50
+checkpoint_env: false
 eval:
   episodes: 1024
