@@ -18,6 +18,12 @@
 # At the end each job's outputs are packed into $OUT/JOB.tgz (checkpoints left out: they hold every
 # env's physics state; split into 15 MB parts if larger), since files deeper than $OUT/a/b/ and more
 # than 8 files do not come back. The compilation cache is /tmp/jaxcache (kept while the machine is warm).
+# Training longer than one call (pusher/ant sweeps; +preset=robotics_fast checkpoints every 50
+# iterations without the env states, so checkpoints are small): CKPT=1 keeps checkpoints in the
+# tgz; unpack it here into DIR (a folder of the working tree, e.g. .gpu_resume: `mkdir -p
+# .gpu_resume && tar xzf .../ant.tgz -C .gpu_resume`, drop its evaluation.npz / params.npz / .rrd
+# files to save carry space), then RESUME=.gpu_resume with carry [".whl", ".gpu_resume"]: the job
+# starts from DIR/runs/JOB, and the same sweep command resumes it.
 # EXTRA="mi.remat=true ...": more overrides for the pusher/ant/gradnorm runs (mi.remat cuts the MI
 # gradient's memory ~10x; see benchmarks/bench_mi_memory.py).
 # CHECK=1 bash benchmarks/gpu/call.sh JOB ...: the same command lines at smoke size on this CPU
@@ -51,6 +57,9 @@ run_job() {
   local job=$1 tl
   case $job in
     pusher|ant) tl=$([ "$job" = ant ] && echo "${TL_ANT:-400}" || echo "${TL_PUSHER:-400}")
+      if [ -n "${RESUME:-}" ] && [ -d "$RESUME/runs/$job" ]; then
+        mkdir -p "$OUT/runs" && cp -r "$RESUME/runs/$job" "$OUT/runs/$job" && echo "=== $job resumes from $RESUME/runs/$job"
+      fi
       timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" hydra.sweep.dir="$OUT/runs/$job" \
         "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
@@ -62,10 +71,10 @@ run_job() {
     *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax)"; return 2 ;;
   esac
 }
-pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints
+pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints unless CKPT=1
   local job=$1 f=$OUT/$1.tgz
   [ -d "$OUT/runs/$job" ] || [ -f "$OUT/$job.log" ] || return 0
-  tar czf "$f" --exclude=checkpoint -C "$OUT" $( [ -d "$OUT/runs/$job" ] && echo "runs/$job") \
+  tar czf "$f" $( [ "${CKPT:-0}" = 1 ] || echo --exclude=checkpoint) -C "$OUT" $( [ -d "$OUT/runs/$job" ] && echo "runs/$job") \
     $( [ -f "$OUT/$job.log" ] && echo "$job.log") && rm -rf "$OUT/runs/$job" "$OUT/$job.log"
   if [ "$(stat -c %s "$f")" -gt 15000000 ]; then split -b 15000000 -d "$f" "$f."; rm "$f"; fi
   ls -l "$OUT" | grep " $job.tgz" || true
