@@ -62,15 +62,26 @@ def member_config(cfg, label: str, eps: float, seed: int):
 SWEEP_MARKER = "sweep.json"
 
 
+# overrides that say how an invocation runs, not what the sweep trains: a sweep re-run with other
+# values of these (e.g. a longer time limit to continue a time-limited sweep) is the same sweep
+RUN_CONTROL = ("train.time_limit_s", "progress", "devices")
+
+
+def _identity(grid: dict) -> dict:
+    keep = [o for o in grid.get("overrides", []) if o.split("=")[0].lstrip("+~") not in RUN_CONTROL]
+    return dict(grid, overrides=keep)
+
+
 def _open_root(root: Path, grid: dict, explicit: bool) -> tuple[Path, bool]:
-    """A new sweep directory, or (re-running the same sweep into it) the existing one."""
+    """A new sweep directory, or (re-running the same sweep into it, up to RUN_CONTROL overrides)
+    the existing one."""
     marker = root / SWEEP_MARKER
     if explicit and marker.exists():
         try:
             previous = json.loads(marker.read_text())
         except json.JSONDecodeError:
             raise UserError(f"{marker} is corrupted") from None
-        if previous != grid:
+        if not isinstance(previous, dict) or _identity(previous) != _identity(grid):
             raise UserError(f"{root} holds a different sweep ({SWEEP_MARKER} differs); choose another hydra.sweep.dir")
         return root, True
     root = prepare_run_dir(root, explicit=explicit)

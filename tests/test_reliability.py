@@ -101,12 +101,14 @@ def test_killed_sweep_resumes_and_then_skips_finished_members(tmp_path):
         assert results(m / "results.json") == results(ref / m.name / "results.json")
     assert (root / "summary.csv").read_text() == (ref / "summary.csv").read_text()
     before = {m: (m / "results.json").stat().st_mtime_ns for m in members}
-    again = mipriv(*args, f"hydra.sweep.dir={root}")
+    again = mipriv(*args, "train.time_limit_s=999", f"hydra.sweep.dir={root}")  # run control: the same sweep
     assert again.returncode == 0 and "resuming 0 member(s), 2 already completed" in again.stderr
     assert all((m / "results.json").stat().st_mtime_ns == before[m] for m in members)
     assert (root / "summary.csv").read_text() == (ref / "summary.csv").read_text()
     # a different grid into the same directory is refused
     other = mipriv("sweep", "vpn", "--eps", "0.5", "--seeds", "1", f"hydra.sweep.dir={root}")
+    assert other.returncode == 2 and "holds a different sweep" in other.stderr
+    other = mipriv(*args, "train.lr=0.5", f"hydra.sweep.dir={root}")  # so is a different training override
     assert other.returncode == 2 and "holds a different sweep" in other.stderr
 
 
