@@ -197,6 +197,7 @@ class Progress:
         self.index = {lab: [i for i, s in enumerate(specs) if s.label == lab] for lab in self.labels}
         self.t0 = self.last = time.time()
         self.nonfinite = {"mi_dropped": 0.0, "steps_skipped": 0.0}  # MI-PPO's guards, summed over the run
+        self.n = len(specs)  # rows past n are padding copies (place_members), not counted
 
     def nonfinite_note(self) -> str:
         d, k = self.nonfinite["mi_dropped"], self.nonfinite["steps_skipped"]
@@ -204,9 +205,10 @@ class Progress:
 
     def __call__(self, iteration: int, metrics: dict, force: bool = False) -> None:
         active = np.asarray(metrics.get("active", 1.0), np.float64)
+        active = active[: self.n] if active.ndim else active
         for key in self.nonfinite:
             if key in metrics:
-                self.nonfinite[key] += float(np.sum(np.asarray(metrics[key], np.float64) * active))
+                self.nonfinite[key] += float(np.sum(np.asarray(metrics[key], np.float64)[: self.n] * active))
         now = time.time()
         if not self.enabled or (not force and now - self.last < self.every_s):
             return
@@ -238,7 +240,8 @@ def check_finite(metrics: dict, specs: list[MemberSpec]) -> None:
         if bad.any():
             m, i = np.argwhere(bad)[0]
             it = int(metrics["iteration"][m, i])
-            raise RunFailure(f"non-finite {name} at iteration {it} (arm {specs[m].label}, seed {specs[m].seed})")
+            hint = " (every gradient step of that iteration was non-finite)" if name == "grad_norm" and "steps_skipped" in metrics else ""
+            raise RunFailure(f"non-finite {name} at iteration {it} (arm {specs[m].label}, seed {specs[m].seed}){hint}")
 
 
 def _gather(tree, idx):
@@ -258,6 +261,26 @@ def env_fields(algo, keep_env: bool) -> tuple:
 def checkpointed_part(state, fields: tuple):
     """What a checkpoint stores: ``state`` without ``fields`` (their leaves become None)."""
     return state.replace(**{f: None for f in fields}) if fields else state
+
+
+def check_checkpoint_env(run_dir, algo, skip: tuple) -> None:
+    """A one-line error when the run's checkpoint was written with the other ``checkpoint_env``."""
+    import json as _json
+
+    from mipriv.checkpoint import CHECKPOINT_DIR, MARKER
+
+    marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
+    fields = tuple(getattr(algo, "data_parallel_fields", ()))
+    if not fields or not marker.exists():
+        return
+    try:
+        paths = [leaf["path"] for leaf in _json.loads(marker.read_text())["leaves"]]
+    except (ValueError, KeyError, TypeError):
+        return  # load_checkpoint reports a corrupted marker
+    has_env = any(f".{f}" in p for p in paths for f in fields)
+    if has_env == bool(skip):
+        raise UserError(f"{run_dir}'s checkpoint was written with checkpoint_env={str(has_env).lower()}; "
+                        f"resume with checkpoint_env={str(has_env).lower()}")
 
 
 def restored_state(fresh, part, fields: tuple):
@@ -343,6 +366,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     for out in outs:
         if out.resume_iteration is not None:
             mine = _gather(state, index[id(out)])
+            check_checkpoint_env(out.dir, algo, skip)
             part, it, _ = load_checkpoint(out.dir, checkpointed_part(mine, skip))
             state = _scatter(state, index[id(out)], restored_state(mine, part, skip))
     if sharding is not None:  # (a checkpoint restored on the host) back onto the devices

@@ -261,13 +261,13 @@ def test_evaluate_rewrites_a_sweeps_results_keeping_what_it_replaced(tmp_path):
 
 def test_mcap_logger_needs_no_compression_library(tmp_path, monkeypatch):
     """The GPU image lacks `zstandard`: the unchunked MCAP writer must not ask for it."""
-    import sys
+    import mcap.writer
 
     from mipriv.loggers import McapLogger
 
-    monkeypatch.setitem(sys.modules, "zstandard", None)  # `import zstandard` now raises ImportError
-    monkeypatch.setitem(sys.modules, "lz4", None)
-    monkeypatch.setitem(sys.modules, "lz4.frame", None)
+    # mcap.writer binds these at its import; None is what it holds when the packages are missing
+    monkeypatch.setattr(mcap.writer, "zstandard", None)
+    monkeypatch.setattr(mcap.writer, "lz4", None)
     logger = McapLogger(tmp_path / "t.mcap")
     logger.close()
     assert read_mcap(tmp_path / "t.mcap") == {}

@@ -252,13 +252,22 @@ def test_non_finite_simulator_gradients_are_confined_and_non_finite_unrolls_drop
     assert not np.isfinite(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(v)))(x))).all()
     np.testing.assert_allclose(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(finite_cotangent(v))))(x)), [0.0, 0.25])
 
-    cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 4, "debug.nan_mi_at_iteration": 2})
+    cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 1, "debug.nan_mi_at_iteration": 2})
     algo = MIPPO(EpisodeEnv(ToyDegenerate(), 8), cfg)
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0), _member(eps=0.01, dual_lr=1.0))
     state = jax.jit(jax.vmap(algo.init))(members)
-    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+    chunk = jax.jit(jax.vmap(algo.run_chunk))
+    pid, rows = [], []
+    for _ in range(4):  # one iteration per chunk
+        state, m, _ = chunk(state, members)
+        pid.append(jax.device_get(state.lagrange))
+        rows.append(jax.device_get(m))
+    metrics = {k: np.concatenate([r[k] for r in rows], axis=1) for k in rows[0]}
     assert all(np.isfinite(np.asarray(v)).all() for v in jax.tree.leaves(state.policy_params))
     assert np.isfinite(np.asarray(state.lagrange.lam)).all()
+    for a, b in zip(pid[1], pid[2]):  # iteration 2's unrolls were all dropped: the PID did not move
+        np.testing.assert_array_equal(a, b)
+    assert any((a != b).any() for a, b in zip(pid[2], pid[3]))  # (and it does move on a normal iteration)
     gn, dropped = np.asarray(metrics["mi_grad_norm"]), np.asarray(metrics["mi_dropped"])
     steps = cfg.ppo.update_epochs * cfg.ppo.num_minibatches
     assert (dropped[:, 2] == steps).all() and (dropped[:, [0, 1, 3]] == 0).all()
@@ -287,7 +296,8 @@ def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_pa
     iteration exactly and restarts the environments from the run's initial states."""
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.checkpoint import load_checkpoint, save_checkpoint
-    from mipriv.runner import checkpointed_part, env_fields, restored_state
+    from mipriv.errors import UserError
+    from mipriv.runner import check_checkpoint_env, checkpointed_part, env_fields, restored_state
 
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"train.epochs": 3, "train.log_every": 3}))
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member(eps=0.01, dual_lr=1.0))
@@ -299,6 +309,9 @@ def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_pa
     with np.load(next((tmp_path / "checkpoint").glob("state-*.npz"))) as data:
         stored = len(data.files)
     assert stored == len(jax.tree.leaves(trained)) - len(jax.tree.leaves(trained.env_state))
+    check_checkpoint_env(tmp_path, algo, skip)  # the same setting: fine
+    with pytest.raises(UserError, match="written with checkpoint_env=false; resume with checkpoint_env=false"):
+        check_checkpoint_env(tmp_path, algo, env_fields(algo, True))
     part, it, _ = load_checkpoint(tmp_path, checkpointed_part(fresh, skip))
     resumed = restored_state(fresh, part, skip)
     assert it == 3

@@ -21,8 +21,8 @@
 # Training longer than one call (pusher/ant sweeps; +preset=robotics_fast checkpoints every 50
 # iterations without the env states, so checkpoints are small): CKPT=1 keeps checkpoints in the
 # tgz; unpack it here into DIR (a folder of the working tree, e.g. .gpu_resume: `mkdir -p
-# .gpu_resume && tar xzf .../ant.tgz -C .gpu_resume`, drop its evaluation.npz / params.npz / .rrd
-# files to save carry space), then RESUME=.gpu_resume with carry [".whl", ".gpu_resume"]: the job
+# .gpu_resume && cat .../ant.tgz* | tar xz -C .gpu_resume`: the tgz may come in parts; drop the
+# time-limited members' evaluation.npz / params.npz to save carry space), then RESUME=.gpu_resume with carry [".whl", ".gpu_resume"]: the job
 # starts from DIR/runs/JOB, and the same sweep command resumes it.
 # EXTRA="mi.remat=true ...": more overrides for the pusher/ant/gradnorm runs (mi.remat cuts the MI
 # gradient's memory ~10x; see benchmarks/bench_mi_memory.py).
@@ -58,9 +58,12 @@ run_job() {
   case $job in
     pusher|ant) tl=$([ "$job" = ant ] && echo "${TL_ANT:-400}" || echo "${TL_PUSHER:-400}")
       if [ -n "${RESUME:-}" ] && [ -d "$RESUME/runs/$job" ]; then
-        mkdir -p "$OUT/runs" && cp -r "$RESUME/runs/$job" "$OUT/runs/$job" && echo "=== $job resumes from $RESUME/runs/$job"
+        mkdir -p "$OUT/runs" && cp -r "$RESUME/runs/$job" "$OUT/runs/$job" || { echo "cannot copy $RESUME/runs/$job"; return 1; }
+        echo "=== $job resumes from $RESUME/runs/$job"
       fi
-      timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" hydra.sweep.dir="$OUT/runs/$job" \
+      # --force: on a fresh machine no member's process can still be alive, even if one was killed
+      # mid-run last time (its status still reads "running")
+      timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" ${RESUME:+--force} hydra.sweep.dir="$OUT/runs/$job" \
         "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;

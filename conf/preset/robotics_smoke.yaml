@@ -6,6 +6,7 @@ train:
   epochs: 2
   log_every: 1
 checkpoint_every: 1
+checkpoint_env: false  # as robotics_fast
 ppo:
   num_envs: 4
   unroll_length: 4

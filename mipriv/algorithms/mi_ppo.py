@@ -350,6 +350,7 @@ class MIPPO:
         every = self.mi_every if self.mi_on else 1
         if every == 1:
             carry, out = jax.lax.scan(lambda c, x: grad_step(c, x, self.mi_on)[:2], carry, (idxs, keys))
+            out = dict(out, skipped_total=out["skipped"])
         else:  # mi.every > 1: the k-step unrolls on every `every`-th step only (metrics: those steps);
             # mi.hold: that step's MI gradient is also applied on the steps up to the next unroll
             def group(c, x):
@@ -357,7 +358,7 @@ class MIPPO:
                 c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
                 held = g_mi if self.mi_hold else None
                 c, inner = jax.lax.scan(lambda c2, x2: grad_step(c2, x2, False, held)[:2], c, (ig[1:], kg[1:]))
-                return c, dict(out, skipped=out["skipped"] + jnp.sum(inner["skipped"]))
+                return c, dict(out, skipped_total=out["skipped"] + jnp.sum(inner["skipped"]))
 
             shape = lambda z: z.reshape((n_steps // every, every) + z.shape[1:])
             carry, out = jax.lax.scan(group, carry, (shape(idxs), shape(keys)))
@@ -376,18 +377,23 @@ class MIPPO:
             iteration=state.iteration + 1,
         )
         mean = lambda x: jnp.mean(x)
+        valid_mi, own_ok = 1.0 - out["mi_dropped"], 1.0 - out["skipped"]
+        masked = lambda x, w: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # mean over the valid steps
+        # every gradient step of the iteration non-finite: nothing was learned, so grad_norm is NaN
+        # and the run stops with "non-finite grad_norm" (check_finite) instead of stalling silently
+        all_skipped = jnp.sum(out["skipped_total"]) >= n_steps
         metrics = {
             "return": jnp.mean(tr.reward) * self.T * bad,  # per-step mean reward x T (episodes span unrolls)
-            "mi_batch": mean(out["mi"]),  # truncated MI I of Algorithm 3 (training predictor), nats
+            "mi_batch": masked(out["mi"], valid_mi),  # truncated MI I of Algorithm 3 (training predictor), nats
             "lam": out["lam"][-1],
             "entropy": mean(out["entropy"]),
             "loss_policy": mean(out["loss_pi"]) * bad,
             "loss_critic": mean(out["loss_v"]),
             "loss_predictor": mean(out["loss_psi"]),
-            "grad_norm": mean(out["grad_norm"]),
-            "mi_grad_norm": mean(out["mi_grad_norm"]),
+            "grad_norm": jnp.where(all_skipped, jnp.nan, masked(out["grad_norm"], own_ok)),
+            "mi_grad_norm": masked(out["mi_grad_norm"], valid_mi),
             "mi_dropped": jnp.sum(out["mi_dropped"]),  # unrolls with a non-finite I or d I / d phi (dropped)
-            "steps_skipped": jnp.sum(out["skipped"]),  # gradient steps skipped for a non-finite gradient
+            "steps_skipped": jnp.sum(out["skipped_total"]),  # gradient steps skipped for a non-finite gradient
             "episodes_done": jnp.sum(tr.done),
             "fell": jnp.sum(tr.terminal),
         }

@@ -83,7 +83,8 @@ def plot_command(experiment: str | None, runs: Path) -> int:
         if not found:
             raise UserError(f"no completed {experiment} run under {runs}; make one with `mipriv run {experiment}`")
         # a sweep's figures (they draw on all its members) go to SWEEP/figures, not into one member
-        out = Path(runs) / FIGURE_DIR if (Path(runs) / "sweep.json").is_file() else found[0] / FIGURE_DIR
+        sweep_root = next((d for d in (Path(runs), found[0].parent) if (d / "sweep.json").is_file()), None)
+        out = (sweep_root or found[0]) / FIGURE_DIR
         for p in module.figures(found[0], out):
             print(p)
         return 0
