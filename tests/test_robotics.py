@@ -241,21 +241,17 @@ class ToyDegenerate(ToyTurning):
         return super().step(s, a + 0.0 * jnp.sqrt(z))
 
 
-def test_non_finite_simulator_gradients_are_confined_and_non_finite_unrolls_dropped():
-    """finite_cotangent zeroes the NaN cotangents a degenerate step returns (the unroll's d I / d phi stays
-    finite, and non-zero through the actions); an unroll whose I is NaN (debug.nan_mi_at_iteration) is
-    dropped: counted in mi_dropped, not applied, not fed to the PID, and training goes on finite."""
+@pytest.fixture(scope="module")
+def degenerate_run():
+    """4 iterations of MI-PPO on ToyDegenerate, one per chunk, with the MI term NaN at iteration 2:
+    (algo, cfg, members, initial state, final state, PID state after each iteration, metrics [M, 4]).
+    Shared by the two tests below (one compile)."""
     from mipriv.algorithms.mi_ppo import MIPPO
-    from mipriv.estimators.reparameterized import finite_cotangent
-
-    x = jnp.array([0.0, 4.0])
-    assert not np.isfinite(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(v)))(x))).all()
-    np.testing.assert_allclose(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(finite_cotangent(v))))(x)), [0.0, 0.25])
 
     cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 1, "debug.nan_mi_at_iteration": 2})
     algo = MIPPO(EpisodeEnv(ToyDegenerate(), 8), cfg)
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0), _member(eps=0.01, dual_lr=1.0))
-    state = jax.jit(jax.vmap(algo.init))(members)
+    fresh = state = jax.jit(jax.vmap(algo.init))(members)
     chunk = jax.jit(jax.vmap(algo.run_chunk))
     pid, rows = [], []
     for _ in range(4):  # one iteration per chunk
@@ -263,6 +259,20 @@ def test_non_finite_simulator_gradients_are_confined_and_non_finite_unrolls_drop
         pid.append(jax.device_get(state.lagrange))
         rows.append(jax.device_get(m))
     metrics = {k: np.concatenate([r[k] for r in rows], axis=1) for k in rows[0]}
+    return algo, cfg, members, fresh, state, pid, metrics
+
+
+def test_non_finite_simulator_gradients_are_confined_and_non_finite_unrolls_dropped(degenerate_run):
+    """finite_cotangent zeroes the NaN cotangents a degenerate step returns (the unroll's d I / d phi stays
+    finite, and non-zero through the actions); an unroll whose I is NaN (debug.nan_mi_at_iteration) is
+    dropped: counted in mi_dropped, not applied, not fed to the PID, and training goes on finite."""
+    from mipriv.estimators.reparameterized import finite_cotangent
+
+    x = jnp.array([0.0, 4.0])
+    assert not np.isfinite(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(v)))(x))).all()
+    np.testing.assert_allclose(np.asarray(jax.grad(lambda v: jnp.sum(jnp.sqrt(finite_cotangent(v))))(x)), [0.0, 0.25])
+
+    _, cfg, _, _, state, pid, metrics = degenerate_run
     assert all(np.isfinite(np.asarray(v)).all() for v in jax.tree.leaves(state.policy_params))
     assert np.isfinite(np.asarray(state.lagrange.lam)).all()
     for a, b in zip(pid[1], pid[2]):  # iteration 2's unrolls were all dropped: the PID did not move
@@ -290,22 +300,18 @@ def test_progress_line_reports_the_non_finite_guards(capsys):
     assert "non-finite: 3 MI unrolls dropped, 3 gradient steps skipped" in capsys.readouterr().err
 
 
-def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_path):
+def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_path, degenerate_run):
     """checkpoint_env=false: the checkpoint leaves out MI-PPO's env_state (hundreds of MB of MJX
     states on a GPU sweep); resuming restores parameters, optimiser, predictor, PID, key and
     iteration exactly and restarts the environments from the run's initial states."""
-    from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.checkpoint import load_checkpoint, save_checkpoint
     from mipriv.errors import UserError
     from mipriv.runner import check_checkpoint_env, checkpointed_part, env_fields, restored_state
 
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"train.epochs": 3, "train.log_every": 3}))
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member(eps=0.01, dual_lr=1.0))
-    fresh = jax.jit(jax.vmap(algo.init))(members)
-    trained, _, _ = jax.jit(jax.vmap(algo.run_chunk))(fresh, members)
+    algo, _, _, fresh, trained, _, _ = degenerate_run
     assert env_fields(algo, True) == () and env_fields(algo, False) == ("env_state",)
     skip = env_fields(algo, False)
-    save_checkpoint(tmp_path, checkpointed_part(trained, skip), 3)
+    save_checkpoint(tmp_path, checkpointed_part(trained, skip), 4)
     with np.load(next((tmp_path / "checkpoint").glob("state-*.npz"))) as data:
         stored = len(data.files)
     assert stored == len(jax.tree.leaves(trained)) - len(jax.tree.leaves(trained.env_state))
@@ -314,7 +320,7 @@ def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_pa
         check_checkpoint_env(tmp_path, algo, env_fields(algo, True))
     part, it, _ = load_checkpoint(tmp_path, checkpointed_part(fresh, skip))
     resumed = restored_state(fresh, part, skip)
-    assert it == 3
+    assert it == 4 and np.asarray(resumed.iteration).tolist() == [4, 4]
     for a, b in zip(jax.tree.leaves(resumed.replace(env_state=None)), jax.tree.leaves(trained.replace(env_state=None))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for a, b in zip(jax.tree.leaves(resumed.env_state), jax.tree.leaves(fresh.env_state)):
