@@ -36,7 +36,7 @@ from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError
-from mipriv.checkpoint import load_checkpoint, save_checkpoint
+from mipriv.checkpoint import CHECKPOINT_DIR, MARKER, load_checkpoint, save_checkpoint
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
@@ -222,8 +222,9 @@ class Progress:
             parts.append(f"{lab}: R {ret:.2f} MI {mi:.3f} lam {lam:.2f}")
         if len(self.labels) > 6:
             parts.append(f"... {len(self.labels) - 6} more")
-        if self.nonfinite_note():
-            parts.append(self.nonfinite_note())
+        note = self.nonfinite_note()
+        if note:
+            parts.append(note)
         pct = 100.0 * iteration / self.epochs
         print(f"[{self.name}] it {iteration}/{self.epochs} ({pct:3.0f}%) {now - self.t0:6.1f}s | " + " | ".join(parts), file=sys.stderr, flush=True)
 
@@ -265,16 +266,12 @@ def checkpointed_part(state, fields: tuple):
 
 def check_checkpoint_env(run_dir, algo, skip: tuple) -> None:
     """A one-line error when the run's checkpoint was written with the other ``checkpoint_env``."""
-    import json as _json
-
-    from mipriv.checkpoint import CHECKPOINT_DIR, MARKER
-
     marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
-    fields = tuple(getattr(algo, "data_parallel_fields", ()))
+    fields = env_fields(algo, False)
     if not fields or not marker.exists():
         return
     try:
-        paths = [leaf["path"] for leaf in _json.loads(marker.read_text())["leaves"]]
+        paths = [leaf["path"] for leaf in json.loads(marker.read_text())["leaves"]]
     except (ValueError, KeyError, TypeError):
         return  # load_checkpoint reports a corrupted marker
     has_env = any(f".{f}" in p for p in paths for f in fields)
@@ -411,8 +408,9 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             break
     jax.block_until_ready(state)
     train_s = time.time() - t1
-    if progress.nonfinite_note():  # the guards kept training going; say so (per iteration: metrics.csv)
-        print(f"mipriv: warning: {progress.nonfinite_note()} (all members; per iteration in metrics.csv)",
+    note = progress.nonfinite_note()
+    if note:  # the guards kept training going; say so (per iteration: metrics.csv)
+        print(f"mipriv: warning: {note} (all members; per iteration in metrics.csv)",
               file=sys.stderr, flush=True)
 
     t2 = time.time()
