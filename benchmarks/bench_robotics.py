@@ -9,6 +9,9 @@ Parts (``--parts``, comma-separated; each prints a table row and goes into ``--o
          removed ``jax.device_put_replicated``, which it needs: a shim puts it back (below);
   compile  trace and XLA-compile time of our PPO's chunk for several variants (MI off/on, predictor size,
          gradient-norm diagnostics), without running it;
+  mi_parts  the pieces of one MI-on iteration timed alone (collection, PPO-loss gradient, predictor
+         likelihood gradient, k-step MI unroll gradient for several r, the whole update): where the MI
+         term's cost goes;
   ours   our PPO (mipriv.algorithms.mi_ppo through the ``ant`` experiment) with the MI term off and on
          (k = 10, PID on, eps 0.01), timed as ``mipriv run`` executes it (compiled chunks, metrics fetched
          per chunk); 4096 envs x unroll 20, minibatches holding as many env steps as brax.training's
@@ -62,6 +65,11 @@ def parse(argv=None):
     p.add_argument("--compile-variants", default="mi_off:mi.enabled=false|mi_on:mi.enabled=true|"
                    "mi_on_small_predictor:mi.num_layers=2;mi.d_model=64|mi_on_grad_norm_ks:mi.grad_norm_ks=[5,20]",
                    help="LABEL:override;override|... (compile part)")
+    p.add_argument("--parts-variants", default="paper_predictor:mi.k={k};mi.every=32;mi.hold=true;mi.rollouts=512|"
+                   "small_predictor:mi.k={k};mi.every=32;mi.hold=true;mi.rollouts=512;mi.num_layers=2;mi.d_model=64",
+                   help="LABEL:override;...|... for the mi_parts part (our PPO's size as in the ours part; an item "
+                        "r=R1,R2 sets that variant's own r list)")
+    p.add_argument("--parts-r", default="128,512,4096", help="rollouts r of the MI unrolls timed by the mi_parts part")
     p.add_argument("--out", default="", help="write all numbers as JSON here")
     return p.parse_args(argv)
 
@@ -247,6 +255,58 @@ def bench_ours(label, experiment, overrides, chunks, eps=None):
             "train_s": train_s, "env_steps": steps, "steps_per_s": steps / train_s, "last_metrics": last}
 
 
+def bench_mi_parts(label, experiment, overrides, rs, repeats=5):
+    """Where an MI-on iteration's time goes: each piece of ``MIPPO.update`` jitted and timed alone
+    (median of ``repeats`` runs after a compile) on the experiment's own state, one member:
+    the L-step collection, one minibatch's PPO-loss gradient, one minibatch's predictor-likelihood
+    gradient (``mi.windows`` windows) and one k-step MI unroll's gradient for each r in ``rs``.
+    Per-iteration cost ~ collect + steps x (ppo + predictor) + unrolls x mi(r), to set beside the
+    ``ours`` part's measured iteration (the pieces also pay the optimizer and the minibatch gathers)."""
+    import jax
+    import numpy as np
+
+    from mipriv.cli import _setup
+    from mipriv.runner import MemberSpec, stack_members
+
+    _, cfg, _, algo, _, _ = _setup(experiment, overrides)
+    members = stack_members([MemberSpec("bench", 0, [0.0], [0.01], None)], 1.0)
+    member = jax.tree.map(lambda x: x[0], members)
+    state = jax.jit(algo.init)(member)
+    net, norm = state.policy_params["net"], state.policy_params["norm"]
+    key = jax.random.PRNGKey(1)
+    _, tr = jax.jit(algo.collect)(state.policy_params, state.critic_params, state.env_state, key)
+    n_mb = algo.N // algo.M
+    mb = jax.tree.map(lambda x: x[:, :n_mb], tr)
+    starts = jax.tree.map(lambda x: x[:n_mb], state.env_state)
+    adv = tr.reward[:, :n_mb]
+
+    def timed(f, *a):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*a))
+        compile_s = time.perf_counter() - t0
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(f(*a))
+            ts.append(time.perf_counter() - t)
+        return {"compile_s": compile_s, "median_ms": 1e3 * float(np.median(ts))}
+
+    row = {"part": "mi_parts", "label": label, "overrides": overrides, "envs": algo.N, "unroll": algo.L,
+           "minibatch_envs": n_mb, "steps_per_iteration": algo.epochs_per_batch * algo.M, "k": algo.k,
+           "windows": algo.W, "every": algo.mi_every}
+    row["collect"] = timed(jax.jit(algo.collect), state.policy_params, state.critic_params, state.env_state, key)
+    row["ppo_grad"] = timed(jax.jit(jax.grad(lambda a, b: algo.ppo_loss(a, b, norm, mb, adv, adv)[0], argnums=(0, 1))),
+                            net, state.critic_params)
+    row["predictor_grad"] = timed(jax.jit(jax.grad(lambda psi: algo.predictor_loss(psi, mb, key))), state.predictor_params)
+    row["mi_grad"] = {}
+    for r in rs:
+        algo.r = int(r)  # read at trace time: a fresh jit per r
+        row["mi_grad"][str(r)] = timed(jax.jit(jax.grad(lambda w: algo.mi_loss(w, norm, state.predictor_params, starts, key))), net)
+    algo.r = int(cfg.mi.rollouts)
+    print(json.dumps(row), flush=True)
+    return row
+
+
 def bench_compile(label, experiment, overrides):
     """Trace (lower) and XLA-compile times of one member's compiled chunk, without running it: the
     compile of the MI program is what dominates a short device call (see benchmarks/RESULTS.md)."""
@@ -330,6 +390,17 @@ def main(argv=None):
                 eps = None if label == "mi_off" else 0.01
                 attempt(bench_ours, label, "ant", base + [o for o in mi.format(k=args.ours_mi_k).split(";") if o],
                         args.ours_chunks, eps)
+        elif part == "mi_parts":
+            ours_mb = max(1, args.envs * args.ours_unroll // (args.batch * 5))
+            base = [o.format(envs=args.envs, unroll=args.ours_unroll, minibatches=ours_mb)
+                    for o in args.ours_size.split(";") if o]
+            rs = [int(x) for x in args.parts_r.split(",") if x]
+            for variant in args.parts_variants.split("|"):
+                label, _, extra = variant.partition(":")
+                over = [o for o in extra.format(k=args.ours_mi_k).split(";") if o]
+                own = [o for o in over if o.startswith("r=")]  # "r=512,1024": this variant's own r list
+                attempt(bench_mi_parts, label, "ant", base + [o for o in over if not o.startswith("r=")],
+                        [int(x) for x in own[-1][2:].split(",")] if own else rs)
         elif part == "compile":
             base = [o for o in args.compile_base.split(";") if o]
             for variant in args.compile_variants.split("|"):
@@ -350,6 +421,12 @@ def main(argv=None):
                   f"{r['steps_per_s']:,.0f} | incl. eval {r['steps_per_s_incl_eval']:,.0f}; {r['num_timesteps']:,} steps in {r['total_s']:.0f} s |")
         elif r["part"] == "compile":
             print(f"| compile {r['label']} | {r['experiment']} | | | trace {r['lower_s']:.0f} s, XLA compile {r['compile_s']:.0f} s |")
+        elif r["part"] == "mi_parts":
+            ms = lambda d: f"{d['median_ms']:.1f}"
+            mi = ", ".join(f"r={r_}: {ms(d)}" for r_, d in r["mi_grad"].items())
+            print(f"| MI pieces {r['label']} | ant x{r['envs']} | | | ms: collect {ms(r['collect'])}, ppo grad {ms(r['ppo_grad'])}, "
+                  f"predictor grad {ms(r['predictor_grad'])} (x{r['steps_per_iteration']}), MI unroll grad {mi}; "
+                  "|")
         elif r["part"] == "grad":
             print(f"| grad k={r['k']} | {r['env']} x{r['envs']} | {r['backend']} | | finite {r['finite']}, "
                   f"norm median {r['grad_norm_median']:.3g} max {r['grad_norm_max']:.3g}; compile {r['compile_s']:.1f} s, run {r['run_s']*1e3:.1f} ms |")
