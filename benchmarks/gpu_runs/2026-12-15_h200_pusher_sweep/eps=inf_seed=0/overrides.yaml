@@ -1,0 +1,5 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=400
+- (sweep member eps=inf seed=0)
