@@ -70,6 +70,7 @@ def parse(argv=None):
                    help="LABEL:override;...|... for the mi_parts part (our PPO's size as in the ours part; an item "
                         "r=R1,R2 sets that variant's own r list)")
     p.add_argument("--parts-r", default="128,512,4096", help="rollouts r of the MI unrolls timed by the mi_parts part")
+    p.add_argument("--parts-repeats", type=int, default=5, help="timed runs per piece (0: compile and cost analysis only)")
     p.add_argument("--out", default="", help="write all numbers as JSON here")
     return p.parse_args(argv)
 
@@ -281,15 +282,24 @@ def bench_mi_parts(label, experiment, overrides, rs, repeats=5):
     adv = tr.reward[:, :n_mb]
 
     def timed(f, *a):
+        """Compile, then the median of ``repeats`` runs (0: compile only), with XLA's own estimate of
+        the program's flops and bytes accessed (``cost_analysis``)."""
         t0 = time.perf_counter()
-        jax.block_until_ready(f(*a))
+        compiled = f.lower(*a).compile()
         compile_s = time.perf_counter() - t0
-        ts = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            jax.block_until_ready(f(*a))
-            ts.append(time.perf_counter() - t)
-        return {"compile_s": compile_s, "median_ms": 1e3 * float(np.median(ts))}
+        cost = compiled.cost_analysis()
+        cost = (cost[0] if isinstance(cost, (list, tuple)) else cost) or {}
+        out = {"compile_s": compile_s, "gflops": float(cost.get("flops", float("nan"))) / 1e9,
+               "gbytes": float(cost.get("bytes accessed", float("nan"))) / 1e9}
+        if repeats:
+            jax.block_until_ready(compiled(*a))
+            ts = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                jax.block_until_ready(compiled(*a))
+                ts.append(time.perf_counter() - t)
+            out["median_ms"] = 1e3 * float(np.median(ts))
+        return out
 
     row = {"part": "mi_parts", "label": label, "overrides": overrides, "envs": algo.N, "unroll": algo.L,
            "minibatch_envs": n_mb, "steps_per_iteration": algo.epochs_per_batch * algo.M, "k": algo.k,
@@ -400,7 +410,7 @@ def main(argv=None):
                 over = [o for o in extra.format(k=args.ours_mi_k).split(";") if o]
                 own = [o for o in over if o.startswith("r=")]  # "r=512,1024": this variant's own r list
                 attempt(bench_mi_parts, label, "ant", base + [o for o in over if not o.startswith("r=")],
-                        [int(x) for x in own[-1][2:].split(",")] if own else rs)
+                        [int(x) for x in own[-1][2:].split(",")] if own else rs, args.parts_repeats)
         elif part == "compile":
             base = [o for o in args.compile_base.split(";") if o]
             for variant in args.compile_variants.split("|"):
@@ -422,7 +432,7 @@ def main(argv=None):
         elif r["part"] == "compile":
             print(f"| compile {r['label']} | {r['experiment']} | | | trace {r['lower_s']:.0f} s, XLA compile {r['compile_s']:.0f} s |")
         elif r["part"] == "mi_parts":
-            ms = lambda d: f"{d['median_ms']:.1f}"
+            ms = lambda d: (f"{d['median_ms']:.1f}" if "median_ms" in d else "-") + f" ({d['gflops']:.3g} GF)"
             mi = ", ".join(f"r={r_}: {ms(d)}" for r_, d in r["mi_grad"].items())
             print(f"| MI pieces {r['label']} | ant x{r['envs']} | | | ms: collect {ms(r['collect'])}, ppo grad {ms(r['ppo_grad'])}, "
                   f"predictor grad {ms(r['predictor_grad'])} (x{r['steps_per_iteration']}), MI unroll grad {mi}; "

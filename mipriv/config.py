@@ -283,6 +283,10 @@ class ReparamMIConfig:
     num_heads: int = 4
     num_layers: int = 6
     dropout: float = 0.1  # predictor dropout while it trains by maximum likelihood (paper; off in the MI term)
+    # the training predictor's matmul precision (default / high / highest; null: jax's default, which
+    # benchmarks/gpu/call.sh sets to highest for the simulator's sake): 'default' lets a GPU run the
+    # predictor's likelihood and scoring in TF32, the MI term's largest cost at the paper's size
+    predictor_precision: Optional[str] = None
     kp: float = 1.0
     ki: float = 0.1
     kd: float = 0.001
@@ -499,6 +503,8 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.eval_validation must be in [0, 1), got {m.eval_validation}")
     if not 0.0 <= m.dropout < 1.0:
         raise UserError(f"mi.dropout must be in [0, 1), got {m.dropout}")
+    if m.predictor_precision is not None and m.predictor_precision not in ("default", "high", "highest"):
+        raise UserError(f"mi.predictor_precision={m.predictor_precision!r}: use default, high, highest or null")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):

@@ -64,3 +64,25 @@ def test_validation_rejects_bad_values(override, fragment):
     with pytest.raises(UserError) as info:
         validate(cfg)
     assert fragment in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "override,fragment",
+    [
+        ("mi.predictor_precision=fp8", "mi.predictor_precision"),
+        ("mi.every=3", "must divide"),
+        ("mi.k=30", "must be <= ppo.unroll_length"),
+        ("env.backend=warp", "env.backend"),
+    ],
+)
+def test_robotics_validation_rejects_bad_values(override, fragment):
+    cfg, _, _ = compose_config("ant", [override])
+    with pytest.raises(UserError) as info:
+        validate(cfg)
+    assert fragment in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_robotics_predictor_precision_accepts_the_named_precisions():
+    for name in ("default", "high", "highest"):
+        validate(compose_config("ant", [f"mi.predictor_precision={name}"])[0])

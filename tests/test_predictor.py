@@ -17,6 +17,11 @@ from mipriv.estimators.predictor import (
 )
 from tests.helpers import with_random_predictor_head
 
+try:
+    from jax.extend.core import jaxprs_in_params
+except ImportError:  # older jax
+    from jax.core import jaxprs_in_params
+
 N, K, A = 1024, 6, 2
 LOG2 = float(np.log(2.0))
 FIT = dict(num_u=2, horizon=20, steps=250, batch_size=128, lr=3e-3, d_model=16, num_heads=2, num_layers=1)
@@ -125,3 +130,33 @@ def test_early_stopped_estimate_starts_from_the_no_information_floor():
                                d_model=32, num_heads=4, num_layers=2, validation=0.25)
         scores.append(float(heldout_mi(fitted, *test, log_p_u=jnp.log(0.5))[1]))
     assert min(scores) > -0.06 and np.mean(scores) > -0.03, scores
+
+
+def _dot_precisions(jaxpr):
+    """The precision parameter of every dot_general in a (closed) jaxpr, sub-jaxprs included."""
+    out = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            out.append(eqn.params["precision"])
+        for sub in jaxprs_in_params(eqn.params):
+            out += _dot_precisions(sub)
+    return out
+
+
+def test_precision_reaches_every_matmul_and_leaves_the_values_alone():
+    actions = jax.random.normal(jax.random.PRNGKey(0), (4, 7, A))
+    t_index = jnp.broadcast_to(jnp.arange(7), (4, 7))
+    base = CausalTransformerPredictor(num_u=2, horizon=10, d_model=16, num_heads=2, num_layers=2)
+    params = with_random_predictor_head(base.init(jax.random.PRNGKey(1), actions, t_index), jax.random.PRNGKey(2))
+    fast = CausalTransformerPredictor(num_u=2, horizon=10, d_model=16, num_heads=2, num_layers=2, precision="default")
+    with jax.default_matmul_precision("highest"):  # the process-wide setting the simulator runs at
+        precisions = _dot_precisions(jax.make_jaxpr(lambda p: fast.apply(p, actions, t_index))(params).jaxpr)
+        inherited = _dot_precisions(jax.make_jaxpr(lambda p: base.apply(p, actions, t_index))(params).jaxpr)
+    # embed + 2 x (q, k, v, two attention einsums, out, two MLP) + head
+    assert len(precisions) == len(inherited) == 1 + 2 * 8 + 1
+    assert all(p == (jax.lax.Precision.DEFAULT, jax.lax.Precision.DEFAULT) for p in precisions)
+    assert all(p == (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST) for p in inherited)  # jax's default
+    np.testing.assert_allclose(fast.apply(params, actions, t_index), base.apply(params, actions, t_index), atol=1e-4)
+    with pytest.raises(UserError, match="precision"):
+        CausalTransformerPredictor(num_u=2, horizon=10, d_model=16, num_heads=2, precision="fp8").init(
+            jax.random.PRNGKey(0), actions, t_index)

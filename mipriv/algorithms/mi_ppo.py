@@ -173,7 +173,7 @@ class MIPPO:
         self.value_net = SwishMLP(tuple(p.critic_hidden), 1)
         self.predictor = CausalTransformerPredictor(num_u=self.num_u, horizon=self.T, d_model=int(m.d_model),
                                                     num_heads=int(m.num_heads), num_layers=int(m.num_layers),
-                                                    dropout=float(m.dropout))
+                                                    dropout=float(m.dropout), precision=m.predictor_precision)
         self.tx = optax.chain(optax.clip_by_global_norm(p.max_grad_norm),
                               optax.adamw(cfg.train.lr, weight_decay=p.weight_decay))
 

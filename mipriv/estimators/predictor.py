@@ -26,21 +26,36 @@ import optax
 from mipriv.errors import UserError
 
 
+MATMUL_PRECISIONS = ("default", "high", "highest")
+
+
+def matmul_precision(name):
+    """None (follow jax's default_matmul_precision) or a jax.lax.Precision by name: 'default' lets a
+    GPU use TF32 / bf16 passes for these matmuls even when the process runs at 'highest'."""
+    if name is None:
+        return None
+    if name not in MATMUL_PRECISIONS:
+        raise UserError(f"predictor precision {name!r}: use one of {', '.join(MATMUL_PRECISIONS)} or null (jax's default)")
+    return jax.lax.Precision[name.upper()]
+
+
 class _CausalSelfAttention(nn.Module):
     num_heads: int
     d_model: int
+    precision: object = None  # jax.lax.Precision or None
 
     @nn.compact
     def __call__(self, x):  # x float [..., K, d_model]
         head_dim = self.d_model // self.num_heads
-        q, k, v = (nn.DenseGeneral((self.num_heads, head_dim), name=n)(x) for n in ("query", "key", "value"))
-        logits = jnp.einsum("...qhd,...khd->...hqk", q, k) / jnp.sqrt(head_dim).astype(x.dtype)
+        dense = lambda feats, **kw: nn.DenseGeneral(feats, precision=self.precision, **kw)
+        q, k, v = (dense((self.num_heads, head_dim), name=n)(x) for n in ("query", "key", "value"))
+        logits = jnp.einsum("...qhd,...khd->...hqk", q, k, precision=self.precision) / jnp.sqrt(head_dim).astype(x.dtype)
         length = x.shape[-2]
         causal = jnp.tril(jnp.ones((length, length), bool))
         logits = jnp.where(causal, logits, jnp.finfo(logits.dtype).min)
         weights = jax.nn.softmax(logits, axis=-1)
-        out = jnp.einsum("...hqk,...khd->...qhd", weights, v)
-        return nn.DenseGeneral(self.d_model, axis=(-2, -1), name="out")(out)
+        out = jnp.einsum("...hqk,...khd->...qhd", weights, v, precision=self.precision)
+        return dense(self.d_model, axis=(-2, -1), name="out")(out)
 
 
 class CausalTransformerPredictor(nn.Module):
@@ -50,7 +65,9 @@ class CausalTransformerPredictor(nn.Module):
     [0, horizon) and is clipped into it (steps of a truncated rollout past the episode end are masked
     by the caller anyway). Use the episode length T (or T + k) for both the truncated training
     predictor and the full-trajectory one; the window length K is the input's, at most horizon.
-    ``dropout`` > 0 needs ``deterministic=False`` and a 'dropout' rng when training.
+    ``dropout`` > 0 needs ``deterministic=False`` and a 'dropout' rng when training. ``precision``:
+    the matmuls' precision by name (``matmul_precision``; None follows jax's default), so the
+    predictor can run at the GPU's fast float32 modes while the simulator's gradients run at 'highest'.
     """
 
     num_u: int
@@ -59,24 +76,27 @@ class CausalTransformerPredictor(nn.Module):
     num_heads: int = 4
     num_layers: int = 2
     dropout: float = 0.0
+    precision: str | None = None
 
     @nn.compact
     def __call__(self, actions, t_index, deterministic: bool = True):
         """actions float [..., K, act_dim], t_index int [..., K] -> logits float [..., K, num_u]."""
         if self.d_model % self.num_heads:
             raise UserError(f"predictor d_model={self.d_model} is not a multiple of num_heads={self.num_heads}")
+        prec = matmul_precision(self.precision)
         t_index = jnp.clip(jnp.asarray(t_index, jnp.int32), 0, self.horizon - 1)
-        x = nn.Dense(self.d_model, name="embed_actions")(actions)
+        x = nn.Dense(self.d_model, precision=prec, name="embed_actions")(actions)
         x = x + nn.Embed(self.horizon, self.d_model, name="embed_timestep")(t_index)
         for _ in range(self.num_layers):
-            h = _CausalSelfAttention(self.num_heads, self.d_model)(nn.LayerNorm()(x))
+            h = _CausalSelfAttention(self.num_heads, self.d_model, prec)(nn.LayerNorm()(x))
             x = x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
-            h = nn.Dense(self.d_model)(nn.gelu(nn.Dense(4 * self.d_model)(nn.LayerNorm()(x))))
+            h = nn.Dense(self.d_model, precision=prec)(nn.gelu(nn.Dense(4 * self.d_model, precision=prec)(nn.LayerNorm()(x))))
             x = x + nn.Dropout(self.dropout)(h, deterministic=deterministic)
         # zero-initialised head: an untrained predictor is the uniform prior (NLL log num_u exactly, MI
         # estimate 0), the floor early stopping starts from; a random head scored ~0.9-1.1 nats on fair
         # binary u (0.2-0.4 below the no-information estimate)
-        head = nn.Dense(self.num_u, kernel_init=nn.initializers.zeros, bias_init=nn.initializers.zeros, name="head")
+        head = nn.Dense(self.num_u, kernel_init=nn.initializers.zeros, bias_init=nn.initializers.zeros, precision=prec,
+                        name="head")
         return head(nn.LayerNorm()(x))
 
 
