@@ -8,7 +8,9 @@
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules);
-#             BENCH_PARTS picks its parts (e.g. env,mi_parts,ours), BENCH_ARGS adds arguments
+#             BENCH_PARTS picks its parts (e.g. env,mi_parts,ours), BENCH_ARGS adds arguments; the
+#             issue's whole table in one call (~520 s on an H200/H100, estimated from the parts' times):
+#             BENCH_PARTS=env,brax,ours BRAX_STEPS=4000000 BENCH_VARIANTS='mi_off:...|mi_on_X:...'  (two variants)
 #   brax      bench_robotics.py --parts brax: brax.training's PPO baseline alone (needs > 120 s)
 # Budget: a device call is at most 600 s. pusher and ant (400 s of training + ~150 s compile each)
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
@@ -69,7 +71,7 @@ run_job() {
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;
     bench) timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts "${BENCH_PARTS:-env,ours}" --out "$OUT/bench.json" \
-        --ours-variants "$VARIANTS" "${BENCH[@]}" ${BENCH_ARGS:-} ;;
+        --ours-variants "$VARIANTS" "${BENCH[@]}" ${BRAX_STEPS:+--brax-steps $BRAX_STEPS} ${BENCH_ARGS:-} ;;
     brax) timeout "${TL_BRAX:-540}" python3 benchmarks/bench_robotics.py --parts brax --out "$OUT/bench_brax.json" "${BENCH[@]}" \
         ${BRAX_STEPS:+--brax-steps $BRAX_STEPS} ;;
     *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax)"; return 2 ;;
