@@ -10,8 +10,8 @@ Parts (``--parts``, comma-separated; each prints a table row and goes into ``--o
   compile  trace and XLA-compile time of our PPO's chunk for several variants (MI off/on, predictor size,
          gradient-norm diagnostics), without running it;
   mi_parts  the pieces of one MI-on iteration timed alone (collection, PPO-loss gradient, predictor
-         likelihood gradient, k-step MI unroll gradient for several r, the whole update): where the MI
-         term's cost goes;
+         likelihood gradient, k-step MI unroll gradient for several r), with XLA's flops estimate:
+         where the MI term's cost goes;
   ours   our PPO (mipriv.algorithms.mi_ppo through the ``ant`` experiment) with the MI term off and on
          (k = 10, PID on, eps 0.01), timed as ``mipriv run`` executes it (compiled chunks, metrics fetched
          per chunk); 4096 envs x unroll 20, minibatches holding as many env steps as brax.training's
@@ -340,6 +340,14 @@ def bench_compile(label, experiment, overrides):
 
 
 # ------------------------------------------------------------------------------ main
+def ours_size(args) -> list:
+    """The overrides that size our PPO (``--ours-size``) for the ours and mi_parts parts: the same
+    samples per gradient step as brax.training, whose minibatch is batch x unroll 5 env steps."""
+    minibatches = max(1, args.envs * args.ours_unroll // (args.batch * 5))
+    return [o.format(envs=args.envs, unroll=args.ours_unroll, minibatches=minibatches)
+            for o in args.ours_size.split(";") if o]
+
+
 def main(argv=None):
     args = parse(argv)
     import jax
@@ -390,20 +398,14 @@ def main(argv=None):
             if not get_experiment("ant").implemented:
                 print("ours: skipped (the ant experiment / our PPO is not implemented yet)", flush=True)
                 continue
-            extra = [o for o in args.ours_overrides.split(";") if o]
-            # same samples per gradient step as brax.training: its minibatch is batch x unroll 5 env steps
-            ours_mb = max(1, args.envs * args.ours_unroll // (args.batch * 5))
-            base = [o.format(envs=args.envs, unroll=args.ours_unroll, minibatches=ours_mb)
-                    for o in args.ours_size.split(";") if o] + extra
+            base = ours_size(args) + [o for o in args.ours_overrides.split(";") if o]
             for variant in args.ours_variants.split("|"):
                 label, _, mi = variant.partition(":")
                 eps = None if label == "mi_off" else 0.01
                 attempt(bench_ours, label, "ant", base + [o for o in mi.format(k=args.ours_mi_k).split(";") if o],
                         args.ours_chunks, eps)
         elif part == "mi_parts":
-            ours_mb = max(1, args.envs * args.ours_unroll // (args.batch * 5))
-            base = [o.format(envs=args.envs, unroll=args.ours_unroll, minibatches=ours_mb)
-                    for o in args.ours_size.split(";") if o]
+            base = ours_size(args)
             rs = [int(x) for x in args.parts_r.split(",") if x]
             for variant in args.parts_variants.split("|"):
                 label, _, extra = variant.partition(":")
@@ -435,8 +437,7 @@ def main(argv=None):
             ms = lambda d: (f"{d['median_ms']:.1f}" if "median_ms" in d else "-") + f" ({d['gflops']:.3g} GF)"
             mi = ", ".join(f"r={r_}: {ms(d)}" for r_, d in r["mi_grad"].items())
             print(f"| MI pieces {r['label']} | ant x{r['envs']} | | | ms: collect {ms(r['collect'])}, ppo grad {ms(r['ppo_grad'])}, "
-                  f"predictor grad {ms(r['predictor_grad'])} (x{r['steps_per_iteration']}), MI unroll grad {mi}; "
-                  "|")
+                  f"predictor grad {ms(r['predictor_grad'])} (x{r['steps_per_iteration']}), MI unroll grad {mi} |")
         elif r["part"] == "grad":
             print(f"| grad k={r['k']} | {r['env']} x{r['envs']} | {r['backend']} | | finite {r['finite']}, "
                   f"norm median {r['grad_norm_median']:.3g} max {r['grad_norm_max']:.3g}; compile {r['compile_s']:.1f} s, run {r['run_s']*1e3:.1f} ms |")

@@ -46,8 +46,8 @@ def test_hydra_rejects_bad_overrides(override, fragment):
 
 
 @pytest.mark.parametrize(
-    "override,fragment",
-    [
+    "override,fragment,experiment",
+    [(o, f, "vpn") for o, f in [
         ("arms.constrained.eps=[-0.1]", "must be >= 0"),
         ("arms.constrained.lam=[1,2,3]", "has 3 entries"),
         ("arms.constrained.lam=[-1]", "must be >= 0"),
@@ -57,26 +57,15 @@ def test_hydra_rejects_bad_overrides(override, fragment):
         ("lagrange.mi_ema=1.5", "mi_ema"),
         ("estimator.variant=nope", "estimator.variant"),
         ("train.entropy_schedule=cosine", "entropy_schedule"),
-    ],
-)
-def test_validation_rejects_bad_values(override, fragment):
-    cfg, _, _ = compose_config("vpn", [override])
-    with pytest.raises(UserError) as info:
-        validate(cfg)
-    assert fragment in str(info.value)
-
-
-@pytest.mark.parametrize(
-    "override,fragment",
-    [
+    ]] + [(o, f, "ant") for o, f in [  # the robotics checks (validate_robotics)
         ("mi.predictor_precision=fp8", "mi.predictor_precision"),
         ("mi.every=3", "must divide"),
         ("mi.k=30", "must be <= ppo.unroll_length"),
         ("env.backend=warp", "env.backend"),
-    ],
+    ]],
 )
-def test_robotics_validation_rejects_bad_values(override, fragment):
-    cfg, _, _ = compose_config("ant", [override])
+def test_validation_rejects_bad_values(override, fragment, experiment):
+    cfg, _, _ = compose_config(experiment, [override])
     with pytest.raises(UserError) as info:
         validate(cfg)
     assert fragment in str(info.value)
