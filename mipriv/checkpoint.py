@@ -88,6 +88,20 @@ def checkpoint_iteration(run_dir: Path) -> int | None:
         raise UserError(f"checkpoint marker {marker} is corrupted") from None
 
 
+def structure_difference(stored: list, expected: list, show: int = 3) -> str:
+    """The leaf paths only in the checkpoint and only in this run (the first ``show`` of each), or
+    where the order differs: what a structure-mismatch error names."""
+    def names(paths):
+        return ", ".join(paths[:show]) + (f" (+{len(paths) - show} more)" if len(paths) > show else "")
+
+    in_stored, in_run = set(stored), set(expected)
+    only_stored = [p for p in stored if p not in in_run]
+    only_run = [p for p in expected if p not in in_stored]
+    parts = ([f"only in the checkpoint: {names(only_stored)}"] if only_stored else []) + (
+        [f"only in this run: {names(only_run)}"] if only_run else [])
+    return "; ".join(parts) or "same leaves in another order"
+
+
 def load_checkpoint(run_dir: Path, template):
     """Restore a state with the structure of ``template``; (state, iteration, meta).
 
@@ -106,8 +120,10 @@ def load_checkpoint(run_dir: Path, template):
         raise UserError(f"checkpoint {path} is missing or corrupted (checksum mismatch)")
     leaves_with_paths, treedef = jax.tree_util.tree_flatten_with_path(template)
     expected = [jax.tree_util.keystr(p) for p, _ in leaves_with_paths]
-    if [leaf["path"] for leaf in marker["leaves"]] != expected:
-        raise UserError(f"checkpoint {path} does not match this run's configuration (different state structure)")
+    stored = [leaf["path"] for leaf in marker["leaves"]]
+    if stored != expected:
+        raise UserError(f"checkpoint {path} does not match this run's configuration "
+                        f"(different state structure: {structure_difference(stored, expected)})")
     try:
         with np.load(path, allow_pickle=False) as data:
             leaves = [data[f"leaf_{i:05d}"] for i in range(len(expected))]

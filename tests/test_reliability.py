@@ -226,3 +226,22 @@ def test_time_limited_run_reports_partial_training_and_resumes_to_the_uninterrup
     assert (run_dir / "results.json").read_text() == (ref / "results.json").read_text()
     assert (run_dir / "metrics.csv").read_text() == (ref / "metrics.csv").read_text()
     assert "already completed" in mipriv("run", "--resume", str(run_dir)).stderr
+
+
+def test_structure_mismatch_names_the_differing_leaves(tmp_path):
+    """A checkpoint of another state layout is refused in one line that says which leaves differ."""
+    from mipriv.checkpoint import load_checkpoint, save_checkpoint
+    from mipriv.errors import UserError
+
+    save_checkpoint(tmp_path, {"params": np.zeros(2), "pid": np.zeros(3), **{f"x{i}": np.ones(1) for i in range(5)}}, 7)
+    template = {"params": np.zeros(2), "lam": np.zeros(1), **{f"x{i}": np.ones(1) for i in range(5)}}
+    with pytest.raises(UserError) as err:
+        load_checkpoint(tmp_path, template)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert "only in the checkpoint: ['pid']; only in this run: ['lam']" in msg
+    many = {f"y{i}": np.ones(1) for i in range(5)}
+    with pytest.raises(UserError, match=r"only in this run: \['y0'\], \['y1'\], \['y2'\] \(\+2 more\)"):
+        load_checkpoint(tmp_path, {"params": np.zeros(2), "pid": np.zeros(3), **{f"x{i}": np.ones(1) for i in range(5)}, **many})
+    restored, it, _ = load_checkpoint(tmp_path, {"params": np.ones(2), "pid": np.ones(3), **{f"x{i}": np.ones(1) for i in range(5)}})
+    assert it == 7 and np.all(restored["pid"] == 0)
