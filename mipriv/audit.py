@@ -26,7 +26,7 @@ from flax.traverse_util import unflatten_dict
 from omegaconf import OmegaConf
 
 from mipriv.errors import UserError
-from mipriv.mi_estimators import bootstrap_ci, bound_ci, entropy_plugin, plugin_mi_mm, _symbols
+from mipriv.mi_estimators import bootstrap_ci, bound_ci, entropy_plugin, plugin_mi_mm, plugin_mi_mm_ids, _symbols
 
 THREATS = ("a_t", "a_1:t", "tau_a", "tau_a,tau_x")
 AUDIT = "audit.json"
@@ -92,7 +92,7 @@ def _estimate(x, u, exact=None, n_boot=200, seed=0) -> dict:
     out = {"plugin_mm": plugin_mi_mm(x, u)}
     # resample symbol ids, not rows: the same tables (ids keep the rows' order), without a row-wise
     # np.unique per replicate (which made the a_1:t audit ~40x slower)
-    out["plugin_mm_ci"] = list(bootstrap_ci(plugin_mi_mm, _symbols(x), _symbols(u), n_boot=n_boot, seed=seed))
+    out["plugin_mm_ci"] = list(bootstrap_ci(plugin_mi_mm_ids, _symbols(x), _symbols(u), n_boot=n_boot, seed=seed))
     clf = count_classifier(x, u, seed=seed)
     losses = clf["losses"]
     out["classifier_bound"] = clf["mi"]

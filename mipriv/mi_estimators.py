@@ -37,10 +37,15 @@ def entropy_plugin(u: np.ndarray) -> float:
 
 def plugin_mi_mm(x: np.ndarray, u: np.ndarray, miller_madow: bool = True) -> float:
     """I(X;U) of discrete samples (x: [N] or [N, d] rows as symbols; u: [N])."""
-    xs, us = _symbols(x), _symbols(u)
+    return plugin_mi_mm_ids(_symbols(x), _symbols(u), miller_madow)
+
+
+def plugin_mi_mm_ids(xs: np.ndarray, us: np.ndarray, miller_madow: bool = True) -> float:
+    """``plugin_mi_mm`` of samples already coded as non-negative integer ids (``_symbols``), e.g. a
+    bootstrap resample of coded samples: ids that do not occur are ignored."""
     n = len(xs)
-    joint = np.zeros((xs.max() + 1, us.max() + 1))
-    np.add.at(joint, (xs, us), 1.0)
+    n_u = int(us.max()) + 1
+    joint = np.bincount(xs * n_u + us, minlength=(int(xs.max()) + 1) * n_u).reshape(-1, n_u)
     p = joint / n
     px, pu = p.sum(1, keepdims=True), p.sum(0, keepdims=True)
     nz = p > 0
