@@ -1,4 +1,4 @@
-"""`mipriv run vpn` in the paper's configuration reproduces section 5.1 (about 35 s on 2 cores)."""
+"""`mipriv run vpn` in the paper's configuration reproduces section 5.1 (about 50 s on 2 cores, with its four audits)."""
 
 import json
 
