@@ -232,6 +232,53 @@ def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
     assert extras["tight"]["heading_gap_deg"] == pytest.approx(0.0)
 
 
+def test_pusher_ball_motion_separates_one_ball_pushers_from_both_ball_pushers():
+    """experiments.pusher.arm_extras: each ball's path, moved share and goal distance, by the active u."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from mipriv.envs.robotics import MultiPusher
+    from mipriv.experiments import pusher
+
+    T, goal = 5, np.asarray(MultiPusher.GOAL_XY)
+    u = np.repeat([[0], [1]], 3, axis=0).repeat(T, axis=1)  # 3 episodes of each u
+    start = np.array([[0.2, -0.2], [0.5, -0.3]])  # ball 0, ball 1
+    walk = np.linspace(0.0, 1.0, T)[:, None, None]  # [T, 1, 1]: fraction of the way to the goal
+
+    def spec(label, both):
+        x = []
+        for ui in u[:, 0]:
+            pushed = np.array([both or ui == 0, both or ui == 1], float)[:, None]  # [ball, 1]
+            balls = start + walk * pushed * (goal - start)  # [T, ball, 2]
+            tip = balls[:, ui] + 0.02
+            x.append(np.concatenate([balls.reshape(T, 4), tip], axis=1))
+        return SimpleNamespace(label=label, result={"evaluation": {"trajectories": {"x": np.stack(x), "u": u}}})
+
+    extras, _ = pusher.arm_extras(None, None, None, [spec("free", False), spec("tight", True)])
+    free, tight = extras["free"]["ball_motion"], extras["tight"]["ball_motion"]
+    d0, d1 = np.linalg.norm(goal - start, axis=1)
+    assert free["episodes"] == 6 and free["active_path_m"] == pytest.approx((d0 + d1) / 2)
+    assert free["inactive_path_m"] == 0.0 and free["inactive_moved_1cm"] == 0.0 and free["inactive_to_active_path"] == 0.0
+    assert free["active_goal_dist_end_m"] == pytest.approx(0.0, abs=1e-12)
+    assert free["inactive_goal_dist_end_m"] == pytest.approx((d0 + d1) / 2)
+    assert free["tip_closest_active_m"] == pytest.approx(0.02 * np.sqrt(2))
+    assert tight["inactive_to_active_path"] == pytest.approx(1.0) and tight["inactive_moved_1cm"] == 1.0
+
+
+def test_pusher_goal_constant_is_the_models_goal():
+    """MultiPusher.GOAL_XY (ball_motion, the qualitative figure) is where the MJCF model puts the goal."""
+    import mujoco
+
+    from mipriv.envs.robotics import ASSETS, MultiPusher
+
+    model = mujoco.MjModel.from_xml_path(str(ASSETS / "multi_pusher.xml"))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    goal = data.xipos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "goal")]
+    np.testing.assert_allclose(goal[:2], MultiPusher.GOAL_XY, atol=1e-6)
+
+
 class ToyDegenerate(ToyTurning):
     """ToyTurning whose step has a NaN reverse pass (0 * d sqrt(z) at z = 0) but a finite forward one,
     as the MJX pusher's contacts produced at GPU batch sizes."""

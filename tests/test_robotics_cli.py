@@ -69,6 +69,8 @@ def test_pusher_sweep_with_unconstrained_member(tmp_path):
     assert proc.returncode == 0, proc.stderr
     free = json.loads((root / "eps=inf_seed=0" / "results.json").read_text())["arms"]["eps=inf"]
     assert free["lam_final"] == 0.0  # eps = inf: lambda stays at lam_init
+    motion = free["ball_motion"]  # experiments.pusher.arm_extras over the logged evaluation episodes
+    assert motion["episodes"] >= 1 and 0.0 <= motion["inactive_moved_1cm"] <= 1.0 and motion["active_path_m"] >= 0.0
     plot = mipriv("plot", "pusher", "--runs", str(root))
     assert plot.returncode == 0, plot.stderr
     figs = root / "figures"  # a sweep's figures: in the sweep directory

@@ -107,6 +107,7 @@ class MultiPusher(PipelineEnv):
     """Brax ``Pusher`` with two balls; u says which ball is active (paper section 5.5)."""
 
     num_u = 2
+    GOAL_XY = (0.45, -0.05)  # the goal body's world xy in multi_pusher.xml (reset leaves its slides at 0)
 
     def __init__(self, backend: str = "mjx", **kwargs):
         sys = mjcf.load(str(ASSETS / "multi_pusher.xml"))

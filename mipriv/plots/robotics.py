@@ -119,7 +119,13 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
         for eps, label, _, mdir in members:
             if eps == want:
                 x, u = _paths(mdir)[label]
-                panels.append((f"{label} (eps {_label_of(eps)})", x, u))
+                title = f"{label} (eps {_label_of(eps)})"
+                if experiment == "pusher":  # the claim in numbers: does the inactive ball move too?
+                    from mipriv.experiments.pusher import ball_motion
+
+                    m = ball_motion(x, u)
+                    title += f"\nball path: active {m['active_path_m']:.3f} m, inactive {m['inactive_path_m']:.3f} m"
+                panels.append((title, x, u))
                 break
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
     colors = {0: "tab:blue", 1: "tab:orange"}
@@ -140,9 +146,11 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
             ax.set_ylabel("torso y")
             ax.set_aspect("equal", adjustable="datalim")
         else:
+            from mipriv.envs.robotics import MultiPusher
+
             ax.plot([], [], color="k", ls="-", label="active ball")
             ax.plot([], [], color="k", ls=":", label="inactive ball")
-            ax.plot([0.45], [-0.05], marker="*", color="red", ms=12, ls="", label="goal")
+            ax.plot([MultiPusher.GOAL_XY[0]], [MultiPusher.GOAL_XY[1]], marker="*", color="red", ms=12, ls="", label="goal")
             ax.set_xlabel("x")
             ax.set_ylabel("y")
         ax.set_title(title, fontsize=9)
