@@ -11,7 +11,9 @@ from mipriv.mi_estimators import (
     knn_mi_discrete,
     ksg_mi,
     plugin_mi_mm,
+    plugin_mi_mm_ids,
 )
+from mipriv.mi_estimators import _symbols
 
 RNG = np.random.default_rng(0)
 
@@ -32,6 +34,19 @@ def test_deterministic_function_gives_the_entropy():
     # sequences as symbols
     seq = RNG.integers(0, 3, (20000, 2))
     assert plugin_mi_mm(seq, seq[:, 0] * 3 + seq[:, 1]) == pytest.approx(np.log(9), abs=0.02)
+
+
+def test_coded_resamples_give_the_rows_plugin_value():
+    """The audit's bootstrap codes rows once (``_symbols``) and resamples the ids: each replicate's
+    plug-in MI is the one of the resampled rows themselves, also where a resample misses symbols."""
+    x = RNG.integers(0, 3, (600, 3))  # 27 row symbols, some rare
+    u = (x[:, 0] + RNG.integers(0, 2, 600)) % 3
+    xs, us = _symbols(x), _symbols(u)
+    for seed in range(5):
+        idx = np.random.default_rng(seed).integers(0, 600, 40)  # small: some of the 27 symbols drop out
+        assert len(np.unique(xs[idx])) < 27 or seed > 0
+        assert plugin_mi_mm_ids(xs[idx], us[idx]) == pytest.approx(plugin_mi_mm(x[idx], u[idx]), abs=1e-12)
+    assert bootstrap_ci(plugin_mi_mm_ids, xs, us, n_boot=50) == bootstrap_ci(plugin_mi_mm, x, u, n_boot=50)
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.6, 0.9])

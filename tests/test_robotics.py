@@ -264,6 +264,7 @@ def test_pusher_ball_motion_separates_one_ball_pushers_from_both_ball_pushers():
     assert free["inactive_goal_dist_end_m"] == pytest.approx((d0 + d1) / 2)
     assert free["tip_closest_active_m"] == pytest.approx(0.02 * np.sqrt(2))
     assert tight["inactive_to_active_path"] == pytest.approx(1.0) and tight["inactive_moved_1cm"] == 1.0
+    assert pusher.ball_motion(np.zeros((0, T, 6)), np.zeros((0,))) == {"episodes": 0}  # none logged
 
 
 def test_pusher_goal_constant_is_the_models_goal():

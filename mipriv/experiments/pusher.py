@@ -39,6 +39,8 @@ def ball_motion(pos, u) -> dict:
 
     pos, u = np.asarray(pos, float), np.asarray(u).astype(int).reshape(-1)
     n = len(u)
+    if n == 0:  # eval.log_episodes = 0: nothing logged to measure
+        return {"episodes": 0}
     balls = pos[:, :, :4].reshape(n, pos.shape[1], 2, 2)  # [n, T, ball, xy]
     tip, goal = pos[:, :, 4:6], np.asarray(MultiPusher.GOAL_XY)
     out = {"episodes": n}
