@@ -1,8 +1,8 @@
 """How far each ball moves under a trained multi-pusher policy (issue 5's qualitative claim in
 numbers: unconstrained, the arm pushes only the active ball; constrained, it moves both).
 
-For every member of a pusher run or sweep, loads the policy from its checkpoint (or from the
-run's last checkpoint when it stopped early), rolls out ``--episodes`` fresh episodes with the
+For every policy of a pusher run or sweep, loads it from the run's params.npz (completed runs) or
+from its last checkpoint (runs stopped by their time limit), rolls out ``--episodes`` fresh episodes with the
 stochastic policy (``MIPPO.episodes``) and reports per member: the mean path length of the
 active and of the inactive ball, the share of episodes in which each moved more than 1 cm, the
 balls' distances to the goal at the first and last step, and the fingertip's closest approach
@@ -23,38 +23,56 @@ from pathlib import Path
 def member_dirs(path: Path) -> list[Path]:
     if (path / "config.yaml").is_file():
         return [path]
-    dirs = sorted(d for d in path.iterdir() if (d / "config.yaml").is_file() and (d / "checkpoint").is_dir())
+    dirs = sorted(d for d in path.iterdir() if (d / "config.yaml").is_file()
+                  and ((d / "params.npz").is_file() or (d / "checkpoint").is_dir()))
     if not dirs:
-        sys.exit(f"pusher_ball_motion: {path} holds no run with a checkpoint")
+        sys.exit(f"pusher_ball_motion: {path} holds no run with params.npz or a checkpoint")
     return dirs
 
 
-def motion(run_dir: Path, episodes: int, seed: int) -> dict:
+def policies(run_dir: Path, cfg, algo) -> tuple[dict, int | None]:
+    """{name: policy params} of a run: from params.npz when it completed, else from its checkpoint
+    (a run or sweep member stopped by its time limit), one entry per member of the checkpoint."""
     import jax
     import jax.numpy as jnp
     import numpy as np
+
+    from mipriv.audit import load_policies
+    from mipriv.checkpoint import CHECKPOINT_DIR, MARKER, load_checkpoint
+    from mipriv.runner import MemberSpec, checkpointed_part, env_fields, stack_members
+
+    if (run_dir / "params.npz").is_file():
+        return {f"{label} seed {seed}": p for (label, seed), p in sorted(load_policies(run_dir, algo).items())}, None
+    marker = json.loads((run_dir / CHECKPOINT_DIR / MARKER).read_text())
+    n_members = int(marker["leaves"][0]["shape"][0])  # every leaf of the train state is stacked by member
+    members = stack_members([MemberSpec(f"m{i}", 0, [0.0], [0.01], None) for i in range(n_members)], 1.0)
+    template = checkpointed_part(jax.eval_shape(jax.vmap(algo.init), members), env_fields(algo, bool(cfg.checkpoint_env)))
+    state, iteration, _ = load_checkpoint(run_dir, jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template))
+    return {f"member {i}": jax.tree.map(lambda x: jnp.asarray(x[i]), state.policy_params)
+            for i in range(n_members)}, iteration
+
+
+def motion(run_dir: Path, episodes: int, seed: int) -> list[dict]:
+    import jax
+    import numpy as np
     from omegaconf import OmegaConf
 
-    from mipriv.checkpoint import load_checkpoint
     from mipriv.config import typed_config
     from mipriv.experiments import load_experiment
     from mipriv.experiments.pusher import ball_motion
-    from mipriv.runner import MemberSpec, checkpointed_part, env_fields, stack_members
 
     cfg = typed_config(OmegaConf.load(run_dir / "config.yaml"))
     if cfg.name != "pusher":
         sys.exit(f"pusher_ball_motion: {run_dir} is a {cfg.name!r} run, not pusher")
-    cfg.ppo.num_envs = 8  # the template's env batch is not checkpointed (checkpoint_env=false) or is replaced
     _, algo = load_experiment(cfg.name).build(cfg)
-    members = stack_members([MemberSpec("m", 0, [0.0], [0.01], None)], 1.0)
-    fields = env_fields(algo, bool(cfg.checkpoint_env))
-    template = checkpointed_part(jax.eval_shape(jax.vmap(algo.init), members), fields)
-    template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template)
-    state, iteration, _ = load_checkpoint(run_dir, template)
-    params = jax.tree.map(lambda x: jnp.asarray(x[0]), state.policy_params)
-    _, u, _, alive, pos, _ = jax.jit(lambda p, k: algo.episodes(p, k, episodes))(params, jax.random.PRNGKey(seed))
-    return {"member": run_dir.name, "iteration": iteration, "alive_fraction": float(np.mean(alive)),
-            **ball_motion(np.asarray(pos), np.asarray(u))}
+    rollout = jax.jit(lambda p, k: algo.episodes(p, k, episodes))
+    rows = []
+    found, iteration = policies(run_dir, cfg, algo)
+    for name, params in found.items():
+        _, u, _, alive, pos, _ = rollout(params, jax.random.PRNGKey(seed))
+        rows.append({"member": f"{run_dir.name} {name}", "iteration": iteration if iteration is not None else "final",
+                     "alive_fraction": float(np.mean(alive)), **ball_motion(np.asarray(pos), np.asarray(u))})
+    return rows
 
 
 def main(argv=None) -> int:
@@ -64,10 +82,13 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {args.episodes}")
     rows = []
     for d in member_dirs(args.path):
-        rows.append(motion(d, args.episodes, args.seed))
-        print(json.dumps(rows[-1]), flush=True)
+        for row in motion(d, args.episodes, args.seed):
+            rows.append(row)
+            print(json.dumps(row), flush=True)
     print("\n| member | iteration | ball path (m): active / inactive | moved > 1 cm: active / inactive "
           "| to goal, start -> end (m): active / inactive | fingertip closest (m): active / inactive |\n|---|---:|---|---|---|---|")
     for r in rows:

@@ -90,8 +90,8 @@ def _estimate(x, u, exact=None, n_boot=200, seed=0) -> dict:
     if np.asarray(x).dtype.kind == "f":
         return _estimate_continuous(x, u, n_boot, seed)
     out = {"plugin_mm": plugin_mi_mm(x, u)}
-    # resample symbol ids, not rows: the same tables (ids keep the rows' order), without a row-wise
-    # np.unique per replicate (which made the a_1:t audit ~40x slower)
+    # resample symbol ids, not rows: the same count tables (ids keep the rows' order; values equal up
+    # to float rounding), without a row-wise np.unique per replicate (it made the a_1:t audit ~6x slower)
     out["plugin_mm_ci"] = list(bootstrap_ci(plugin_mi_mm_ids, _symbols(x), _symbols(u), n_boot=n_boot, seed=seed))
     clf = count_classifier(x, u, seed=seed)
     losses = clf["losses"]

@@ -38,15 +38,20 @@ def test_deterministic_function_gives_the_entropy():
 
 def test_coded_resamples_give_the_rows_plugin_value():
     """The audit's bootstrap codes rows once (``_symbols``) and resamples the ids: each replicate's
-    plug-in MI is the one of the resampled rows themselves, also where a resample misses symbols."""
-    x = RNG.integers(0, 3, (600, 3))  # 27 row symbols, some rare
+    plug-in MI is the one of the resampled rows themselves, also where a resample misses x or u symbols."""
+    x = RNG.integers(0, 3, (600, 3))  # 27 row symbols
     u = (x[:, 0] + RNG.integers(0, 2, 600)) % 3
+    u[:4] = 3  # a rare u symbol
     xs, us = _symbols(x), _symbols(u)
-    for seed in range(5):
-        idx = np.random.default_rng(seed).integers(0, 600, 40)  # small: some of the 27 symbols drop out
-        assert len(np.unique(xs[idx])) < 27 or seed > 0
+    dropped_x = dropped_u = 0
+    for seed in range(20):
+        idx = np.random.default_rng(seed).integers(0, 600, 40)  # small: symbols drop out
+        dropped_x += len(np.unique(xs[idx])) < 27
+        dropped_u += len(np.unique(us[idx])) < 4
         assert plugin_mi_mm_ids(xs[idx], us[idx]) == pytest.approx(plugin_mi_mm(x[idx], u[idx]), abs=1e-12)
-    assert bootstrap_ci(plugin_mi_mm_ids, xs, us, n_boot=50) == bootstrap_ci(plugin_mi_mm, x, u, n_boot=50)
+    assert dropped_x > 0 and dropped_u > 0  # both cases were exercised
+    lo, hi = bootstrap_ci(plugin_mi_mm_ids, xs, us, n_boot=50)
+    assert (lo, hi) == pytest.approx(bootstrap_ci(plugin_mi_mm, x, u, n_boot=50), abs=1e-12)
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.6, 0.9])

@@ -28,7 +28,8 @@ def ball_motion(pos, u) -> dict:
     """How far each ball moves, the paper's qualitative pusher claim in numbers (section 5.5: the
     unconstrained policy pushes only the active ball, the constrained one moves both).
 
-    pos: [n, T, 6] per-step positions (``MultiPusher.positions``: ball 0 xy, ball 1 xy, fingertip xy);
+    pos: [n, T, 6] positions after each step (``MultiPusher.positions``: ball 0 xy, ball 1 xy, fingertip
+    xy; so "first position" and the start distance already include the first step's motion);
     u: [n] the active ball. Means over episodes: each ball's path length (m), the share of episodes
     in which it got more than 1 cm from its first position, its distance to the goal at the first and
     last step, and the fingertip's closest approach to it; ``inactive_to_active_path``: ~0 when only the

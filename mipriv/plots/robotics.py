@@ -124,7 +124,8 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
                     from mipriv.experiments.pusher import ball_motion
 
                     m = ball_motion(x, u)
-                    title += f"\nball path: active {m['active_path_m']:.3f} m, inactive {m['inactive_path_m']:.3f} m"
+                    if m["episodes"]:
+                        title += f"\nball path: active {m['active_path_m']:.3f} m, inactive {m['inactive_path_m']:.3f} m"
                 panels.append((title, x, u))
                 break
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
