@@ -503,10 +503,9 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.eval_validation must be in [0, 1), got {m.eval_validation}")
     if not 0.0 <= m.dropout < 1.0:
         raise UserError(f"mi.dropout must be in [0, 1), got {m.dropout}")
-    from mipriv.estimators.predictor import MATMUL_PRECISIONS  # the predictor's own list (imports jax)
+    from mipriv.estimators.predictor import matmul_precision  # the predictor's own check (imports jax)
 
-    if m.predictor_precision is not None and m.predictor_precision not in MATMUL_PRECISIONS:
-        raise UserError(f"mi.predictor_precision={m.predictor_precision!r}: use {', '.join(MATMUL_PRECISIONS)} or null")
+    matmul_precision(m.predictor_precision, "mi.predictor_precision")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):

@@ -29,13 +29,14 @@ from mipriv.errors import UserError
 MATMUL_PRECISIONS = ("default", "high", "highest")
 
 
-def matmul_precision(name):
+def matmul_precision(name, setting: str = "predictor precision"):
     """None (follow jax's default_matmul_precision) or a jax.lax.Precision by name: 'default' lets a
-    GPU use TF32 / bf16 passes for these matmuls even when the process runs at 'highest'."""
+    GPU use TF32 / bf16 passes for these matmuls even when the process runs at 'highest'. A bad name
+    is a UserError naming ``setting`` (config validation passes its key)."""
     if name is None:
         return None
     if name not in MATMUL_PRECISIONS:
-        raise UserError(f"predictor precision {name!r}: use one of {', '.join(MATMUL_PRECISIONS)} or null (jax's default)")
+        raise UserError(f"{setting}={name!r}: use one of {', '.join(MATMUL_PRECISIONS)} or null (jax's default)")
     return jax.lax.Precision[name.upper()]
 
 
