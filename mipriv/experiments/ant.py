@@ -32,13 +32,8 @@ def arm_extras(cfg, env, algo, specs):
     import numpy as np
 
     extras = {}
-    for label in dict.fromkeys(s.label for s in specs):
-        disp, us = [], []
-        for s in (s for s in specs if s.label == label):
-            tr = s.result["evaluation"]["trajectories"]
-            disp.append(np.asarray(tr["x"])[:, -1, :2] - np.asarray(tr["x"])[:, 0, :2])
-            us.append(np.asarray(tr["u"])[:, 0])
-        disp, us = np.concatenate(disp), np.concatenate(us)
+    for label, (x, us) in robotics.logged_episodes(specs).items():
+        disp = x[:, -1, :2] - x[:, 0, :2]
         heading = np.degrees(np.arctan2(disp[:, 1], disp[:, 0]))
         per_u = {f"u={u}": {"episodes": int((us == u).sum()),
                             "displacement_xy": disp[us == u].mean(0).tolist() if (us == u).any() else None,

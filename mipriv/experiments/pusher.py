@@ -57,15 +57,7 @@ def ball_motion(pos, u) -> dict:
 
 def arm_extras(cfg, env, algo, specs):
     """``ball_motion`` of each arm over its logged evaluation episodes (``eval.log_episodes``)."""
-    import numpy as np
-
-    extras = {}
-    for label in dict.fromkeys(s.label for s in specs):
-        trs = [s.result["evaluation"]["trajectories"] for s in specs if s.label == label]
-        pos = np.concatenate([np.asarray(t["x"]) for t in trs])
-        u = np.concatenate([np.asarray(t["u"])[:, 0] for t in trs])
-        extras[label] = {"ball_motion": ball_motion(pos, u)}
-    return extras, {}
+    return {label: {"ball_motion": ball_motion(x, u)} for label, (x, u) in robotics.logged_episodes(specs).items()}, {}
 
 
 def figures(run_dir, out_dir):

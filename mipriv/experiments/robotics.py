@@ -24,6 +24,19 @@ def build(cfg):
     return env, MIPPO(env, cfg)
 
 
+def logged_episodes(specs) -> dict:
+    """{arm label: (positions [E, T, P], u [E])} of the evaluation episodes each arm logged
+    (``eval.log_episodes`` per seed, seeds concatenated): what ``arm_extras`` measures."""
+    import numpy as np
+
+    out = {}
+    for label in dict.fromkeys(s.label for s in specs):
+        trs = [s.result["evaluation"]["trajectories"] for s in specs if s.label == label]
+        out[label] = (np.concatenate([np.asarray(t["x"]) for t in trs]),
+                      np.concatenate([np.asarray(t["u"])[:, 0] for t in trs]))
+    return out
+
+
 def paper_block(claims: dict, arm_labels) -> dict:
     block = {label: {"claim": claims[label]} for label in arm_labels if label in claims}
     block["note"] = PAPER_NOTE
