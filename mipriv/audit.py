@@ -26,7 +26,7 @@ from flax.traverse_util import unflatten_dict
 from omegaconf import OmegaConf
 
 from mipriv.errors import UserError
-from mipriv.mi_estimators import bootstrap_ci, bound_ci, entropy_plugin, plugin_mi_mm, plugin_mi_mm_ids, _symbols
+from mipriv.mi_estimators import bootstrap_ci, bound_ci, entropy_plugin, plugin_mi_mm_ids, _symbols
 
 THREATS = ("a_t", "a_1:t", "tau_a", "tau_a,tau_x")
 AUDIT = "audit.json"
@@ -89,11 +89,13 @@ def _estimate(x, u, exact=None, n_boot=200, seed=0) -> dict:
         return _estimate_continuous_secret(x, u, n_boot, seed)
     if np.asarray(x).dtype.kind == "f":
         return _estimate_continuous(x, u, n_boot, seed)
-    out = {"plugin_mm": plugin_mi_mm(x, u)}
-    # resample symbol ids, not rows: the same count tables (ids keep the rows' order; values equal up
-    # to float rounding), without a row-wise np.unique per replicate (it made the a_1:t audit ~6x slower)
-    out["plugin_mm_ci"] = list(bootstrap_ci(plugin_mi_mm_ids, _symbols(x), _symbols(u), n_boot=n_boot, seed=seed))
-    clf = count_classifier(x, u, seed=seed)
+    # code the rows as symbol ids once; the estimate, its bootstrap (resampling ids, not rows: the same
+    # count tables, values equal up to float rounding, without a row-wise np.unique per replicate, which
+    # made the a_1:t audit ~6x slower) and the count classifier all read the ids
+    xs, us = _symbols(x), _symbols(u)
+    out = {"plugin_mm": plugin_mi_mm_ids(xs, us)}
+    out["plugin_mm_ci"] = list(bootstrap_ci(plugin_mi_mm_ids, xs, us, n_boot=n_boot, seed=seed))
+    clf = count_classifier(xs, us, seed=seed)
     losses = clf["losses"]
     out["classifier_bound"] = clf["mi"]
     out["classifier_bound_ci"] = bound_ci(clf["h_u"], losses, n_boot, seed)
