@@ -286,6 +286,17 @@ def restored_state(fresh, part, fields: tuple):
     return part.replace(**{f: getattr(fresh, f) for f in fields}) if fields else part
 
 
+def restore_checkpoint(run_dir, fresh, algo, keep_env: bool):
+    """``run_dir``'s last checkpoint as a state shaped like ``fresh`` (the same members' initial
+    state): the learned state from the checkpoint; the environments' states from ``fresh`` when the
+    checkpoint holds none (``checkpoint_env=false``). Returns (state, iteration); a missing,
+    corrupted or mismatched checkpoint raises UserError."""
+    skip = env_fields(algo, keep_env)
+    check_checkpoint_env(run_dir, algo, skip)
+    part, iteration, _ = load_checkpoint(run_dir, checkpointed_part(fresh, skip))
+    return restored_state(fresh, part, skip), iteration
+
+
 def member_devices(requested: int) -> list:
     """The local devices the member axis is spread over: all of them for ``devices=0``."""
     available = jax.local_devices()
@@ -363,9 +374,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     for out in outs:
         if out.resume_iteration is not None:
             mine = _gather(state, index[id(out)])
-            check_checkpoint_env(out.dir, algo, skip)
-            part, it, _ = load_checkpoint(out.dir, checkpointed_part(mine, skip))
-            state = _scatter(state, index[id(out)], restored_state(mine, part, skip))
+            state = _scatter(state, index[id(out)], restore_checkpoint(out.dir, mine, algo, bool(cfg.checkpoint_env))[0])
     if sharding is not None:  # (a checkpoint restored on the host) back onto the devices
         state = jax.device_put(state, sharding)
     if data_parallel:
