@@ -71,11 +71,13 @@ def descend(run_dir: Path, backend: str, lams: list[float], args, overrides: lis
     for w in range(args.warmup):
         keys = jax.vmap(lambda k: jax.random.fold_in(k, w))(members.key)
         env_state, _ = collect(state.policy_params, state.critic_params, state.env_state, keys)
-        state = state.replace(env_state=env_state)
+        state = state.replace(env_state=jax.block_until_ready(env_state))
+        print(f"[{backend}] warm-up unroll {w + 1}/{args.warmup} done", file=sys.stderr, flush=True)
     t0 = time.time()
     update = jax.jit(jax.vmap(algo.update)).lower(state, members).compile()
     evaluate = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, args.episodes, 0)))
     compile_s = time.time() - t0
+    print(f"[{backend}] update compiled in {compile_s:.0f} s", file=sys.stderr, flush=True)
     rows = [{"backend": backend, "lam": lam, "start_iteration": it0, "compile_s": compile_s, "evals": [],
              "iterations": []} for lam in lams]
 
