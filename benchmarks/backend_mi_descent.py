@@ -6,10 +6,10 @@ what it costs in reward, the MI gradient's norm, and the time per iteration.
 
     python benchmarks/backend_mi_descent.py RUN_DIR [--backends mjx,generalized,positional]
         [--lams 0,0.5] [--iterations 40] [--eval-every 10] [--envs 128] [--warmup 5] [--episodes 512]
-        [--overrides "mi.rollouts=256;..."] [--out descent.json]
+        [--overrides "mi.rollouts=256;..."] [--member 0] [--out descent.json]
 
 RUN_DIR: an ant or pusher run, or one sweep member, with a checkpoint (e.g. the unconstrained member
-of a budget sweep stopped by its time limit). Its policy, critic, predictor and optimiser state start
+of a budget sweep stopped by its time limit; of a run, ``--member`` picks the arm). Its policy, critic, predictor and optimiser state start
 every backend's run (the environments restart, ``checkpoint_env=false`` checkpoints hold none); the
 run's config is kept except ``env.backend``, ``ppo.num_envs`` and ``--overrides``. The multiplier is
 fixed (no PID), so the backends are compared on the same penalty: the drop of the lambda > 0 arm
@@ -40,21 +40,46 @@ def build(run_dir: Path, backend: str, envs: int, overrides: list[str]):
     return cfg, algo
 
 
-def start_state(run_dir: Path, cfg, algo, lams: list[float]):
-    """The train state of one member per lambda: the checkpoint's learned state (policy, critic,
-    predictor, optimiser, key), fresh environments, a fixed multiplier lambda."""
+def checkpoint_members(run_dir: Path, algo) -> list[str]:
+    """The labels of the members a run's checkpoint holds (a sweep member: one; a run: one per arm
+    and seed). Exits with one line when there is no checkpoint, or when it holds the envs' states
+    (written with checkpoint_env=true: their shapes are the run's, not this script's)."""
+    from mipriv.checkpoint import CHECKPOINT_DIR, MARKER
+    from mipriv.runner import env_fields
+
+    path = run_dir / CHECKPOINT_DIR / MARKER
+    if not path.is_file():
+        sys.exit(f"backend_mi_descent: {run_dir} has no checkpoint ({CHECKPOINT_DIR}/{MARKER})")
+    marker = json.loads(path.read_text())
+    if any(f".{f}" in leaf["path"] for leaf in marker["leaves"] for f in env_fields(algo, False)):
+        sys.exit(f"backend_mi_descent: {run_dir}'s checkpoint holds the environments' states "
+                 "(checkpoint_env=true); this script needs one written with checkpoint_env=false (+preset=robotics_fast)")
+    n = int(marker["leaves"][0]["shape"][0])  # every leaf of the train state is stacked by member
+    labels = [f"{m['label']} seed {m['seed']}" for m in marker.get("meta", {}).get("members", [])]
+    return labels if len(labels) == n else [f"member {i}" for i in range(n)]
+
+
+def start_state(run_dir: Path, cfg, algo, lams: list[float], member: int = 0):
+    """The train state of one member per lambda: checkpoint member ``member``'s learned state (policy,
+    critic, predictor, optimiser, key), fresh environments, a fixed multiplier lambda."""
     import jax
     import jax.numpy as jnp
 
     from mipriv.lagrange import init_pid
     from mipriv.runner import MemberSpec, restore_checkpoint, stack_members
 
+    labels = checkpoint_members(run_dir, algo)
+    if not 0 <= member < len(labels):
+        sys.exit(f"backend_mi_descent: --member {member} is out of range; the checkpoint holds "
+                 + ", ".join(f"{i}: {label}" for i, label in enumerate(labels)))
     members = stack_members([MemberSpec(f"lam={lam}", int(cfg.seed), [lam], None, None) for lam in lams], 0.0)
     fresh = jax.jit(jax.vmap(algo.init))(members)
-    one = jax.tree.map(lambda x: x[:1], fresh)  # the checkpoint holds one member (a run or sweep member)
-    restored, iteration = restore_checkpoint(run_dir, one, algo, keep_env=False)
+    # a template of the checkpoint's members (their envs are not restored: any fresh ones will do)
+    template = jax.tree.map(lambda x: jnp.repeat(x[:1], len(labels), axis=0), fresh)
+    restored, iteration = restore_checkpoint(run_dir, template, algo, keep_env=False)
     n = len(lams)
-    state = jax.tree.map(lambda x: jnp.repeat(x, n, axis=0), restored)
+    state = jax.tree.map(lambda x: jnp.repeat(x[member:member + 1], n, axis=0), restored)
+    print(f"backend_mi_descent: starting from {labels[member]} at iteration {iteration}", file=sys.stderr, flush=True)
     return state.replace(env_state=fresh.env_state, lagrange=jax.vmap(init_pid)(members.lam0[:, 0])), members, iteration
 
 
@@ -62,8 +87,10 @@ def descend(run_dir: Path, backend: str, lams: list[float], args, overrides: lis
     import jax
     import numpy as np
 
+    from mipriv.runner import evaluate_members
+
     cfg, algo = build(run_dir, backend, args.envs, overrides)
-    state, members, it0 = start_state(run_dir, cfg, algo, lams)
+    state, members, it0 = start_state(run_dir, cfg, algo, lams, args.member)
     # warm-up: the fresh envs start at their reset pose (at desynchronised clocks), states the policy
     # never saw at those times; a few unrolls without learning bring the pool of MI start states and
     # the PPO batch on-policy before anything is measured
@@ -75,7 +102,7 @@ def descend(run_dir: Path, backend: str, lams: list[float], args, overrides: lis
         print(f"[{backend}] warm-up unroll {w + 1}/{args.warmup} done", file=sys.stderr, flush=True)
     t0 = time.time()
     update = jax.jit(jax.vmap(algo.update)).lower(state, members).compile()
-    evaluate = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, args.episodes, 0)))
+    evaluate = jax.jit(evaluate_members(lambda p, k: algo.evaluate(p, k, args.episodes, 0), algo.eval_chunk))
     compile_s = time.time() - t0
     print(f"[{backend}] update compiled in {compile_s:.0f} s", file=sys.stderr, flush=True)
     rows = [{"backend": backend, "lam": lam, "start_iteration": it0, "compile_s": compile_s, "evals": [],
@@ -143,6 +170,7 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=512, help="evaluation episodes (half fit the fresh predictor)")
     p.add_argument("--overrides", default="", help="more config overrides, ';'-separated")
     p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--member", type=int, default=0, help="which of the checkpoint's members to start from (a run: one per arm)")
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
     if args.iterations < 1 or args.eval_every < 1 or args.envs < 1 or args.episodes < 4 or args.warmup < 0:

@@ -166,6 +166,10 @@ class ArmConfig:
 class EvalConfig:
     episodes: int = 16384  # Monte-Carlo episodes per policy for the sampled figures
     log_episodes: int = 16  # episodes per policy written to trajectories.mcap / recording.rrd
+    # robotics (MI-PPO) only: run the evaluation episodes in slices of this many envs, one member at a
+    # time; null = 256 on CPU (one XLA program stepping >= 512 MJX pusher envs stalls there; README), none
+    # on GPU; 0 = never
+    chunk: Optional[int] = None
 
 
 @dataclass
@@ -497,6 +501,8 @@ def validate_robotics(cfg) -> None:
     if (p.update_epochs * p.num_minibatches) % m.every:
         raise UserError(f"mi.every={m.every} must divide ppo.update_epochs x ppo.num_minibatches = "
                         f"{p.update_epochs * p.num_minibatches} (gradient steps per iteration)")
+    if cfg.eval.chunk is not None and cfg.eval.chunk < 0:
+        raise UserError(f"eval.chunk must be >= 0 (0 = no slicing) or null (256 on CPU), got {cfg.eval.chunk}")
     if m.d_model % m.num_heads or m.eval_d_model % m.num_heads:
         raise UserError(f"mi.d_model / mi.eval_d_model must be multiples of mi.num_heads={m.num_heads}")
     if not 0.0 <= m.eval_validation < 1.0:

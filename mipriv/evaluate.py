@@ -45,7 +45,7 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
     from mipriv.audit import load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
-    from mipriv.runner import (RESULTS, MemberSpec, _take, run_state, save_member_arrays, summarize_arm,
+    from mipriv.runner import (RESULTS, MemberSpec, _take, run_state, save_member_arrays, evaluate_members, summarize_arm,
                                write_json_atomic)
 
     path = Path(path)
@@ -74,7 +74,7 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
     print(f"[{cfg.name}] evaluating {len(entries)} saved polic{'y' if len(entries) == 1 else 'ies'} "
           f"({n} episodes each) from {path}", file=sys.stderr)
     t0 = time.time()
-    evaluation = jax.device_get(jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, n, keep)))(stacked, keys))
+    evaluation = jax.device_get(jax.jit(evaluate_members(lambda p, k: algo.evaluate(p, k, n, keep), getattr(algo, "eval_chunk", 0)))(stacked, keys))
     print(f"[{cfg.name}] evaluated in {time.time() - t0:.1f}s", file=sys.stderr)
 
     written = []

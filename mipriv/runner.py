@@ -347,6 +347,15 @@ def place_data_parallel(state, algo, devices: list):
     return jax.device_put(state, shardings)
 
 
+def evaluate_members(evaluate_one, sequential: bool):
+    """The members' evaluation: vmapped, or (``sequential``: an algorithm that slices its evaluation
+    episodes, ``MIPPO.eval_chunk``) one member after another under ``lax.map``, so that no single
+    program steps more than one slice of envs (vmapping members multiplies it)."""
+    if not sequential:
+        return jax.vmap(evaluate_one)
+    return lambda params, keys: jax.lax.map(lambda pk: evaluate_one(*pk), (params, keys))
+
+
 def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     """Train all members as one vmapped program; log each chunk; checkpoint; evaluate.
 
@@ -385,7 +394,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     # the evaluation program compiles in a background thread while training runs (XLA releases
     # the GIL); on a GPU this hides minutes of compilation of the evaluation rollouts
     episodes, keep = int(cfg.eval.episodes), int(cfg.eval.log_episodes)
-    evaluate = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, episodes, keep)))
+    evaluate = jax.jit(evaluate_members(lambda p, k: algo.evaluate(p, k, episodes, keep), getattr(algo, "eval_chunk", 0)))
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(members.key)
     pool = ThreadPoolExecutor(max_workers=1)
     eval_compiled = pool.submit(lambda p0=state.policy_params: evaluate.lower(p0, eval_keys).compile())

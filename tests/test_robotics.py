@@ -373,3 +373,36 @@ def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_pa
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for a, b in zip(jax.tree.leaves(resumed.env_state), jax.tree.leaves(fresh.env_state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_evaluation_episodes_in_slices_match_one_program():
+    """eval.chunk (the CPU work-around for the MJX pusher stall): episodes in slices of `chunk` envs under
+    lax.map are the slices' own episodes, trimmed to n; chunk >= n is one program; evaluating members
+    one after another (runner.evaluate_members) gives what vmapping them gives."""
+    from mipriv.algorithms.mi_ppo import MIPPO, eval_chunk
+    from mipriv.runner import evaluate_members
+
+    assert eval_chunk(None) == (256 if jax.default_backend() == "cpu" else 0) and eval_chunk(0) == 0
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"eval.chunk": 4}))
+    assert algo.eval_chunk == 4
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member())
+    members = members._replace(key=jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)]))
+    params = jax.jit(jax.vmap(algo.init))(members).policy_params
+    one = jax.tree.map(lambda x: x[0], params)
+    key = jax.random.PRNGKey(3)
+    sliced = algo.episodes(one, key, 10)  # 3 slices of 4, trimmed to 10
+    whole = algo.episodes(one, key, 10, chunk=0)
+    assert all(x.shape[0] == 10 for x in sliced) and [x.shape for x in sliced] == [x.shape for x in whole]
+    parts = [algo.episodes(one, k, 4, chunk=0) for k in jax.random.split(key, 3)]
+    for got, *want in zip(sliced, *parts):
+        np.testing.assert_allclose(np.asarray(got), np.concatenate([np.asarray(w) for w in want])[:10], atol=1e-6)
+    for a, b in zip(algo.episodes(one, key, 10, chunk=16), whole):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+
+    ev = lambda p, k: algo.evaluate(p, k, 8, 2)
+    keys = jnp.stack([jax.random.PRNGKey(4), jax.random.PRNGKey(5)])
+    seq = jax.jit(evaluate_members(ev, True))(params, keys)
+    vec = jax.jit(evaluate_members(ev, False))(params, keys)
+    assert not np.allclose(np.asarray(seq["return_mean"][0]), np.asarray(seq["return_mean"][1]))
+    for a, b in zip(jax.tree.leaves(seq), jax.tree.leaves(vec)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)

@@ -136,6 +136,17 @@ def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
     return adv, adv + tr.value
 
 
+def eval_chunk(chunk) -> int:
+    """Envs per slice of the evaluation episodes (``eval.chunk``; 0 = one program for all of them).
+
+    null picks 256 on CPU: there one XLA program stepping >= 512 MJX multi-pusher envs was seen to
+    stall with every thread idle (jax 0.10.2; README, benchmarks/RESULTS.md session 9); GPUs are
+    not affected, so they get one program."""
+    if chunk is None:
+        return 256 if jax.default_backend() == "cpu" else 0
+    return int(chunk)
+
+
 class MIPPO:
     """Algorithm 3 (reparameterised MI-constrained PPO) for an EpisodeEnv (mipriv.envs.robotics)."""
 
@@ -160,6 +171,7 @@ class MIPPO:
         self.env_steps_per_iteration = self.N * self.L
         self.epochs = int(cfg.train.epochs)
         self.chunk = int(cfg.train.log_every)
+        self.eval_chunk = eval_chunk(cfg.eval.chunk)
         self.use_norm = bool(p.normalize_obs)
         self.mi_on = bool(m.enabled)
         self.k = int(m.k)
@@ -410,11 +422,18 @@ class MIPPO:
         return state, metrics, {}
 
     # -------------------------------------------------------------- evaluation
-    def episodes(self, params, key, n: int):
+    def episodes(self, params, key, n: int, chunk: int | None = None):
         """n fresh episodes of length T with the stochastic policy, no auto-reset.
 
         Returns actions [n, T, A], u [n], rewards [n, T] (0 after done), alive [n, T], positions [n, T, P]
-        and the env's forward reward [n, T] (ant; zeros for pusher)."""
+        and the env's forward reward [n, T] (ant; zeros for pusher). With ``chunk`` (default: the
+        ``eval.chunk`` of the config) and n > chunk, the episodes run as ceil(n / chunk) slices of
+        ``chunk`` envs under ``lax.map`` (one slice's memory; a CPU work-around, see README)."""
+        chunk = self.eval_chunk if chunk is None else int(chunk)
+        if chunk and n > chunk:
+            c = -(-n // chunk)
+            out = jax.lax.map(lambda k: self.episodes(params, k, chunk, chunk=0), jax.random.split(key, c))
+            return jax.tree.map(lambda x: x.reshape(c * chunk, *x.shape[2:])[:n], out)
         env = self.env.env
         net, norm = params["net"], params["norm"]
         k_reset, k_act = jax.random.split(key)
