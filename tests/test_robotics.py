@@ -383,7 +383,7 @@ def test_evaluation_episodes_in_slices_match_one_program():
     from mipriv.runner import evaluate_members
 
     assert eval_chunk(None) == (256 if jax.default_backend() == "cpu" else 0) and eval_chunk(0) == 0
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"eval.chunk": 4}))
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"eval.chunk": 4, "mi.eval_steps": 5}))
     assert algo.eval_chunk == 4
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member())
     members = members._replace(key=jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)]))
