@@ -390,19 +390,20 @@ def test_evaluation_episodes_in_slices_match_one_program():
     params = jax.jit(jax.vmap(algo.init))(members).policy_params
     one = jax.tree.map(lambda x: x[0], params)
     key = jax.random.PRNGKey(3)
-    sliced = algo.episodes(one, key, 10)  # 3 slices of 4, trimmed to 10
-    whole = algo.episodes(one, key, 10, chunk=0)
+    episodes = jax.jit(algo.episodes, static_argnums=(2, 3))
+    sliced = episodes(one, key, 10, None)  # 3 slices of 4, trimmed to 10
+    whole = episodes(one, key, 10, 0)
     assert all(x.shape[0] == 10 for x in sliced) and [x.shape for x in sliced] == [x.shape for x in whole]
-    parts = [algo.episodes(one, k, 4, chunk=0) for k in jax.random.split(key, 3)]
+    parts = [episodes(one, k, 4, 0) for k in jax.random.split(key, 3)]
     for got, *want in zip(sliced, *parts):
         np.testing.assert_allclose(np.asarray(got), np.concatenate([np.asarray(w) for w in want])[:10], atol=1e-6)
-    for a, b in zip(algo.episodes(one, key, 10, chunk=16), whole):
+    for a, b in zip(episodes(one, key, 10, 16), whole):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
 
-    ev = lambda p, k: algo.evaluate(p, k, 8, 2)
+    ev = lambda p, k: algo.episodes(p, k, 6)  # the members' sliced episodes (the predictor fit adds only compile time)
     keys = jnp.stack([jax.random.PRNGKey(4), jax.random.PRNGKey(5)])
     seq = jax.jit(evaluate_members(ev, True))(params, keys)
     vec = jax.jit(evaluate_members(ev, False))(params, keys)
-    assert not np.allclose(np.asarray(seq["return_mean"][0]), np.asarray(seq["return_mean"][1]))
+    assert not np.allclose(np.asarray(seq[0][0]), np.asarray(seq[0][1]))  # two members, two policies
     for a, b in zip(jax.tree.leaves(seq), jax.tree.leaves(vec)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
