@@ -83,7 +83,9 @@ def start_state(run_dir: Path, cfg, algo, lams: list[float], member: int = 0):
     return state.replace(env_state=fresh.env_state, lagrange=jax.vmap(init_pid)(members.lam0[:, 0])), members, iteration
 
 
-def descend(run_dir: Path, backend: str, lams: list[float], args, overrides: list[str]) -> list[dict]:
+def descend(run_dir: Path, backend: str, lams: list[float], args, overrides: list[str], save=None) -> list[dict]:
+    """One backend's rows (one per lambda); ``save(rows)`` after every evaluation (a run cut off by a
+    time limit keeps what it measured)."""
     import jax
     import numpy as np
 
@@ -133,9 +135,11 @@ def descend(run_dir: Path, backend: str, lams: list[float], args, overrides: lis
             for m, lam in enumerate(lams)), file=sys.stderr, flush=True)
         if i % args.eval_every == 0 or i == args.iterations:
             record_eval(i)
-    for row in rows:
-        row["train_s_per_iteration"] = train_s / args.iterations
-        row["env_steps_per_iteration"] = algo.env_steps_per_iteration
+            for row in rows:
+                row.update(train_s_per_iteration=train_s / i, iterations_done=i,
+                           env_steps_per_iteration=algo.env_steps_per_iteration)
+            if save is not None:
+                save(rows)
     return rows
 
 
@@ -188,12 +192,15 @@ def main(argv=None) -> int:
     from mipriv.errors import UserError
 
     rows = []
+
+    def save(current: list[dict]) -> None:  # after every evaluation: a long run keeps what it measured
+        if args.out:
+            Path(args.out).write_text(json.dumps({"run_dir": str(args.run_dir), "args": vars(args) | {"run_dir": str(args.run_dir)},
+                                                  "rows": rows + current}, indent=1))
+
     try:
         for backend in [b for b in args.backends.split(",") if b]:
-            rows += descend(args.run_dir, backend, lams, args, overrides)
-            if args.out:  # after every backend: a long run keeps what it measured
-                Path(args.out).write_text(json.dumps({"run_dir": str(args.run_dir), "args": vars(args) | {"run_dir": str(args.run_dir)},
-                                                      "rows": rows}, indent=1))
+            rows += descend(args.run_dir, backend, lams, args, overrides, save)
     except UserError as e:
         sys.exit(f"backend_mi_descent: {e}")
     print(table(rows))
