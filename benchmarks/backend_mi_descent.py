@@ -44,19 +44,18 @@ def checkpoint_members(run_dir: Path, algo) -> list[str]:
     """The labels of the members a run's checkpoint holds (a sweep member: one; a run: one per arm
     and seed). Exits with one line when there is no checkpoint, or when it holds the envs' states
     (written with checkpoint_env=true: their shapes are the run's, not this script's)."""
-    from mipriv.checkpoint import CHECKPOINT_DIR, MARKER
-    from mipriv.runner import env_fields
+    from mipriv.checkpoint import checkpoint_members as labels
+    from mipriv.errors import UserError
+    from mipriv.runner import checkpoint_holds_env
 
-    path = run_dir / CHECKPOINT_DIR / MARKER
-    if not path.is_file():
-        sys.exit(f"backend_mi_descent: {run_dir} has no checkpoint ({CHECKPOINT_DIR}/{MARKER})")
-    marker = json.loads(path.read_text())
-    if any(f".{f}" in leaf["path"] for leaf in marker["leaves"] for f in env_fields(algo, False)):
+    try:
+        members = labels(run_dir)
+    except UserError as e:
+        sys.exit(f"backend_mi_descent: {e}")
+    if checkpoint_holds_env(run_dir, algo):
         sys.exit(f"backend_mi_descent: {run_dir}'s checkpoint holds the environments' states "
                  "(checkpoint_env=true); this script needs one written with checkpoint_env=false (+preset=robotics_fast)")
-    n = int(marker["leaves"][0]["shape"][0])  # every leaf of the train state is stacked by member
-    labels = [f"{m['label']} seed {m['seed']}" for m in marker.get("meta", {}).get("members", [])]
-    return labels if len(labels) == n else [f"member {i}" for i in range(n)]
+    return members
 
 
 def start_state(run_dir: Path, cfg, algo, lams: list[float], member: int = 0):

@@ -38,13 +38,12 @@ def policies(run_dir: Path, cfg, algo) -> tuple[dict, int | None]:
     import numpy as np
 
     from mipriv.audit import load_policies
-    from mipriv.checkpoint import CHECKPOINT_DIR, MARKER
+    from mipriv.checkpoint import checkpoint_members
     from mipriv.runner import MemberSpec, restore_checkpoint, stack_members
 
     if (run_dir / "params.npz").is_file():
         return {f"{label} seed {seed}": p for (label, seed), p in sorted(load_policies(run_dir, algo).items())}, None
-    marker = json.loads((run_dir / CHECKPOINT_DIR / MARKER).read_text())
-    n_members = int(marker["leaves"][0]["shape"][0])  # every leaf of the train state is stacked by member
+    n_members = len(checkpoint_members(run_dir))
     members = stack_members([MemberSpec(f"m{i}", 0, [0.0], [0.01], None) for i in range(n_members)], 1.0)
     template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(jax.vmap(algo.init), members))
     state, iteration = restore_checkpoint(run_dir, template, algo, bool(cfg.checkpoint_env))

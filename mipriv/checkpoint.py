@@ -88,6 +88,21 @@ def checkpoint_iteration(run_dir: Path) -> int | None:
         raise UserError(f"checkpoint marker {marker} is corrupted") from None
 
 
+def checkpoint_members(run_dir: Path) -> list[str]:
+    """Labels ("LABEL seed S") of the members stacked in the run's checkpoint ("member i" when its
+    meta does not name them); UserError when there is no readable checkpoint marker."""
+    marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
+    if not marker.exists():
+        raise UserError(f"{run_dir} has no complete checkpoint")
+    try:
+        data = json.loads(marker.read_text())
+        n = int(data["leaves"][0]["shape"][0])  # every leaf of the train state is stacked by member
+    except (ValueError, KeyError, IndexError, TypeError, json.JSONDecodeError):
+        raise UserError(f"checkpoint marker {marker} is corrupted") from None
+    labels = [f"{m['label']} seed {m['seed']}" for m in data.get("meta", {}).get("members", [])]
+    return labels if len(labels) == n else [f"member {i}" for i in range(n)]
+
+
 def structure_difference(stored: list, expected: list, show: int = 3) -> str:
     """The leaf paths only in the checkpoint and only in this run (the first ``show`` of each), or
     where the order differs: what a structure-mismatch error names."""

@@ -264,18 +264,24 @@ def checkpointed_part(state, fields: tuple):
     return state.replace(**{f: None for f in fields}) if fields else state
 
 
-def check_checkpoint_env(run_dir, algo, skip: tuple) -> None:
-    """A one-line error when the run's checkpoint was written with the other ``checkpoint_env``."""
+def checkpoint_holds_env(run_dir, algo) -> bool | None:
+    """Whether the run's checkpoint holds the environments' states (``checkpoint_env=true``); None
+    when the algorithm has none, or there is no readable marker (load_checkpoint reports that)."""
     marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
     fields = env_fields(algo, False)
     if not fields or not marker.exists():
-        return
+        return None
     try:
         paths = [leaf["path"] for leaf in json.loads(marker.read_text())["leaves"]]
     except (ValueError, KeyError, TypeError):
-        return  # load_checkpoint reports a corrupted marker
-    has_env = any(f".{f}" in p for p in paths for f in fields)
-    if has_env == bool(skip):
+        return None
+    return any(f".{f}" in p for p in paths for f in fields)
+
+
+def check_checkpoint_env(run_dir, algo, skip: tuple) -> None:
+    """A one-line error when the run's checkpoint was written with the other ``checkpoint_env``."""
+    has_env = checkpoint_holds_env(run_dir, algo)
+    if has_env is not None and has_env == bool(skip):
         raise UserError(f"{run_dir}'s checkpoint was written with checkpoint_env={str(has_env).lower()}; "
                         f"resume with checkpoint_env={str(has_env).lower()}")
 

@@ -29,7 +29,7 @@
 # starts from DIR/runs/JOB, and the same sweep command resumes it.
 #   descent   backend_mi_descent.py on session 7's u-revealing pusher (RESUME or .gpu_resume, carried;
 #             DESCENT_RUN= another run dir) for DESCENT_BACKENDS (default mjx,generalized), 1024 envs,
-#             1024 evaluation episodes, 40 iterations, TL_DESCENT (560 s; $OUT/descent.json after each backend)
+#             1024 evaluation episodes, 40 iterations, TL_DESCENT (560 s; $OUT/descent.json rewritten after every evaluation)
 # EXTRA="mi.remat=true ...": more overrides for the pusher/ant/gradnorm runs (mi.remat cuts the MI
 # gradient's memory ~10x; see benchmarks/bench_mi_memory.py).
 # CHECK=1 bash benchmarks/gpu/call.sh JOB ...: the same command lines at smoke size on this CPU
