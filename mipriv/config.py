@@ -282,6 +282,9 @@ class ReparamMIConfig:
     windows: int = 256  # (a_{t-k:t}, u) windows per gradient step for the predictor's likelihood
     every: int = 1  # the k-step unrolls (and PID update) on every n-th gradient step only (1 = Algorithm 3)
     hold: bool = False  # with every > 1: apply each unroll's MI gradient on the steps until the next one too
+    # the predictor's likelihood step on every n-th gradient step only (n divides mi.every), each on
+    # n x mi.windows windows of the iteration's whole batch (1 = every step, Algorithm 3)
+    predictor_every: int = 1
     remat: bool = False  # recompute each simulated step in the reverse pass (less memory, ~1 more forward step)
     d_model: int = 256  # predictor (paper: 6 layers, embedding 256, 4 heads)
     num_heads: int = 4
@@ -490,7 +493,7 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"env.backend must be one of ('mjx', 'generalized', 'positional'), got {cfg.env.backend!r}")
     for key, value in {"ppo.num_envs": p.num_envs, "ppo.unroll_length": p.unroll_length,
                        "ppo.num_minibatches": p.num_minibatches, "ppo.update_epochs": p.update_epochs,
-                       "mi.k": m.k, "mi.rollouts": m.rollouts, "mi.every": m.every, "mi.windows": m.windows, "mi.eval_steps": m.eval_steps,
+                       "mi.k": m.k, "mi.rollouts": m.rollouts, "mi.every": m.every, "mi.predictor_every": m.predictor_every, "mi.windows": m.windows, "mi.eval_steps": m.eval_steps,
                        "mi.num_layers": m.num_layers, "mi.eval_layers": m.eval_layers}.items():
         if value <= 0:
             raise UserError(f"{key} must be > 0, got {value}")
@@ -501,6 +504,9 @@ def validate_robotics(cfg) -> None:
     if (p.update_epochs * p.num_minibatches) % m.every:
         raise UserError(f"mi.every={m.every} must divide ppo.update_epochs x ppo.num_minibatches = "
                         f"{p.update_epochs * p.num_minibatches} (gradient steps per iteration)")
+    if m.every % m.predictor_every:
+        raise UserError(f"mi.predictor_every={m.predictor_every} must divide mi.every={m.every} (the predictor "
+                        "steps on the unrolls' gradient steps and on every n-th step between them)")
     if cfg.eval.chunk is not None and cfg.eval.chunk < 0:
         raise UserError(f"eval.chunk must be >= 0 (0 = no slicing) or null (256 on CPU), got {cfg.eval.chunk}")
     if m.d_model % m.num_heads or m.eval_d_model % m.num_heads:

@@ -185,26 +185,33 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     """mi.hold with mi.every = n: the unroll's d I / d phi, times lambda, is added on the n - 1 steps
     after it too. With lambda = 0 holding changes nothing (up to float rounding); with a fixed lambda = 2 the
     held policy differs from the unheld one and hides u on the toy turning task (full-trajectory MI
-    0.05 vs 0.67 at lambda = 0; unheld at lambda = 2 it stayed at 0.67, see benchmarks/RESULTS.md)."""
+    0.05 vs 0.67 at lambda = 0; unheld at lambda = 2 it stayed at 0.67, see benchmarks/RESULTS.md).
+    mi.predictor_every = 4 (2 predictor steps of 4 x the windows per 8 gradient steps) changes the
+    run, and its predictor still learns u at lambda = 0 (NLL 0.69 -> ~0.02) while u stays hidden at 2."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
     base = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
             "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 64, "mi.windows": 64, "mi.d_model": 16,
             "mi.every": 8, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
     members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(lam0=2.0))
-    out = {}
-    for hold in (False, True):
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **{"mi.hold": hold}))
+    out, mi, nll = {}, {}, {}
+    for hold, pe in ((False, 1), (True, 1), (True, 4)):
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **{"mi.hold": hold, "mi.predictor_every": pe}))
         state = jax.jit(jax.vmap(algo.init))(members)
-        state, _, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
-        out[hold] = jax.tree.leaves(state.policy_params["net"])
-    ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
-    mi1 = np.asarray(ev["mi_per_t"]).mean(-1)  # held; unheld at lambda = 2 measured 0.67 (RESULTS.md)
-    p0, p1 = out[False], out[True]
+        state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+        out[hold, pe] = jax.tree.leaves(state.policy_params["net"])
+        nll[hold, pe] = np.asarray(metrics["loss_predictor"])[:, -1]
+        if hold:
+            ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
+            mi[pe] = np.asarray(ev["mi_per_t"]).mean(-1)  # unheld at lambda = 2 measured 0.67 (RESULTS.md)
+    p0, p1, p4 = out[False, 1], out[True, 1], out[True, 4]
     for a, b in zip(p0, p1):
         np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[0], rtol=1e-4, atol=1e-5)  # lambda = 0: same
     assert max(float(np.abs(np.asarray(a)[1] - np.asarray(b)[1]).max()) for a, b in zip(p0, p1)) > 1e-3
-    assert mi1[0] > 0.5 and mi1[1] < 0.15, mi1  # held: u hidden (unheld, the penalty acts on 1/8 of the steps)
+    assert max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(p1, p4)) > 1e-3
+    for pe in (1, 4):  # held: u hidden (unheld, the penalty acts on 1/8 of the steps)
+        assert mi[pe][0] > 0.5 and mi[pe][1] < 0.15, (pe, mi[pe])
+        assert nll[True, pe][0] < 0.15, (pe, nll)  # lambda = 0: the training predictor has learned u
 
 
 def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():

@@ -20,7 +20,10 @@ GPU schedules (not Algorithm 3 verbatim; the k-step reverse-mode unroll is seque
 latency-bound): ``mi.every = n`` runs the unroll (and the PID step) on every n-th gradient step
 only; ``mi.hold`` then adds that step's d I / d phi, times the current lambda, on the n - 1 steps
 after it as well (a gradient at most n steps stale, as PPO's samples are), so the constraint acts
-on every step at the unroll cost of 1/n of them.
+on every step at the unroll cost of 1/n of them. ``mi.predictor_every = m`` (m divides n) takes
+the predictor's likelihood step on every m-th gradient step only (those of the unrolls among them),
+each on m x ``mi.windows`` windows of the whole iteration's batch: as many windows per iteration in
+1/m as many small, latency-bound transformer steps.
 
 The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
 uses the Gaussian log-density of the pre-tanh sample (the tanh Jacobian does not depend on phi
@@ -179,6 +182,7 @@ class MIPPO:
         self.W = int(m.windows)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
+        self.psi_every = int(m.predictor_every)
         self.mi_remat = bool(m.remat)
         self.grad_norm_ks = [int(k) for k in m.grad_norm_ks]
         self.policy_net = SwishMLP(tuple(p.hidden), 2 * self.A)
@@ -278,13 +282,15 @@ class MIPPO:
         return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
                                   s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat)
 
-    def predictor_loss(self, psi, mb: Transition, key):
-        """L_psi: NLL of u on W windows (a_{t..t+k-1}, t) of the minibatch; positions after an
-        episode boundary inside a window are masked (their u belongs to another episode)."""
+    def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None):
+        """L_psi: NLL of u on ``windows`` (default W) windows (a_{t..t+k-1}, t) of the batch ``mb``
+        [L, n]; positions after an episode boundary inside a window are masked (their u belongs to
+        another episode)."""
         k_env, k_off, k_drop = jax.random.split(key, 3)
         n = mb.t.shape[1]
-        cols = jax.random.randint(k_env, (self.W,), 0, n)
-        offs = jax.random.randint(k_off, (self.W,), 0, self.L - self.k + 1)
+        windows = self.W if windows is None else int(windows)
+        cols = jax.random.randint(k_env, (windows,), 0, n)
+        offs = jax.random.randint(k_off, (windows,), 0, self.L - self.k + 1)
 
         def window(c, o):
             sl = lambda x: jax.lax.dynamic_slice_in_dim(x[:, c], o, self.k, 0)
@@ -308,9 +314,12 @@ class MIPPO:
         use_pid = (member.dual_lr > 0) & jnp.isfinite(eps)  # eps = inf: the unconstrained sweep member
         lam0 = member.lam0[0]
 
-        def grad_step(carry, inp, with_mi: bool, held=None):
+        pe = self.psi_every
+
+        def grad_step(carry, inp, with_mi: bool, held=None, with_psi: bool = True):
             """One minibatch step; ``held``: an earlier step's d I / d phi, added (times the current
-            lambda) on a step without its own unroll (``mi.hold``). Returns the step's d I / d phi too."""
+            lambda) on a step without its own unroll (``mi.hold``); ``with_psi``: whether the predictor
+            takes its likelihood step here (``mi.predictor_every``). Returns the step's d I / d phi too."""
             params, opt_state, pid = carry
             idx, k = inp
             mb = jax.tree.map(lambda x: x[:, idx], tr)
@@ -321,8 +330,10 @@ class MIPPO:
             grads = {"policy": g[0], "value": g[1], "predictor": jax.tree.map(jnp.zeros_like, params["predictor"])}
             lam = pid.lam
             mi = l_psi = mi_gn = jnp.zeros(())
-            if self.mi_on:  # the predictor's likelihood every step (cheap), the k-step unrolls on MI steps
-                l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], mb, k_psi)
+            if self.mi_on and with_psi:  # the predictor's likelihood (every step by default), the unrolls on MI steps
+                data, windows = (mb, self.W) if pe == 1 else (tr, self.W * pe)  # predictor_every: the whole batch
+                l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], data, k_psi,
+                                                                                   windows)
             g_mi = held
             mi_ok = jnp.asarray(True)
             if with_mi:
@@ -365,12 +376,25 @@ class MIPPO:
             out = dict(out, skipped_total=out["skipped"])
         else:  # mi.every > 1: the k-step unrolls on every `every`-th step only (metrics: those steps);
             # mi.hold: that step's MI gradient is also applied on the steps up to the next unroll
+            # mi.predictor_every = pe (divides every): the predictor steps on the first of each pe steps
             def group(c, x):
                 ig, kg = x
                 c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
                 held = g_mi if self.mi_hold else None
-                c, inner = jax.lax.scan(lambda c2, x2: grad_step(c2, x2, False, held)[:2], c, (ig[1:], kg[1:]))
-                return c, dict(out, skipped_total=out["skipped"] + jnp.sum(inner["skipped"]))
+                plain = lambda c2, x2: grad_step(c2, x2, False, held, pe == 1)[:2]
+                c, inner = jax.lax.scan(plain, c, (ig[1:pe if pe > 1 else every], kg[1:pe if pe > 1 else every]))
+                skipped = out["skipped"] + jnp.sum(inner["skipped"])
+                if 1 < pe < every:
+                    def sub(c3, x3):  # a predictor step, then pe - 1 plain ones
+                        i3, k3 = x3
+                        c3, o3, _ = grad_step(c3, (i3[0], k3[0]), False, held, True)
+                        c3, rest = jax.lax.scan(plain, c3, (i3[1:], k3[1:]))
+                        return c3, o3["skipped"] + jnp.sum(rest["skipped"])
+
+                    per = lambda z: z[pe:].reshape((every // pe - 1, pe) + z.shape[1:])
+                    c, sk = jax.lax.scan(sub, c, (per(ig), per(kg)))
+                    skipped = skipped + jnp.sum(sk)
+                return c, dict(out, skipped_total=skipped)
 
             shape = lambda z: z.reshape((n_steps // every, every) + z.shape[1:])
             carry, out = jax.lax.scan(group, carry, (shape(idxs), shape(keys)))
