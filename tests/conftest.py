@@ -1,0 +1,34 @@
+"""Test-session settings: one persistent JAX compilation cache for the whole session.
+
+Many tests start ``python -m mipriv`` subprocesses that compile the same programs (a VPN run, its
+resumed continuation, a sweep and its reference); with a shared on-disk cache each program is
+compiled once per session (a small VPN run: 13.7 s cold vs 5.4 s warm on the 2-core CI machine).
+The cache lives in a fresh temporary directory, removed at the end, so nothing leaks between
+sessions and results are unaffected (a cached executable is the same compiled program)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+_CACHE = None
+
+
+def pytest_configure(config):
+    global _CACHE
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:  # the caller chose one: keep it
+        return
+    _CACHE = tempfile.mkdtemp(prefix="mipriv-test-jaxcache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # subprocesses inherit it
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+
+def pytest_unconfigure(config):
+    if _CACHE is not None:
+        shutil.rmtree(_CACHE, ignore_errors=True)
