@@ -16,19 +16,19 @@ _CACHE = None
 
 
 def pytest_configure(config):
+    """Make (or, in an xdist worker or under a caller's JAX_COMPILATION_CACHE_DIR, join) the cache."""
     global _CACHE
-    if "JAX_COMPILATION_CACHE_DIR" in os.environ:  # the caller chose one: keep it
-        return
-    _CACHE = tempfile.mkdtemp(prefix="mipriv-test-jaxcache-")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # subprocesses inherit it
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        _CACHE = tempfile.mkdtemp(prefix="mipriv-test-jaxcache-")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # subprocesses and xdist workers inherit it
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
     jax.config.update("jax_persistent_cache_min_compile_time_secs",
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
 def pytest_unconfigure(config):
-    if _CACHE is not None:
+    if _CACHE is not None:  # only the process that made it
         shutil.rmtree(_CACHE, ignore_errors=True)
