@@ -11,6 +11,8 @@
 #             BENCH_PARTS picks its parts (e.g. env,mi_parts,ours), BENCH_ARGS adds arguments; the
 #             issue's whole table in one call (~520 s on an H200/H100, estimated from the parts' times):
 #             BENCH_PARTS=env,brax,ours BRAX_STEPS=4000000 BENCH_VARIANTS='mi_off:...|mi_on_X:...'  (two variants)
+#             mi.predictor_every (session 11, not yet timed): BENCH_PARTS=ours BENCH_VARIANTS='mi_off:mi.enabled=false|
+#             pe32:mi.k={k};mi.every=32;mi.hold=true;mi.rollouts=512;mi.num_layers=2;mi.d_model=64;mi.predictor_every=32|pe1:(same without it)'
 #   brax      bench_robotics.py --parts brax: brax.training's PPO baseline alone (needs > 120 s)
 # Budget: a device call is at most 600 s. pusher and ant (400 s of training + ~150 s compile each)
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
