@@ -283,7 +283,8 @@ class ReparamMIConfig:
     every: int = 1  # the k-step unrolls (and PID update) on every n-th gradient step only (1 = Algorithm 3)
     hold: bool = False  # with every > 1: apply each unroll's MI gradient on the steps until the next one too
     # the predictor's likelihood step on every n-th gradient step only (n divides mi.every), each on
-    # n x mi.windows windows of the iteration's whole batch (1 = every step, Algorithm 3)
+    # n x mi.windows windows of the iteration's whole batch (1 = every step, Algorithm 3); between
+    # them its gradient is zero, but AdamW's momentum still moves it
     predictor_every: int = 1
     remat: bool = False  # recompute each simulated step in the reverse pass (less memory, ~1 more forward step)
     d_model: int = 256  # predictor (paper: 6 layers, embedding 256, 4 heads)

@@ -23,7 +23,9 @@ after it as well (a gradient at most n steps stale, as PPO's samples are), so th
 on every step at the unroll cost of 1/n of them. ``mi.predictor_every = m`` (m divides n) takes
 the predictor's likelihood step on every m-th gradient step only (those of the unrolls among them),
 each on m x ``mi.windows`` windows of the whole iteration's batch: as many windows per iteration in
-1/m as many small, latency-bound transformer steps.
+1/m as many small, latency-bound transformer steps. (On the steps between, the predictor's gradient
+is zero but the shared AdamW still moves it by its decaying first moment and weight decay, like a
+held gradient; its parameters are not frozen there.)
 
 The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
 uses the Gaussian log-density of the pre-tanh sample (the tanh Jacobian does not depend on phi
