@@ -379,24 +379,32 @@ class MIPPO:
         else:  # mi.every > 1: the k-step unrolls on every `every`-th step only (metrics: those steps);
             # mi.hold: that step's MI gradient is also applied on the steps up to the next unroll
             # mi.predictor_every = pe (divides every): the predictor steps on the first of each pe steps
+            def steps(c, fn, ig, kg):
+                """lax.scan of ``fn`` over steps ig/kg; (c, skipped steps); none when there are none."""
+                if ig.shape[0] == 0:
+                    return c, jnp.zeros(())
+                c, skipped = jax.lax.scan(fn, c, (ig, kg))
+                return c, jnp.sum(skipped)
+
             def group(c, x):
                 ig, kg = x
                 c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
                 held = g_mi if self.mi_hold else None
-                plain = lambda c2, x2: grad_step(c2, x2, False, held, pe == 1)[:2]
-                c, inner = jax.lax.scan(plain, c, (ig[1:pe if pe > 1 else every], kg[1:pe if pe > 1 else every]))
-                skipped = out["skipped"] + jnp.sum(inner["skipped"])
-                if 1 < pe < every:
-                    def sub(c3, x3):  # a predictor step, then pe - 1 plain ones
-                        i3, k3 = x3
-                        c3, o3, _ = grad_step(c3, (i3[0], k3[0]), False, held, True)
-                        c3, rest = jax.lax.scan(plain, c3, (i3[1:], k3[1:]))
-                        return c3, o3["skipped"] + jnp.sum(rest["skipped"])
 
-                    per = lambda z: z[pe:].reshape((every // pe - 1, pe) + z.shape[1:])
-                    c, sk = jax.lax.scan(sub, c, (per(ig), per(kg)))
-                    skipped = skipped + jnp.sum(sk)
-                return c, dict(out, skipped_total=skipped)
+                def plain(c2, x2):  # a step with neither an unroll nor a predictor step
+                    c2, o2, _ = grad_step(c2, x2, False, held, False)
+                    return c2, o2["skipped"]
+
+                def sub(c3, x3):  # a predictor step, then pe - 1 plain ones
+                    i3, k3 = x3
+                    c3, o3, _ = grad_step(c3, (i3[0], k3[0]), False, held, True)
+                    c3, rest = steps(c3, plain, i3[1:], k3[1:])
+                    return c3, o3["skipped"] + rest
+
+                c, first = steps(c, plain, ig[1:pe], kg[1:pe])  # the rest of the unroll's own pe steps
+                per = lambda z: z[pe:].reshape((every // pe - 1, pe) + z.shape[1:])
+                c, later = steps(c, sub, per(ig), per(kg))
+                return c, dict(out, skipped_total=out["skipped"] + first + later)
 
             shape = lambda z: z.reshape((n_steps // every, every) + z.shape[1:])
             carry, out = jax.lax.scan(group, carry, (shape(idxs), shape(keys)))
