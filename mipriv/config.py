@@ -284,7 +284,8 @@ class ReparamMIConfig:
     hold: bool = False  # with every > 1: apply each unroll's MI gradient on the steps until the next one too
     # the predictor's likelihood step on every n-th gradient step only (n divides mi.every), each on
     # n x mi.windows windows of the iteration's whole batch (1 = every step, Algorithm 3); between
-    # them its gradient is zero, but AdamW's momentum still moves it
+    # them its gradient is zero, but AdamW's momentum still moves it. For GPUs (small steps are
+    # latency-bound); on a CPU the larger batch is slower (benchmarks/bench_predictor_batching.py)
     predictor_every: int = 1
     remat: bool = False  # recompute each simulated step in the reverse pass (less memory, ~1 more forward step)
     d_model: int = 256  # predictor (paper: 6 layers, embedding 256, 4 heads)
