@@ -11,8 +11,9 @@
 #             BENCH_PARTS picks its parts (e.g. env,mi_parts,ours), BENCH_ARGS adds arguments; the
 #             issue's whole table in one call (~520 s on an H200/H100, estimated from the parts' times):
 #             BENCH_PARTS=env,brax,ours BRAX_STEPS=4000000 BENCH_VARIANTS='mi_off:...|mi_on_X:...'  (two variants)
-#             mi.predictor_every (session 11, not yet timed): BENCH_PARTS=ours BENCH_VARIANTS='mi_off:mi.enabled=false|
-#             pe32:mi.k={k};mi.every=32;mi.hold=true;mi.rollouts=512;mi.num_layers=2;mi.d_model=64;mi.predictor_every=32|pe1:(same without it)'
+#             mi.predictor_every (sessions 11-12, not yet timed; ~400 s with predbatch): TL_BENCH=360 BENCH_PARTS=ours
+#             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:mi.enabled=false|pe32:mi.k={k};mi.every=32;mi.hold=true;
+#             mi.rollouts=512;mi.num_layers=2;mi.d_model=64;mi.predictor_every=32|pe1:(same without it)' ... bench predbatch
 #   predbatch bench_predictor_batching.py: the predictor's likelihood gradient as 32 x 256 windows vs 8 x 1024,
 #             4 x 2048, 1 x 8192 (what mi.predictor_every trades; on the 2-core CPU 1 x 8192 is 1.65x slower), ~30 s
 #   brax      bench_robotics.py --parts brax: brax.training's PPO baseline alone (needs > 120 s)
