@@ -52,12 +52,13 @@ def timed_row(model, params, windows: int, n: int, k: int, act_dim: int, repeats
     t = jnp.broadcast_to(jnp.arange(k), (n, windows, k))
     u = jax.random.bernoulli(jax.random.PRNGKey(2), shape=(n, windows)).astype(jnp.int32)
     t0 = time.perf_counter()
-    jax.block_until_ready(grads(params, a, t, u, jax.random.PRNGKey(3)))
+    compiled = grads.lower(params, a, t, u, jax.random.PRNGKey(3)).compile()
     compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(params, a, t, u, jax.random.PRNGKey(3)))  # warm-up, not timed
     times = []
     for i in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(grads(params, a, t, u, jax.random.PRNGKey(10 + i)))
+        jax.block_until_ready(compiled(params, a, t, u, jax.random.PRNGKey(10 + i)))
         times.append(time.perf_counter() - t0)
     return {"windows_per_step": windows, "steps": n, "median_s": sorted(times)[len(times) // 2],
             "min_s": min(times), "compile_s": compile_s}
