@@ -47,6 +47,35 @@ def test_mjx_solver_options_are_reverse_differentiable():
     assert int(MultiPusher(backend="generalized").sys.opt.iterations) == 20  # the XML's own setting
 
 
+@pytest.mark.parametrize("cls", [TurningAnt, MultiPusher])
+@pytest.mark.parametrize("backend", ["generalized", "positional"])
+def test_non_mjx_backends_pass_brax_model_check_on_this_mujoco(cls, backend):
+    """brax's non-MJX pipelines run ``mjcf.validate_model`` at every init; unpatched it reads
+    ``MjModel.geom_solmix``, which MuJoCo 4.1 removed (mipriv/envs/brax_compat.py)."""
+    from brax.io import mjcf
+
+    env = cls(backend=backend)
+    mjcf.validate_model(env.sys.mj_model)  # raised AttributeError on MuJoCo 4.1 before the shim
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))  # the pipeline's own init, which calls the check
+    assert np.all(np.isfinite(np.asarray(state.obs)))
+
+
+def test_brax_model_check_shim_rejects_series_solmix():
+    import mujoco
+    from brax.io import mjcf
+
+    from mipriv.envs.brax_compat import install_validate_model_shim
+
+    if not hasattr(mujoco, "mjtSolMix"):
+        pytest.skip("this MuJoCo has per-geom solmix (before 4.1): brax's own check applies")
+    install_validate_model_shim()
+    xml = ('<mujoco><option solmix="{}"/><worldbody><geom type="plane" size="1 1 .1"/><body pos="0 0 1">'
+           '<joint type="hinge"/><geom type="sphere" size=".1"/></body></worldbody></mujoco>')
+    mjcf.validate_model(mujoco.MjModel.from_xml_string(xml.format("average")))
+    with pytest.raises(NotImplementedError, match="solmix"):
+        mjcf.validate_model(mujoco.MjModel.from_xml_string(xml.format("series")))
+
+
 def test_multi_pusher_arm_is_brax_pushers_with_a_shallow_body_tree():
     """Same arm kinematics as Brax's pusher.xml (fingertip and wrist-roll capsules at random joint
     angles, MuJoCo C forward kinematics), with a body tree of depth 5 instead of 10: the deep chain

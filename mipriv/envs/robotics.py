@@ -46,6 +46,7 @@ from brax.envs.ant import Ant
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
+from mipriv.envs.brax_compat import install_validate_model_shim
 from mipriv.errors import UserError
 
 BACKENDS = ("mjx", "generalized", "positional")
@@ -76,6 +77,8 @@ class TurningAnt(Ant):
     num_u = 2
 
     def __init__(self, backend: str = "mjx", **kwargs):
+        if backend != "mjx":
+            install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1
         super().__init__(backend=backend, **kwargs)  # Brax's Ant already sets the MJX options above
         self.backend_name = backend
 
@@ -118,6 +121,8 @@ class MultiPusher(PipelineEnv):
             n_frames = 50
         if backend == "mjx":
             sys = _mjx_differentiable(sys, euler_damping=True)
+        else:
+            install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1
         kwargs["n_frames"] = kwargs.get("n_frames", n_frames)
         super().__init__(sys=sys, backend=backend, **kwargs)
         self.backend_name = backend
