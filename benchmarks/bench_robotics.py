@@ -99,6 +99,9 @@ def install_device_put_replicated_shim():
 
 # ------------------------------------------------------------------------- env part
 def make_env(name, backend):
+    from mipriv.envs.brax_compat import install_validate_model_shim
+
+    install_validate_model_shim()  # Brax's own ant off MJX on MuJoCo >= 4.1
     if name == "brax_ant":
         from brax import envs
 
@@ -192,6 +195,10 @@ def bench_brax_ppo(backend, n_envs, batch, minibatches, num_timesteps):
 
     shim = install_device_put_replicated_shim()
     from brax import envs
+
+    from mipriv.envs.brax_compat import install_validate_model_shim
+
+    install_validate_model_shim()  # Brax's own ant off MJX on MuJoCo >= 4.1
     from brax.training.agents.ppo import train as ppo
 
     env = envs.get_environment("ant", backend=backend)

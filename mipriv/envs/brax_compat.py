@@ -32,6 +32,7 @@ def install_validate_model_shim() -> None:
     trivially under the ``average`` rule, so the original check runs on a view of the model with
     uniform weights; ``opt.solmix = series``, which brax's contact model does not implement, is
     rejected as brax rejects unsupported options. No-op on older MuJoCo; installing twice is harmless.
+    Installed by :mod:`mipriv.envs.robotics` on import; call it before building Brax's own envs elsewhere.
     """
     if getattr(mjcf.validate_model, "_mipriv_shim", False):
         return
@@ -40,8 +41,7 @@ def install_validate_model_shim() -> None:
     def validate_model(mj: mujoco.MjModel) -> None:
         if hasattr(mj, "geom_solmix"):
             return original(mj)
-        series = getattr(getattr(mujoco, "mjtSolMix", None), "mjSOLMIX_SERIES", None)
-        if series is not None and int(mj.opt.solmix) == int(series):
+        if int(mj.opt.solmix) == int(mujoco.mjtSolMix.mjSOLMIX_SERIES):
             raise NotImplementedError("option solmix='series' is not supported by brax's pipelines.")
         return original(_UniformSolmixView(mj))
 

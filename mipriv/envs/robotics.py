@@ -49,6 +49,8 @@ from brax.io import mjcf
 from mipriv.envs.brax_compat import install_validate_model_shim
 from mipriv.errors import UserError
 
+install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1 (no-op otherwise)
+
 BACKENDS = ("mjx", "generalized", "positional")
 ASSETS = Path(__file__).resolve().parent / "assets"
 
@@ -77,8 +79,6 @@ class TurningAnt(Ant):
     num_u = 2
 
     def __init__(self, backend: str = "mjx", **kwargs):
-        if backend != "mjx":
-            install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1
         super().__init__(backend=backend, **kwargs)  # Brax's Ant already sets the MJX options above
         self.backend_name = backend
 
@@ -121,8 +121,6 @@ class MultiPusher(PipelineEnv):
             n_frames = 50
         if backend == "mjx":
             sys = _mjx_differentiable(sys, euler_damping=True)
-        else:
-            install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1
         kwargs["n_frames"] = kwargs.get("n_frames", n_frames)
         super().__init__(sys=sys, backend=backend, **kwargs)
         self.backend_name = backend
