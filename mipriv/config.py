@@ -280,7 +280,10 @@ class ReparamMIConfig:
     k: int = 10  # truncation horizon of the differentiable unrolls and predictor windows
     rollouts: int = 128  # truncated rollouts r per gradient step
     windows: int = 256  # (a_{t-k:t}, u) windows per gradient step for the predictor's likelihood
-    every: int = 1  # the k-step unrolls (and PID update) on every n-th gradient step only (1 = Algorithm 3)
+    # the k-step unrolls (and PID update) on every n-th gradient step only (1 = Algorithm 3); n divides
+    # the gradient steps per iteration (ppo.update_epochs x ppo.num_minibatches) or is a multiple of
+    # them: one unroll per n / steps iterations (which must divide train.log_every)
+    every: int = 1
     hold: bool = False  # with every > 1: apply each unroll's MI gradient on the steps until the next one too
     # the predictor's likelihood step on every n-th gradient step only (n divides mi.every), each on
     # n x mi.windows windows of the iteration's whole batch (1 = every step, Algorithm 3); between
@@ -503,12 +506,17 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"ppo.num_envs={p.num_envs} must be a multiple of ppo.num_minibatches={p.num_minibatches}")
     if m.enabled and m.k > p.unroll_length:
         raise UserError(f"mi.k={m.k} must be <= ppo.unroll_length={p.unroll_length} (predictor windows come from the unrolls)")
-    if (p.update_epochs * p.num_minibatches) % m.every:
-        raise UserError(f"mi.every={m.every} must divide ppo.update_epochs x ppo.num_minibatches = "
-                        f"{p.update_epochs * p.num_minibatches} (gradient steps per iteration)")
-    if m.every % m.predictor_every:
-        raise UserError(f"mi.predictor_every={m.predictor_every} must divide mi.every={m.every} (the predictor "
-                        "steps on the unrolls' gradient steps and on every n-th step between them)")
+    n_steps = p.update_epochs * p.num_minibatches
+    if m.every <= n_steps and n_steps % m.every or m.every > n_steps and m.every % n_steps:
+        raise UserError(f"mi.every={m.every} must divide ppo.update_epochs x ppo.num_minibatches = {n_steps} "
+                        f"(gradient steps per iteration) or be a multiple of it (one unroll per so many iterations)")
+    if m.every > n_steps and cfg.train.log_every % (m.every // n_steps):
+        raise UserError(f"mi.every={m.every} unrolls once per {m.every // n_steps} iterations, which must divide "
+                        f"train.log_every={cfg.train.log_every} (iterations per compiled chunk)")
+    if min(m.every, n_steps) % m.predictor_every:
+        raise UserError(f"mi.predictor_every={m.predictor_every} must divide mi.every={m.every} and the {n_steps} "
+                        "gradient steps per iteration (the predictor steps on the unrolls' gradient steps and on "
+                        "every n-th step between them)")
     if cfg.eval.chunk is not None and cfg.eval.chunk < 0:
         raise UserError(f"eval.chunk must be >= 0 (0 = no slicing) or null (256 on CPU), got {cfg.eval.chunk}")
     if m.d_model % m.num_heads or m.eval_d_model % m.num_heads:

@@ -60,6 +60,8 @@ def test_hydra_rejects_bad_overrides(override, fragment):
     ]] + [(o, f, "ant") for o, f in [  # the robotics checks (validate_robotics)
         ("mi.predictor_precision=fp8", "mi.predictor_precision"),
         ("mi.every=3", "must divide"),
+        ("mi.every=96", "or be a multiple of it"),
+        ("mi.every=192", "must divide train.log_every=10"),
         ("mi.predictor_every=3", "mi.predictor_every=3 must divide mi.every=1"),
         ("mi.predictor_every=0", "mi.predictor_every must be > 0"),
         ("mi.k=30", "must be <= ppo.unroll_length"),

@@ -214,6 +214,42 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
         assert nll[True, pe][0] < 0.15, (pe, nll)  # lambda = 0: the training predictor has learned u
 
 
+def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_across_them():
+    """mi.every = 2 x the gradient steps per iteration: the k-step unroll and the PID step run on every
+    second iteration only, and mi.hold carries that unroll's d I / d phi (in the train state) over the
+    next iteration's steps. With lambda = 0 the run equals mi.every = steps per iteration (the same PPO
+    and predictor steps); with a PID lambda it changes only after unroll iterations, the iterations
+    between report the last unroll's MI, and with a fixed lambda = 2 the held gradient hides u."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    base = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
+            "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 64, "mi.windows": 64, "mi.d_model": 16,
+            "mi.hold": True, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
+    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(lam0=2.0), _member(eps=0.01, dual_lr=1.0))
+    runs = {}
+    for every in (8, 16):  # 8 gradient steps per iteration
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **{"mi.every": every}))
+        assert algo.mi_cycle == every // 8
+        state = jax.jit(jax.vmap(algo.init))(members)
+        state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+        runs[every] = (algo, state, metrics)
+    leaves = {e: jax.tree.leaves(runs[e][1].policy_params["net"]) for e in runs}
+    for a, b in zip(leaves[8], leaves[16]):  # lambda = 0: the same run
+        np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[0], rtol=1e-4, atol=1e-5)
+    algo, state, metrics = runs[16]
+    mi, lam = np.asarray(metrics["mi_batch"]), np.asarray(metrics["lam"])
+    np.testing.assert_array_equal(mi[:, 1::2], mi[:, 0::2])  # between unrolls: the last unroll's MI
+    assert np.all(np.diff(mi[2, 0::2]) != 0)  # a fresh unroll on every second iteration
+    # "lam" is lambda at an iteration's first step (an unroll's: before its PID step): the PID steps
+    # once per unroll (then the iteration between shows the new lambda) and not between unrolls
+    assert np.sum(lam[2, 1::2] != lam[2, 0::2]) >= 15
+    np.testing.assert_array_equal(lam[2, 2::2], lam[2, 1:-1:2])
+    assert float(jnp.abs(jax.tree.leaves(state.mi_held)[0][1]).max()) > 0  # the held gradient is kept
+    ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
+    mi_full = np.asarray(ev["mi_per_t"]).mean(-1)
+    assert mi_full[0] > 0.5 and mi_full[1] < 0.15, mi_full  # lambda = 0 reveals u; held lambda = 2 hides it
+
+
 def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
     """experiments.ant.arm_extras: median heading of the torso's displacement per u, and the gap."""
     from types import SimpleNamespace

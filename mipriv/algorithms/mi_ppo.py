@@ -25,7 +25,11 @@ the predictor's likelihood step on every m-th gradient step only (those of the u
 each on m x ``mi.windows`` windows of the whole iteration's batch: as many windows per iteration in
 1/m as many small, latency-bound transformer steps. (On the steps between, the predictor's gradient
 is zero but the shared AdamW still moves it by its decaying first moment and weight decay, like a
-held gradient; its parameters are not frozen there.)
+held gradient; its parameters are not frozen there.) ``mi.every`` may also be a multiple q of the
+gradient steps per iteration: the unroll (and the PID step) then runs on the first step of every
+q-th iteration only (``run_chunk`` alternates ``update(..., unroll=True)`` with q - 1
+``unroll=False`` iterations), and ``mi.hold`` carries its d I / d phi over the iterations between
+in ``TrainState.mi_held`` (at most q iterations stale); their metrics repeat the last unroll's MI.
 
 The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
 uses the Gaussian log-density of the pre-tanh sample (the tanh Jacobian does not depend on phi
@@ -79,6 +83,10 @@ class TrainState:
     env_state: Any  # EpisodeState [num_envs]
     key: jax.Array
     iteration: jax.Array
+    # the last unroll's d I / d phi (policy-net shaped) and {"mi", "grad_norm"}: held across the
+    # iterations between unrolls when mi.every exceeds the gradient steps per iteration
+    mi_held: Any
+    mi_last: dict
 
 
 class Transition(NamedTuple):
@@ -185,6 +193,9 @@ class MIPPO:
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.psi_every = int(m.predictor_every)
+        self.steps_per_iteration = int(p.update_epochs) * int(p.num_minibatches)
+        # mi.every > gradient steps per iteration: one unroll per `mi_cycle` iterations (1 otherwise)
+        self.mi_cycle = max(1, self.mi_every // self.steps_per_iteration) if self.mi_on else 1
         self.mi_remat = bool(m.remat)
         self.grad_norm_ks = [int(k) for k in m.grad_norm_ks]
         self.policy_net = SwishMLP(tuple(p.hidden), 2 * self.A)
@@ -232,6 +243,8 @@ class MIPPO:
             env_state=env_state,
             key=key,
             iteration=jnp.asarray(0, jnp.int32),
+            mi_held=jax.tree.map(jnp.zeros_like, net),
+            mi_last={"mi": jnp.zeros(()), "grad_norm": jnp.zeros(())},
         )
 
     # ----------------------------------------------------------------- rollout
@@ -304,7 +317,11 @@ class MIPPO:
         return predictor_nll(train_apply, psi, acts, ts, us, mask)
 
     # ------------------------------------------------------------------ update
-    def update(self, state: TrainState, member):
+    def update(self, state: TrainState, member, unroll: bool = True):
+        """One PPO iteration (Algorithm 3's outer loop body). ``unroll=False``: an iteration between
+        two unrolls (``mi.every`` > gradient steps per iteration, ``run_chunk`` alternates them): no
+        k-step unroll and no PID step; with ``mi.hold`` the last unroll's d I / d phi acts on all its
+        gradient steps."""
         p = self.cfg.ppo
         key, k_roll, k_perm, k_steps, k_diag = jax.random.split(state.key, 5)
         start_states = state.env_state  # one start state per env and unroll: the pool of Algorithm 3
@@ -379,6 +396,9 @@ class MIPPO:
         else:  # mi.every > 1: the k-step unrolls on every `every`-th step only (metrics: those steps);
             # mi.hold: that step's MI gradient is also applied on the steps up to the next unroll
             # mi.predictor_every = pe (divides every): the predictor steps on the first of each pe steps
+            # every > n_steps: one group per iteration, its unroll on the first of each mi_cycle
+            # iterations only (``unroll``); the others start from the state's held gradient
+            every = min(every, n_steps)
             def steps(c, fn, ig, kg):
                 """lax.scan of ``fn`` over steps ig/kg; (c, skipped steps); none when there are none."""
                 if ig.shape[0] == 0:
@@ -388,7 +408,11 @@ class MIPPO:
 
             def group(c, x):
                 ig, kg = x
-                c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
+                if unroll:
+                    c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
+                else:  # an iteration between unrolls: the last one's gradient, held from the state
+                    g_mi = state.mi_held
+                    c, out, _ = grad_step(c, (ig[0], kg[0]), False, g_mi if self.mi_hold else None, True)
                 held = g_mi if self.mi_hold else None
 
                 def plain(c2, x2):  # a step with neither an unroll nor a predictor step
@@ -404,10 +428,14 @@ class MIPPO:
                 c, first = steps(c, plain, ig[1:pe], kg[1:pe])  # the rest of the unroll's own pe steps
                 per = lambda z: z[pe:].reshape((every // pe - 1, pe) + z.shape[1:])
                 c, later = steps(c, sub, per(ig), per(kg))
-                return c, dict(out, skipped_total=out["skipped"] + first + later)
+                out = dict(out, skipped_total=out["skipped"] + first + later)
+                return c, (out, g_mi) if self.mi_cycle > 1 else out
 
             shape = lambda z: z.reshape((n_steps // every, every) + z.shape[1:])
             carry, out = jax.lax.scan(group, carry, (shape(idxs), shape(keys)))
+            if self.mi_cycle > 1:  # one group: its unroll's gradient is held in the state
+                out, g_held = out
+                mi_held = jax.tree.map(lambda x: x[-1], g_held)
         params, opt_state, pid = carry
         new_norm = update_norm(norm, tr.obs) if self.use_norm else norm
         # the fault injection of the failure-path tests (debug.nan_at_iteration)
@@ -421,23 +449,31 @@ class MIPPO:
             env_state=env_state,
             key=key,
             iteration=state.iteration + 1,
+            mi_held=state.mi_held,
+            mi_last=state.mi_last,
         )
         mean = lambda x: jnp.mean(x)
         valid_mi, own_ok = 1.0 - out["mi_dropped"], 1.0 - out["skipped"]
         masked = lambda x, w: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # mean over the valid steps
+        if self.mi_on and unroll:
+            mi_last = {"mi": masked(out["mi"], valid_mi), "grad_norm": masked(out["mi_grad_norm"], valid_mi)}
+        else:  # no unroll this iteration: the metrics repeat the last one's
+            mi_last = state.mi_last
+        new_state = new_state.replace(mi_held=mi_held if self.mi_cycle > 1 and unroll else state.mi_held,
+                                      mi_last=mi_last)
         # every gradient step of the iteration non-finite: nothing was learned, so grad_norm is NaN
         # and the run stops with "non-finite grad_norm" (check_finite) instead of stalling silently
         all_skipped = jnp.sum(out["skipped_total"]) >= n_steps
         metrics = {
             "return": jnp.mean(tr.reward) * self.T * bad,  # per-step mean reward x T (episodes span unrolls)
-            "mi_batch": masked(out["mi"], valid_mi),  # truncated MI I of Algorithm 3 (training predictor), nats
+            "mi_batch": mi_last["mi"],  # truncated MI I of Algorithm 3 (training predictor), nats
             "lam": out["lam"][-1],
             "entropy": mean(out["entropy"]),
             "loss_policy": mean(out["loss_pi"]) * bad,
             "loss_critic": mean(out["loss_v"]),
             "loss_predictor": mean(out["loss_psi"]),
             "grad_norm": jnp.where(all_skipped, jnp.nan, masked(out["grad_norm"], own_ok)),
-            "mi_grad_norm": masked(out["mi_grad_norm"], valid_mi),
+            "mi_grad_norm": mi_last["grad_norm"],
             "mi_dropped": jnp.sum(out["mi_dropped"]),  # unrolls with a non-finite I or d I / d phi (dropped)
             "steps_skipped": jnp.sum(out["skipped_total"]),  # gradient steps skipped for a non-finite gradient
             "episodes_done": jnp.sum(tr.done),
@@ -452,7 +488,7 @@ class MIPPO:
     def run_chunk(self, state: TrainState, member):
         """``train.log_every`` iterations as one lax.scan; iterations past ``train.epochs`` are no-ops."""
 
-        state, metrics = scan_iterations(self.update, state, member, self.epochs, self.chunk)
+        state, metrics = scan_iterations(self.update, state, member, self.epochs, self.chunk, self.mi_cycle)
         return state, metrics, {}
 
     # -------------------------------------------------------------- evaluation

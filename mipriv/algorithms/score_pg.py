@@ -86,20 +86,36 @@ def global_norm(tree) -> jax.Array:
     return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))
 
 
-def scan_iterations(update, state, member, epochs: int, length: int):
+def scan_iterations(update, state, member, epochs: int, length: int, cycle: int = 1):
     """``length`` calls of ``update(state, member) -> (state, metrics)`` as one lax.scan (a compiled
     chunk); iterations at or past ``epochs`` leave the state unchanged and are marked inactive
-    (``metrics["active"]``), so members that finish early idle while the rest train."""
+    (``metrics["active"]``), so members that finish early idle while the rest train.
 
-    def body(s, _):
-        new, metrics = update(s, member)
+    ``cycle = q > 1`` (q divides ``length``): iterations come in groups of q, the first of each
+    calling ``update(state, member, True)`` and the other q - 1 ``update(state, member, False)``
+    (each traced once), e.g. MI-PPO's k-step unroll on every q-th iteration only (``mi.every``)."""
+
+    def one(s, fn):
+        new, metrics = fn(s, member)
         active = s.iteration < epochs
         new = jax.tree.map(lambda a, b: jnp.where(active, a, b), new, s)
         metrics["iteration"] = s.iteration
         metrics["active"] = active
         return new, metrics
 
-    return jax.lax.scan(body, state, None, length=length)
+    if cycle == 1:
+        return jax.lax.scan(lambda s, _: one(s, update), state, None, length=length)
+    if length % cycle:
+        raise ValueError(f"a chunk of {length} iterations is not a whole number of cycles of {cycle}")
+
+    def group(s, _):
+        s, first = one(s, lambda s1, mb: update(s1, mb, True))
+        s, rest = jax.lax.scan(lambda s2, _: one(s2, lambda s3, mb: update(s3, mb, False)), s, None,
+                               length=cycle - 1)
+        return s, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
+
+    state, metrics = jax.lax.scan(group, state, None, length=length // cycle)
+    return state, jax.tree.map(lambda x: x.reshape((length,) + x.shape[2:]), metrics)
 
 
 def entropy_schedule(iteration, epochs: int, coef: float, kind: str, until: float):
