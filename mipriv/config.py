@@ -510,7 +510,7 @@ def validate_robotics(cfg) -> None:
     if m.every <= n_steps and n_steps % m.every or m.every > n_steps and m.every % n_steps:
         raise UserError(f"mi.every={m.every} must divide ppo.update_epochs x ppo.num_minibatches = {n_steps} "
                         f"(gradient steps per iteration) or be a multiple of it (one unroll per so many iterations)")
-    if m.every > n_steps and cfg.train.log_every % (m.every // n_steps):
+    if m.enabled and m.every > n_steps and cfg.train.log_every % (m.every // n_steps):
         raise UserError(f"mi.every={m.every} unrolls once per {m.every // n_steps} iterations, which must divide "
                         f"train.log_every={cfg.train.log_every} (iterations per compiled chunk)")
     if min(m.every, n_steps) % m.predictor_every:

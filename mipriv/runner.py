@@ -299,8 +299,24 @@ def restore_checkpoint(run_dir, fresh, algo, keep_env: bool):
     corrupted or mismatched checkpoint raises UserError."""
     skip = env_fields(algo, keep_env)
     check_checkpoint_env(run_dir, algo, skip)
+    skip += missing_late_fields(run_dir, algo)
     part, iteration, _ = load_checkpoint(run_dir, checkpointed_part(fresh, skip))
     return restored_state(fresh, part, skip), iteration
+
+
+def missing_late_fields(run_dir, algo) -> tuple:
+    """The state fields added to ``algo``'s state after some checkpoints were written
+    (``algo.late_fields``, e.g. MI-PPO's held MI gradient) that ``run_dir``'s checkpoint lacks: a
+    resume takes them from the fresh state (their initial values) instead of refusing the checkpoint."""
+    fields = tuple(getattr(algo, "late_fields", ()))
+    marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
+    if not fields or not marker.exists():
+        return ()
+    try:
+        paths = [leaf["path"] for leaf in json.loads(marker.read_text())["leaves"]]
+    except (ValueError, KeyError, TypeError):
+        return ()  # load_checkpoint reports the corrupted marker
+    return tuple(f for f in fields if not any(p.startswith(f".{f}") for p in paths))
 
 
 def member_devices(requested: int) -> list:

@@ -249,6 +249,44 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
     mi_full = np.asarray(ev["mi_per_t"]).mean(-1)
     assert mi_full[0] > 0.5 and mi_full[1] < 0.15, mi_full  # lambda = 0 reveals u; held lambda = 2 hides it
 
+    # directly: an iteration between unrolls applies lambda x the state's held gradient on its steps
+    # (lambda = 2 member: moved by it; lambda = 0 member: not), and with mi.hold=false it does not
+    between = jax.jit(jax.vmap(lambda s, m: algo.update(s, m, False)[0].policy_params["net"]))
+    zero = state.replace(mi_held=jax.tree.map(jnp.zeros_like, state.mi_held))
+    held, unheld = jax.tree.leaves(between(state, members)), jax.tree.leaves(between(zero, members))
+    gap = lambda i: max(float(np.abs(np.asarray(a)[i] - np.asarray(b)[i]).max()) for a, b in zip(held, unheld))
+    assert gap(1) > 1e-5 and gap(0) < 1e-7, (gap(0), gap(1))  # (one iteration of AdamW steps: ~3e-4)
+    no_hold = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{**base, "mi.every": 16, "mi.hold": False}))
+    between = jax.jit(jax.vmap(lambda s, m: no_hold.update(s, m, False)[0].policy_params["net"]))
+    for a, b in zip(jax.tree.leaves(between(state, members)), unheld):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
+    """mi.every = 2 iterations' steps and the unroll of iteration 4 non-finite (debug.nan_mi_at_iteration):
+    it is dropped (mi_dropped, MI shown 0 there), and the iteration after it holds iteration 2's
+    gradient and shows its MI, instead of no penalty and an MI of 0."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    cfg = toy_cfg(**{"train.epochs": 6, "train.log_every": 2, "mi.every": 8, "mi.hold": True,
+                     "debug.nan_mi_at_iteration": 4})  # 4 gradient steps per iteration: unrolls at 0, 2, 4
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
+    state = jax.jit(jax.vmap(algo.init))(members)
+    chunk = jax.jit(jax.vmap(algo.run_chunk))
+    rows = []
+    for _ in range(3):
+        state, m, _ = chunk(state, members)
+        rows.append(m)
+        if len(rows) == 2:
+            held_2 = jax.tree.leaves(state.mi_held)
+    mi, dropped = (np.concatenate([np.asarray(r[k]) for r in rows], 1)[0] for k in ("mi_batch", "mi_dropped"))
+    assert dropped.tolist() == [0, 0, 0, 0, 1, 0] and mi[4] == 0 and mi[2] != 0, (dropped, mi)
+    assert mi[3] == mi[2] and mi[5] == mi[2]
+    assert any(float(np.abs(np.asarray(a)).max()) > 0 for a in held_2)
+    for a, b in zip(jax.tree.leaves(state.mi_held), held_2):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
 
 def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
     """experiments.ant.arm_extras: median heading of the torso's displacement per u, and the gap."""
@@ -416,6 +454,27 @@ def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_pa
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for a, b in zip(jax.tree.leaves(resumed.env_state), jax.tree.leaves(fresh.env_state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_checkpoint_from_before_the_held_mi_fields_still_resumes(tmp_path, degenerate_run):
+    """A checkpoint written before MI-PPO's state gained mi_held / mi_last (its late_fields) resumes:
+    those start from the fresh state, the rest is the checkpoint's; a checkpoint with them keeps them."""
+    from mipriv.checkpoint import save_checkpoint
+    from mipriv.runner import checkpointed_part, missing_late_fields, restore_checkpoint
+
+    algo, _, _, fresh, trained, _, _ = degenerate_run
+    trained = trained.replace(mi_last={"mi": trained.mi_last["mi"] + 1.0, "grad_norm": trained.mi_last["grad_norm"]})
+    save_checkpoint(tmp_path, checkpointed_part(trained, ("env_state", "mi_held", "mi_last")), 4)
+    assert missing_late_fields(tmp_path, algo) == ("mi_held", "mi_last")
+    resumed, it = restore_checkpoint(tmp_path, fresh, algo, keep_env=False)
+    assert it == 4
+    np.testing.assert_array_equal(np.asarray(resumed.mi_last["mi"]), np.asarray(fresh.mi_last["mi"]))
+    for a, b in zip(jax.tree.leaves(resumed.policy_params), jax.tree.leaves(trained.policy_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    save_checkpoint(tmp_path, checkpointed_part(trained, ("env_state",)), 5)
+    assert missing_late_fields(tmp_path, algo) == ()
+    resumed, _ = restore_checkpoint(tmp_path, fresh, algo, keep_env=False)
+    np.testing.assert_array_equal(np.asarray(resumed.mi_last["mi"]), np.asarray(trained.mi_last["mi"]))
 
 
 def test_evaluation_episodes_in_slices_match_one_program():

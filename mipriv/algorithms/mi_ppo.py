@@ -166,6 +166,9 @@ class MIPPO:
     # TrainState fields whose leaves carry the env axis first (per member): the runner's
     # `parallel=data` splits them over devices and replicates the rest
     data_parallel_fields = ("env_state",)
+    # fields added after checkpoints of earlier versions were written: a resume from one of those
+    # starts them from their initial values (mipriv.runner.missing_late_fields)
+    late_fields = ("mi_held", "mi_last")
     METHOD = "ours (PPO + reparameterised truncated MI term, PID lambda; Algorithms 3-4)"
     MI_QUANTITY = "mean I(a_1:t;u_t)"  # full-trajectory MI from a fresh held-out predictor
 
@@ -410,6 +413,9 @@ class MIPPO:
                 ig, kg = x
                 if unroll:
                     c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
+                    if self.mi_cycle > 1:  # a dropped (non-finite) unroll: the last good one's gradient
+                        ok = out["mi_dropped"] == 0
+                        g_mi = jax.tree.map(lambda a, b: jnp.where(ok, a, b), g_mi, state.mi_held)
                 else:  # an iteration between unrolls: the last one's gradient, held from the state
                     g_mi = state.mi_held
                     c, out, _ = grad_step(c, (ig[0], kg[0]), False, g_mi if self.mi_hold else None, True)
@@ -437,6 +443,15 @@ class MIPPO:
                 out, g_held = out
                 mi_held = jax.tree.map(lambda x: x[-1], g_held)
         params, opt_state, pid = carry
+        valid_mi, own_ok = 1.0 - out["mi_dropped"], 1.0 - out["skipped"]
+        masked = lambda x, w: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # mean over the valid steps
+        # this iteration's unrolls (0 where all were dropped, as mi_dropped says); an iteration
+        # without one repeats the last good unroll's, whose held gradient stays in force until the
+        # next good one (a dropped unroll does not zero the penalty of the iterations after it)
+        own = {"mi": masked(out["mi"], valid_mi), "grad_norm": masked(out["mi_grad_norm"], valid_mi)}
+        mi_shown = own if unroll else state.mi_last
+        fresh = jnp.sum(valid_mi) > 0 if self.mi_on and unroll else jnp.asarray(False)
+        mi_last = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), own, state.mi_last)
         new_norm = update_norm(norm, tr.obs) if self.use_norm else norm
         # the fault injection of the failure-path tests (debug.nan_at_iteration)
         bad = jnp.where(state.iteration == self.cfg.debug.nan_at_iteration, jnp.nan, 1.0)
@@ -449,31 +464,23 @@ class MIPPO:
             env_state=env_state,
             key=key,
             iteration=state.iteration + 1,
-            mi_held=state.mi_held,
-            mi_last=state.mi_last,
+            mi_held=mi_held if self.mi_cycle > 1 else state.mi_held,
+            mi_last=mi_last,
         )
         mean = lambda x: jnp.mean(x)
-        valid_mi, own_ok = 1.0 - out["mi_dropped"], 1.0 - out["skipped"]
-        masked = lambda x, w: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # mean over the valid steps
-        if self.mi_on and unroll:
-            mi_last = {"mi": masked(out["mi"], valid_mi), "grad_norm": masked(out["mi_grad_norm"], valid_mi)}
-        else:  # no unroll this iteration: the metrics repeat the last one's
-            mi_last = state.mi_last
-        new_state = new_state.replace(mi_held=mi_held if self.mi_cycle > 1 and unroll else state.mi_held,
-                                      mi_last=mi_last)
         # every gradient step of the iteration non-finite: nothing was learned, so grad_norm is NaN
         # and the run stops with "non-finite grad_norm" (check_finite) instead of stalling silently
         all_skipped = jnp.sum(out["skipped_total"]) >= n_steps
         metrics = {
             "return": jnp.mean(tr.reward) * self.T * bad,  # per-step mean reward x T (episodes span unrolls)
-            "mi_batch": mi_last["mi"],  # truncated MI I of Algorithm 3 (training predictor), nats
+            "mi_batch": mi_shown["mi"],  # truncated MI I of Algorithm 3 (training predictor), nats
             "lam": out["lam"][-1],
             "entropy": mean(out["entropy"]),
             "loss_policy": mean(out["loss_pi"]) * bad,
             "loss_critic": mean(out["loss_v"]),
             "loss_predictor": mean(out["loss_psi"]),
             "grad_norm": jnp.where(all_skipped, jnp.nan, masked(out["grad_norm"], own_ok)),
-            "mi_grad_norm": mi_last["grad_norm"],
+            "mi_grad_norm": mi_shown["grad_norm"],
             "mi_dropped": jnp.sum(out["mi_dropped"]),  # unrolls with a non-finite I or d I / d phi (dropped)
             "steps_skipped": jnp.sum(out["skipped_total"]),  # gradient steps skipped for a non-finite gradient
             "episodes_done": jnp.sum(tr.done),
