@@ -99,9 +99,6 @@ def install_device_put_replicated_shim():
 
 # ------------------------------------------------------------------------- env part
 def make_env(name, backend):
-    from mipriv.envs.brax_compat import install_validate_model_shim
-
-    install_validate_model_shim()  # Brax's own ant off MJX on MuJoCo >= 4.1
     if name == "brax_ant":
         from brax import envs
 
@@ -195,10 +192,6 @@ def bench_brax_ppo(backend, n_envs, batch, minibatches, num_timesteps):
 
     shim = install_device_put_replicated_shim()
     from brax import envs
-
-    from mipriv.envs.brax_compat import install_validate_model_shim
-
-    install_validate_model_shim()  # Brax's own ant off MJX on MuJoCo >= 4.1
     from brax.training.agents.ppo import train as ppo
 
     env = envs.get_environment("ant", backend=backend)
@@ -358,6 +351,10 @@ def ours_size(args) -> list:
 def main(argv=None):
     args = parse(argv)
     import jax
+
+    from mipriv.envs.brax_compat import install_validate_model_shim
+
+    install_validate_model_shim()  # Brax's own ant off MJX on MuJoCo >= 4.1 (every part may build it)
 
     parts = [p for p in args.parts.split(",") if p]
     backends = [b for b in args.backends.split(",") if b]

@@ -88,6 +88,18 @@ def checkpoint_iteration(run_dir: Path) -> int | None:
         raise UserError(f"checkpoint marker {marker} is corrupted") from None
 
 
+def checkpoint_leaf_paths(run_dir: Path) -> list[str] | None:
+    """The leaf paths (``jax.tree_util.keystr``) stored in the run's checkpoint, or None when there
+    is no readable marker (load_checkpoint reports which)."""
+    marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
+    if not marker.exists():
+        return None
+    try:
+        return [leaf["path"] for leaf in json.loads(marker.read_text())["leaves"]]
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
 def checkpoint_members(run_dir: Path) -> list[str]:
     """Labels ("LABEL seed S") of the members stacked in the run's checkpoint ("member i" when its
     meta does not name them); UserError when there is no readable checkpoint marker."""

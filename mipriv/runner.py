@@ -36,7 +36,7 @@ from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError
-from mipriv.checkpoint import CHECKPOINT_DIR, MARKER, load_checkpoint, save_checkpoint
+from mipriv.checkpoint import checkpoint_leaf_paths, load_checkpoint, save_checkpoint
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
@@ -267,13 +267,9 @@ def checkpointed_part(state, fields: tuple):
 def checkpoint_holds_env(run_dir, algo) -> bool | None:
     """Whether the run's checkpoint holds the environments' states (``checkpoint_env=true``); None
     when the algorithm has none, or there is no readable marker (load_checkpoint reports that)."""
-    marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
     fields = env_fields(algo, False)
-    if not fields or not marker.exists():
-        return None
-    try:
-        paths = [leaf["path"] for leaf in json.loads(marker.read_text())["leaves"]]
-    except (ValueError, KeyError, TypeError):
+    paths = checkpoint_leaf_paths(run_dir) if fields else None
+    if paths is None:
         return None
     return any(f".{f}" in p for p in paths for f in fields)
 
@@ -309,13 +305,9 @@ def missing_late_fields(run_dir, algo) -> tuple:
     (``algo.late_fields``, e.g. MI-PPO's held MI gradient) that ``run_dir``'s checkpoint lacks: a
     resume takes them from the fresh state (their initial values) instead of refusing the checkpoint."""
     fields = tuple(getattr(algo, "late_fields", ()))
-    marker = Path(run_dir) / CHECKPOINT_DIR / MARKER
-    if not fields or not marker.exists():
+    paths = checkpoint_leaf_paths(run_dir) if fields else None
+    if paths is None:
         return ()
-    try:
-        paths = [leaf["path"] for leaf in json.loads(marker.read_text())["leaves"]]
-    except (ValueError, KeyError, TypeError):
-        return ()  # load_checkpoint reports the corrupted marker
     return tuple(f for f in fields if not any(p.startswith(f".{f}") for p in paths))
 
 

@@ -196,7 +196,7 @@ class MIPPO:
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.psi_every = int(m.predictor_every)
-        self.steps_per_iteration = int(p.update_epochs) * int(p.num_minibatches)
+        self.steps_per_iteration = self.epochs_per_batch * self.M
         # mi.every > gradient steps per iteration: one unroll per `mi_cycle` iterations (1 otherwise)
         self.mi_cycle = max(1, self.mi_every // self.steps_per_iteration) if self.mi_on else 1
         self.mi_remat = bool(m.remat)
@@ -386,7 +386,7 @@ class MIPPO:
                    "mi_dropped": 1.0 - mi_ok.astype(jnp.float32), "skipped": 1.0 - step_ok.astype(jnp.float32)}
             return (params, opt_state, pid), out, g_mi
 
-        n_steps = self.epochs_per_batch * self.M
+        n_steps = self.steps_per_iteration
         perms = jax.vmap(lambda kk: jax.random.permutation(kk, self.N))(jax.random.split(k_perm, self.epochs_per_batch))
         idxs = perms.reshape(n_steps, self.N // self.M)
         keys = jax.random.split(k_steps, n_steps)
