@@ -43,7 +43,8 @@ def parse(argv=None):
     p.add_argument("--batch", type=int, default=2048, help="PPO batch size (brax.training's meaning)")
     p.add_argument("--minibatches", type=int, default=32)
     p.add_argument("--env-steps", type=int, default=100, help="steps per timed env rollout (env part)")
-    p.add_argument("--env-names", default="brax_ant,turning_ant,multi_pusher")
+    p.add_argument("--env-names", default="brax_ant,turning_ant,multi_pusher",
+                   help="comma-separated; our envs take @barrier / @nobarrier (env.rotation_barrier)")
     p.add_argument("--grad-k", default="10", help="k-step gradient checks (grad part), comma-separated")
     p.add_argument("--grad-envs", type=int, default=128)
     p.add_argument("--brax-steps", type=int, default=6_000_000, help="num_timesteps of the brax.training run")
@@ -99,13 +100,19 @@ def install_device_put_replicated_shim():
 
 # ------------------------------------------------------------------------- env part
 def make_env(name, backend):
+    """``name``: brax_ant | turning_ant | multi_pusher, our envs optionally with ``@barrier`` /
+    ``@nobarrier`` (env.rotation_barrier forced on / off; by default on only on a CPU)."""
     if name == "brax_ant":
         from brax import envs
 
         return envs.get_environment("ant", backend=backend)
     from mipriv.envs.robotics import MultiPusher, TurningAnt
 
-    return {"turning_ant": TurningAnt, "multi_pusher": MultiPusher}[name](backend=backend)
+    base, _, barrier = name.partition("@")
+    if barrier not in ("", "barrier", "nobarrier"):
+        raise SystemExit(f"--env-names: unknown suffix @{barrier} (use @barrier or @nobarrier)")
+    kwargs = {} if not barrier else {"rotation_barrier": barrier == "barrier"}
+    return {"turning_ant": TurningAnt, "multi_pusher": MultiPusher}[base](backend=backend, **kwargs)
 
 
 def bench_env(name, backend, n_envs, n_steps, repeats=3):

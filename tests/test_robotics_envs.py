@@ -113,6 +113,50 @@ def test_multi_pusher_arm_is_brax_pushers_with_a_shallow_body_tree():
             np.testing.assert_allclose(d_ours.geom(geom).xmat, d_ref.geom(geom).xmat, atol=1e-6)
 
 
+def test_rotation_barrier_is_on_for_mjx_on_cpu_and_only_while_the_physics_is_traced():
+    """mipriv/envs/mjx_compat.py: MJX's quat_mul passes an optimization barrier inside the envs' physics
+    (XLA:CPU otherwise recomputes the arm's rotation chain), and nowhere else."""
+    from mujoco.mjx._src import math as mjx_math
+
+    from mipriv.envs import mjx_compat
+
+    assert jax.default_backend() == "cpu" and mjx_compat.default_rotation_barrier()
+    assert MultiPusher(backend="mjx").rotation_barrier and TurningAnt(backend="mjx").rotation_barrier
+    assert not MultiPusher(backend="mjx", rotation_barrier=False).rotation_barrier
+    assert not MultiPusher(backend="generalized").rotation_barrier  # brax's own math: not MJX's
+    original = mjx_math.quat_mul
+
+    def primitives(env):
+        s = env.reset(jax.random.PRNGKey(0))
+        jaxpr = jax.make_jaxpr(env.step)(s, jnp.zeros(env.action_size))
+        return str(jaxpr)
+
+    assert "optimization_barrier" in primitives(MultiPusher(backend="mjx"))
+    assert "optimization_barrier" not in primitives(MultiPusher(backend="mjx", rotation_barrier=False))
+    assert mjx_math.quat_mul is original  # restored after tracing
+    with mjx_compat.rotation_barrier():
+        with mjx_compat.rotation_barrier():  # nested: one barrier, not two
+            patched = mjx_math.quat_mul
+        assert mjx_math.quat_mul is patched
+    assert mjx_math.quat_mul is original
+
+
+def test_rotation_barrier_leaves_the_pusher_physics_unchanged():
+    """The barrier is the identity: 5 steps of 2 multi-pusher envs agree with and without it."""
+    def rollout(env):
+        def run(key):
+            s = jax.vmap(env.reset)(jax.random.split(key, 2))
+            acts = jax.random.uniform(jax.random.PRNGKey(1), (5, 2, env.action_size), minval=-1, maxval=1)
+            s, obs = jax.lax.scan(lambda s, a: (lambda n: (n, n.obs))(jax.vmap(env.step)(s, a)), s, acts)
+            return obs
+        return np.asarray(jax.jit(run)(jax.random.PRNGKey(0)))
+
+    with_barrier = rollout(MultiPusher(backend="mjx", rotation_barrier=True))
+    without = rollout(MultiPusher(backend="mjx", rotation_barrier=False))
+    assert np.all(np.isfinite(with_barrier)) and np.abs(with_barrier[-1] - with_barrier[0]).max() > 1e-3
+    np.testing.assert_allclose(with_barrier, without, rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.slow
 def test_turning_ant_gradients_and_reward_axis():
     env = TurningAnt(backend="mjx")
@@ -139,6 +183,9 @@ def test_multi_pusher_gradients_and_active_ball():
     assert np.linalg.norm(ball0[:2] - ball1[:2]) > 1e-3  # two balls, drawn independently
     np.testing.assert_allclose(metrics["reward_dist"][0, 0], -np.linalg.norm(ball0 - goal), rtol=1e-4)
     np.testing.assert_allclose(metrics["reward_dist"][1, 0], -np.linalg.norm(ball1 - goal), rtol=1e-4)
+    assert env.rotation_barrier  # on CPU: the gradient through the fusion barrier is the plain one
+    *_, g_plain = _grads_both_u(MultiPusher(backend="mjx", rotation_barrier=False))
+    np.testing.assert_allclose(g, g_plain, rtol=1e-4, atol=1e-6 * np.abs(g_plain).max())
 
 
 @pytest.mark.slow

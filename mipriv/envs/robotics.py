@@ -24,6 +24,9 @@ body with two hinges. On MJX the forward kinematics of a 10-deep chain, vmapped,
 (XLA fusion recomputes each parent transform) into a program that ran at 5 env steps/s on a
 2-core CPU; the shallow tree runs at ~1300 (tests/test_robotics_envs.py checks the depth). The
 only physical change: the small ``ef`` / ``wf`` capsules now also turn with the roll joints.
+On XLA:CPU the recomputation still cost ~15x on the shallow tree (jax 0.10, mujoco-mjx 4.1); the
+envs' physics is therefore traced with a fusion barrier after each quaternion product there
+(``env.rotation_barrier``, :mod:`mipriv.envs.mjx_compat`).
 
 :class:`EpisodeEnv` adds the episode structure training needs: a step counter t, a time
 limit (episode length T), and auto-reset that restores the episode's first physics state
@@ -35,7 +38,7 @@ the MI term (Algorithm 3) use the un-wrapped env's ``step`` and mask after ``don
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import flax.struct as struct
 import jax
@@ -47,6 +50,7 @@ from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
 from mipriv.envs.brax_compat import install_validate_model_shim
+from mipriv.envs.mjx_compat import resolve_rotation_barrier, rotation_barrier
 from mipriv.errors import UserError
 
 install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1 (no-op otherwise)
@@ -73,14 +77,30 @@ def _set_u(state: State, u) -> State:
     return state.replace(obs=state.obs.at[-1].set(u.astype(state.obs.dtype)), info=info)
 
 
-class TurningAnt(Ant):
+class _RotationBarrierPhysics:
+    """Traces the physics (``pipeline_init`` / ``pipeline_step``) inside :func:`rotation_barrier`
+    when ``self.rotation_barrier`` is set (MJX on XLA:CPU; see :mod:`mipriv.envs.mjx_compat`)."""
+
+    rotation_barrier = False
+
+    def pipeline_init(self, q, qd, act=None, ctrl=None):
+        with rotation_barrier(self.rotation_barrier):
+            return super().pipeline_init(q, qd, act, ctrl)
+
+    def pipeline_step(self, pipeline_state, action):
+        with rotation_barrier(self.rotation_barrier):
+            return super().pipeline_step(pipeline_state, action)
+
+
+class TurningAnt(_RotationBarrierPhysics, Ant):
     """Brax ``Ant`` whose forward direction (x if u = 1, y if u = 0) is the sensitive state."""
 
     num_u = 2
 
-    def __init__(self, backend: str = "mjx", **kwargs):
+    def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None, **kwargs):
         super().__init__(backend=backend, **kwargs)  # Brax's Ant already sets the MJX options above
         self.backend_name = backend
+        self.rotation_barrier = backend == "mjx" and resolve_rotation_barrier(rotation_barrier)
 
     def reset(self, rng: jax.Array) -> State:
         k_u, k_env = jax.random.split(rng)
@@ -106,13 +126,13 @@ class TurningAnt(Ant):
         return pipeline_state.x.pos[0, :2]
 
 
-class MultiPusher(PipelineEnv):
+class MultiPusher(_RotationBarrierPhysics, PipelineEnv):
     """Brax ``Pusher`` with two balls; u says which ball is active (paper section 5.5)."""
 
     num_u = 2
     GOAL_XY = (0.45, -0.05)  # the goal body's world xy in multi_pusher.xml (reset leaves its slides at 0)
 
-    def __init__(self, backend: str = "mjx", **kwargs):
+    def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None, **kwargs):
         sys = mjcf.load(str(ASSETS / "multi_pusher.xml"))
         n_frames = 5
         if backend in ("spring", "positional"):  # as Brax's Pusher
@@ -124,6 +144,7 @@ class MultiPusher(PipelineEnv):
         kwargs["n_frames"] = kwargs.get("n_frames", n_frames)
         super().__init__(sys=sys, backend=backend, **kwargs)
         self.backend_name = backend
+        self.rotation_barrier = backend == "mjx" and resolve_rotation_barrier(rotation_barrier)
         names = self.sys.link_names
         self._tips_arm_idx = names.index("r_wrist_flex_link")  # tips_arm is fused into it (as in Brax)
         self._object_idx = jnp.array([names.index("object"), names.index("object2")])
@@ -235,9 +256,10 @@ ENV_CLASSES = {"ant": TurningAnt, "pusher": MultiPusher}
 
 
 def make_robotics_env(cfg) -> EpisodeEnv:
-    """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon)."""
+    """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon, rotation_barrier)."""
     if cfg.backend not in BACKENDS:
         raise UserError(f"env.backend must be one of {BACKENDS}, got {cfg.backend!r}")
     if cfg.horizon < 1:
         raise UserError(f"env.horizon must be >= 1, got {cfg.horizon}")
-    return EpisodeEnv(ENV_CLASSES[cfg.kind](backend=str(cfg.backend)), int(cfg.horizon))
+    env = ENV_CLASSES[cfg.kind](backend=str(cfg.backend), rotation_barrier=getattr(cfg, "rotation_barrier", None))
+    return EpisodeEnv(env, int(cfg.horizon))
