@@ -37,6 +37,22 @@ def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, mes
     assert not (tmp_path / "r").exists()  # rejected before a run directory is made
 
 
+def test_pusher_on_cpu_with_many_envs_warns_of_the_stall(capsys):
+    from omegaconf import OmegaConf
+
+    from mipriv.experiments.robotics import warn_cpu_pusher_stall
+
+    cfg = lambda kind, backend, n: OmegaConf.create({"env": {"kind": kind, "backend": backend},
+                                                     "ppo": {"num_envs": n}})
+    assert warn_cpu_pusher_stall(cfg("pusher", "mjx", 512))
+    err = capsys.readouterr().err
+    assert err.startswith("mipriv: warning: ppo.num_envs=512") and "<=256" in err and err.count("\n") == 1
+    assert not warn_cpu_pusher_stall(cfg("pusher", "mjx", 256))
+    assert not warn_cpu_pusher_stall(cfg("ant", "mjx", 4096))
+    assert not warn_cpu_pusher_stall(cfg("pusher", "generalized", 512))
+    assert capsys.readouterr().err == ""
+
+
 @pytest.mark.slow
 def test_ant_smoke_run_plot_audit_report(tmp_path):
     run_dir = tmp_path / "ant"
