@@ -24,7 +24,7 @@ body with two hinges. On MJX the forward kinematics of a 10-deep chain, vmapped,
 (XLA fusion recomputes each parent transform) into a program that ran at 5 env steps/s on a
 2-core CPU; the shallow tree runs at ~1300 (tests/test_robotics_envs.py checks the depth). The
 only physical change: the small ``ef`` / ``wf`` capsules now also turn with the roll joints.
-On XLA:CPU the recomputation still cost ~15x on the shallow tree (jax 0.10, mujoco-mjx 4.1); the
+On XLA:CPU the recomputation still cost ~20x on the shallow tree (jax 0.10, mujoco-mjx 4.1); the
 envs' physics is therefore traced with a fusion barrier after each quaternion product there
 (``env.rotation_barrier``, :mod:`mipriv.envs.mjx_compat`).
 
