@@ -82,7 +82,7 @@ class RoboticsEnvConfig:
     backend: str = "mjx"  # mjx | generalized | positional
     horizon: int = 100  # episode length T
     # MJX only: a fusion barrier after each quaternion product of the kinematics (identity; keeps
-    # XLA:CPU from recomputing the arm's rotation chain, 15x faster pusher steps there).
+    # XLA:CPU from recomputing the arm's rotation chain, ~20x faster pusher steps there).
     # null: on when JAX's default backend is the CPU (mipriv/envs/mjx_compat.py)
     rotation_barrier: Optional[bool] = None
 

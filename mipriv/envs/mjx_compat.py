@@ -7,10 +7,11 @@ a quaternion product reads all four entries of its inputs, recomputes each paren
 its sines) once per consumer: the work grows about 4x per hinge along a chain. On the multi-pusher's
 arm (7 hinges in a chain) the vmapped kinematics of 64 envs take ~35 ms, against ~0.8 ms for the
 ant's (two hinges per leg). ``jax.lax.optimization_barrier`` on each product's result makes XLA
-compute it once and read it: measured on the 2-core CPU (jax 0.10.2, mujoco-mjx 4.1, 64 envs),
-multi-pusher env stepping goes from 364 to 5,626 env steps/s and a k = 10 reverse-mode rollout from
-3.4 s to 0.46 s, to the same values (the barrier is the identity, with the identity as derivative);
-the ant is no slower. The GPU's fusion heuristics do not show the blow-up (the pusher stepped at
+compute it once and read it: measured on the 2-core CPU (jax 0.10.2, mujoco-mjx 4.1;
+``benchmarks/cpu_runs/2026-12-16_cpu_rotation_barrier.json``), multi-pusher env stepping goes from
+340 to 7,249 env steps/s at 64 envs and a k = 10 reverse-mode rollout of 16 envs from 0.82 s to
+0.17 s, to the same values (the barrier is the identity, with the identity as derivative); the ant
+is no slower. The GPU's fusion heuristics do not show the blow-up (the pusher stepped at
 ~1M env steps/s on an H100/H200), so by default the barrier is used only when JAX's default backend
 is the CPU (``env.rotation_barrier``).
 
