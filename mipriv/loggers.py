@@ -11,12 +11,13 @@ from __future__ import annotations
 import csv
 import json
 import re
-import sys
 import warnings
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
+
+from mipriv.errors import warn
 
 # ----------------------------------------------------------------------------- rows
 
@@ -246,7 +247,7 @@ class RerunLogger:
         try:
             import rerun as rr
         except ImportError:  # rerun-sdk is a dependency; a machine without it still trains
-            print(f"mipriv: warning: rerun-sdk is not installed; {path.name} is not written", file=sys.stderr)
+            warn(f"rerun-sdk is not installed; {path.name} is not written")
             self.rec = None
             return
         self.rr = rr

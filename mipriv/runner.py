@@ -35,7 +35,7 @@ from flax.traverse_util import flatten_dict
 from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
-from mipriv.errors import RunFailure, UserError
+from mipriv.errors import RunFailure, UserError, warn
 from mipriv.checkpoint import checkpoint_leaf_paths, load_checkpoint, save_checkpoint
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
@@ -383,6 +383,9 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     devices = member_devices(int(cfg.devices))
     data_parallel = str(cfg.parallel) == "data" and len(devices) > 1
     members, sharding = place_members(stack_members(specs, cfg.lagrange.dual_lr), [] if data_parallel else devices)
+    caution = getattr(algo, "training_warning", lambda: None)()  # e.g. MI-PPO's CPU stall warning
+    if caution:
+        warn(caution)
     init = jax.jit(jax.vmap(algo.init))
     run_chunk = jax.jit(jax.vmap(algo.run_chunk))
     progress = Progress(name, specs, algo.epochs, cfg.progress)
@@ -442,8 +445,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     train_s = time.time() - t1
     note = progress.nonfinite_note()
     if note:  # the guards kept training going; say so (per iteration: metrics.csv)
-        print(f"mipriv: warning: {note} (all members; per iteration in metrics.csv)",
-              file=sys.stderr, flush=True)
+        warn(f"{note} (all members; per iteration in metrics.csv)")
 
     t2 = time.time()
     evaluation = jax.device_get(eval_compiled.result()(state.policy_params, eval_keys))

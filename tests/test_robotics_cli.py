@@ -38,19 +38,21 @@ def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, mes
 
 
 def test_pusher_on_cpu_with_many_envs_warns_of_the_stall(capsys):
+    """MI-PPO's training_warning, which the runner prints (mipriv.errors.warn) before training only
+    (not in `mipriv evaluate` / `audit`, which build the same algorithm)."""
     from omegaconf import OmegaConf
 
-    from mipriv.experiments.robotics import warn_cpu_pusher_stall
+    from mipriv.algorithms.mi_ppo import cpu_stall_warning
+    from mipriv.errors import warn
 
     cfg = lambda kind, backend, n: OmegaConf.create({"env": {"kind": kind, "backend": backend},
                                                      "ppo": {"num_envs": n}})
-    assert warn_cpu_pusher_stall(cfg("pusher", "mjx", 512))
+    warn(cpu_stall_warning(cfg("pusher", "mjx", 512)))
     err = capsys.readouterr().err
     assert err.startswith("mipriv: warning: ppo.num_envs=512") and "<=256" in err and err.count("\n") == 1
-    assert not warn_cpu_pusher_stall(cfg("pusher", "mjx", 256))
-    assert not warn_cpu_pusher_stall(cfg("ant", "mjx", 4096))
-    assert not warn_cpu_pusher_stall(cfg("pusher", "generalized", 512))
-    assert capsys.readouterr().err == ""
+    assert cpu_stall_warning(cfg("pusher", "mjx", 256)) is None
+    assert cpu_stall_warning(cfg("ant", "mjx", 4096)) is None
+    assert cpu_stall_warning(cfg("pusher", "generalized", 512)) is None
 
 
 @pytest.mark.slow

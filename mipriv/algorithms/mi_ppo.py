@@ -149,15 +149,30 @@ def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
     return adv, adv + tr.value
 
 
+# envs per XLA:CPU program below the stall: programs stepping >= 512 MJX multi-pusher envs were seen to
+# stop with every thread idle (jax 0.10.2; README, benchmarks/RESULTS.md sessions 9 and 15)
+CPU_SAFE_ENVS = 256
+
+
 def eval_chunk(chunk) -> int:
     """Envs per slice of the evaluation episodes (``eval.chunk``; 0 = one program for all of them).
 
-    null picks 256 on CPU: there one XLA program stepping >= 512 MJX multi-pusher envs was seen to
-    stall with every thread idle (jax 0.10.2; README, benchmarks/RESULTS.md session 9); GPUs are
-    not affected, so they get one program."""
+    null picks :data:`CPU_SAFE_ENVS` on CPU (the stall); GPUs are not affected, so they get one program."""
     if chunk is None:
-        return 256 if jax.default_backend() == "cpu" else 0
+        return CPU_SAFE_ENVS if jax.default_backend() == "cpu" else 0
     return int(chunk)
+
+
+def cpu_stall_warning(cfg) -> str | None:
+    """The warning before training a multi-pusher on MJX on a CPU with more than :data:`CPU_SAFE_ENVS`
+    envs per member: such programs of 512 envs stalled after 0-3 iterations in 7 of 9 runs (session 15)."""
+    n = int(cfg.ppo.num_envs)
+    if not (cfg.env.kind == "pusher" and cfg.env.backend == "mjx" and n > CPU_SAFE_ENVS
+            and jax.default_backend() == "cpu"):
+        return None
+    return (f"ppo.num_envs={n} multi-pusher envs on MJX on a CPU: programs of 512 or more were seen to stall "
+            f"here (every thread idle, no error); use ppo.num_envs<={CPU_SAFE_ENVS} on CPU, fewer when several "
+            "arms or seeds train together")
 
 
 class MIPPO:
@@ -227,6 +242,10 @@ class MIPPO:
         """The reparameterised policy a = tanh(loc + scale * zeta) as a function of (obs, zeta)."""
         norm = jax.lax.stop_gradient(norm)
         return lambda obs, zeta: jnp.tanh(sum_loc_scale(self.dist(net, norm, obs), zeta))
+
+    def training_warning(self) -> str | None:
+        """A line the runner prints before training (:func:`cpu_stall_warning`), or None."""
+        return cpu_stall_warning(self.cfg)
 
     # -------------------------------------------------------------------- init
     def init(self, member) -> TrainState:

@@ -16,32 +16,10 @@ PAPER_NOTE = ("the paper reports these experiments as figures only (Figures 3-4,
               "its runs used 5e9 environment steps")
 
 
-CPU_SAFE_PUSHER_ENVS = 256  # per program; see warn_cpu_pusher_stall
-
-
-def warn_cpu_pusher_stall(cfg) -> bool:
-    """Warn (stderr) before a multi-pusher run on MJX on a CPU with more than 256 envs per member:
-    with jax 0.10.2 such XLA:CPU programs of 512 envs stalled (every thread idle, no error) after 0-3
-    iterations in 7 of 9 runs (benchmarks/RESULTS.md, session 15). Returns whether it warned."""
-    import sys
-
-    import jax
-
-    n = int(cfg.ppo.num_envs)
-    if not (cfg.env.kind == "pusher" and cfg.env.backend == "mjx" and n > CPU_SAFE_PUSHER_ENVS
-            and jax.default_backend() == "cpu"):
-        return False
-    print(f"mipriv: warning: ppo.num_envs={n} multi-pusher envs on MJX on a CPU: programs of 512 or more "
-          f"were seen to stall here (every thread idle, no error); use ppo.num_envs<={CPU_SAFE_PUSHER_ENVS} "
-          "on CPU, fewer when several arms or seeds train together", file=sys.stderr)
-    return True
-
-
 def build(cfg):
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.envs import make_env
 
-    warn_cpu_pusher_stall(cfg)
     env = make_env(cfg.env)
     return env, MIPPO(env, cfg)
 
