@@ -44,7 +44,8 @@ def parse(argv=None):
     p.add_argument("--minibatches", type=int, default=32)
     p.add_argument("--env-steps", type=int, default=100, help="steps per timed env rollout (env part)")
     p.add_argument("--env-names", default="brax_ant,turning_ant,multi_pusher",
-                   help="comma-separated; our envs take @barrier / @nobarrier (env.rotation_barrier)")
+                   help="comma-separated; our envs take @barrier / @nobarrier (env.rotation_barrier) and "
+                        "@inline / @lapack (env.inline_cholesky), joined with + (e.g. multi_pusher@barrier+lapack)")
     p.add_argument("--grad-k", default="10", help="k-step gradient checks (grad part), comma-separated")
     p.add_argument("--grad-envs", type=int, default=128)
     p.add_argument("--brax-steps", type=int, default=6_000_000, help="num_timesteps of the brax.training run")
@@ -99,19 +100,28 @@ def install_device_put_replicated_shim():
 
 
 # ------------------------------------------------------------------------- env part
+ENV_SUFFIXES = {"barrier": ("rotation_barrier", True), "nobarrier": ("rotation_barrier", False),
+                "inline": ("inline_cholesky", True), "lapack": ("inline_cholesky", False)}
+
+
 def make_env(name, backend):
-    """``name``: brax_ant | turning_ant | multi_pusher, our envs optionally with ``@barrier`` /
-    ``@nobarrier`` (env.rotation_barrier forced on / off; by default on only on a CPU)."""
+    """``name``: brax_ant | turning_ant | multi_pusher, our envs optionally with ``@`` and '+'-joined
+    suffixes: ``barrier`` / ``nobarrier`` (env.rotation_barrier forced on / off) and ``inline`` /
+    ``lapack`` (env.inline_cholesky forced on / off); unset ones take the env's defaults (both on
+    only on a CPU, inline only with jaxlib < 0.11). E.g. ``multi_pusher@barrier+lapack``."""
     if name == "brax_ant":
         from brax import envs
 
         return envs.get_environment("ant", backend=backend)
     from mipriv.envs.robotics import MultiPusher, TurningAnt
 
-    base, _, barrier = name.partition("@")
-    if barrier not in ("", "barrier", "nobarrier"):
-        raise SystemExit(f"--env-names: unknown suffix @{barrier} (use @barrier or @nobarrier)")
-    kwargs = {} if not barrier else {"rotation_barrier": barrier == "barrier"}
+    base, _, suffix = name.partition("@")
+    kwargs = {}
+    for part in filter(None, suffix.split("+")):
+        if part not in ENV_SUFFIXES:
+            raise SystemExit(f"--env-names: unknown suffix {part!r} in {name!r} (use {', '.join(ENV_SUFFIXES)})")
+        key, value = ENV_SUFFIXES[part]
+        kwargs[key] = value
     return {"turning_ant": TurningAnt, "multi_pusher": MultiPusher}[base](backend=backend, **kwargs)
 
 

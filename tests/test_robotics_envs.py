@@ -157,6 +157,75 @@ def test_rotation_barrier_leaves_the_pusher_physics_unchanged():
     np.testing.assert_allclose(with_barrier, without, rtol=1e-4, atol=1e-5)
 
 
+def test_inline_cholesky_matches_jax_scipy_values_triangles_and_gradients():
+    """mipriv/envs/mjx_compat.py's cho_factor / cho_solve (no LAPACK custom call) against jax.scipy.linalg:
+    the factor reads the same triangle (junk in the other one is ignored), solves with vector and matrix
+    right-hand sides agree, and so do gradients through an SPD matrix built from parameters."""
+    import jax.scipy.linalg as jsl
+
+    from mipriv.envs import mjx_compat as mc
+
+    rng = np.random.default_rng(0)
+    for n in (1, 4, 13):
+        m = jnp.asarray(rng.normal(size=(n, n)), jnp.float32)
+        spd = lambda m: m @ m.T + n * jnp.eye(n)
+        junk = jnp.asarray(rng.normal(size=(n, n)), jnp.float32)
+        b = jnp.asarray(rng.normal(size=(n,)), jnp.float32)
+        bm = jnp.asarray(rng.normal(size=(n, 3)), jnp.float32)
+        for lower in (False, True):
+            a = spd(m) + (jnp.triu(junk, 1) if lower else jnp.tril(junk, -1))  # junk where it is not read
+            c, c_ref = mc.cho_factor(a, lower=lower)[0], jsl.cho_factor(a, lower=lower)[0]
+            np.testing.assert_allclose(c, c_ref, rtol=1e-5, atol=1e-5)
+            for rhs in (b, bm):
+                np.testing.assert_allclose(mc.cho_solve((c, lower), rhs), jsl.cho_solve((c_ref, lower), rhs),
+                                           rtol=1e-4, atol=1e-5)
+            f = lambda m, b, lib: jnp.sum(jnp.sin(lib.cho_solve(lib.cho_factor(spd(m), lower=lower), b)))
+            g = jax.grad(f, argnums=(0, 1))(m, b, mc)
+            g_ref = jax.grad(f, argnums=(0, 1))(m, b, jsl)
+            for x, y in zip(g, g_ref):
+                np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5 * float(np.abs(y).max()))
+    batched = jax.vmap(lambda a: mc.cho_factor(a, lower=True)[0])(jnp.stack([spd(m), 2.0 * spd(m)]))
+    np.testing.assert_allclose(batched[1], np.sqrt(2.0) * batched[0], rtol=1e-5)
+
+
+def test_inline_cholesky_replaces_lapack_in_the_physics_only_while_traced():
+    """On CPU with jaxlib < 0.11 (whose batched LAPACK kernels deadlock XLA:CPU's pool: the >= 512 pusher
+    env stall) the envs' MJX physics traces with no cholesky / triangular_solve primitive; off, it has
+    them; jax.scipy.linalg is restored after tracing; 5 steps of 2 pusher envs agree either way (to the
+    rounding of the contact solve)."""
+    import jax.scipy.linalg as jsl
+
+    from mipriv.envs import mjx_compat
+
+    original = jsl.cho_factor, jsl.cho_solve
+    assert mjx_compat.default_inline_cholesky() == (jax.default_backend() == "cpu"
+                                                    and mjx_compat._jaxlib_version() < (0, 11))
+    assert MultiPusher(backend="mjx", inline_cholesky=True).inline_cholesky
+    assert not MultiPusher(backend="generalized", inline_cholesky=True).inline_cholesky  # brax's own solver
+
+    def jaxpr(env):
+        s = env.reset(jax.random.PRNGKey(0))
+        return str(jax.make_jaxpr(env.step)(s, jnp.zeros(env.action_size)))
+
+    on, off = jaxpr(MultiPusher(backend="mjx", inline_cholesky=True)), jaxpr(MultiPusher(backend="mjx", inline_cholesky=False))
+    assert "cholesky" not in on and "triangular_solve" not in on
+    assert "cholesky" in off and "triangular_solve" in off
+    assert (jsl.cho_factor, jsl.cho_solve) == original
+
+    def rollout(env):
+        def run(key):
+            s = jax.vmap(env.reset)(jax.random.split(key, 2))
+            acts = jax.random.uniform(jax.random.PRNGKey(1), (5, 2, env.action_size), minval=-1, maxval=1)
+            s, obs = jax.lax.scan(lambda s, a: (lambda n: (n, n.obs))(jax.vmap(env.step)(s, a)), s, acts)
+            return obs
+        return np.asarray(jax.jit(run)(jax.random.PRNGKey(0)))
+
+    inline = rollout(MultiPusher(backend="mjx", inline_cholesky=True))
+    lapack = rollout(MultiPusher(backend="mjx", inline_cholesky=False))
+    assert np.all(np.isfinite(inline)) and np.abs(inline[-1] - inline[0]).max() > 1e-3
+    np.testing.assert_allclose(inline, lapack, rtol=1e-3, atol=2e-3)
+
+
 @pytest.mark.slow
 def test_turning_ant_gradients_and_reward_axis():
     env = TurningAnt(backend="mjx")

@@ -52,6 +52,7 @@ import flax.linen as nn
 import flax.struct as struct
 import jax
 import jax.numpy as jnp
+import jaxlib
 import optax
 
 from mipriv.algorithms.score_pg import global_norm, scan_iterations
@@ -149,30 +150,43 @@ def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
     return adv, adv + tr.value
 
 
-# envs per XLA:CPU program below the stall: programs stepping >= 512 MJX multi-pusher envs were seen to
-# stop with every thread idle (jax 0.10.2; README, benchmarks/RESULTS.md sessions 9 and 15)
+# envs per XLA:CPU program below the stall that jaxlib 0.10's batched LAPACK kernels cause (they block
+# XLA's intra-op pool; programs stepping >= 512 MJX multi-pusher envs stopped with every thread idle;
+# mipriv/envs/mjx_compat.py, benchmarks/RESULTS.md sessions 9, 15 and 17). Only needed with
+# env.inline_cholesky off, which keeps those kernels in the physics.
 CPU_SAFE_ENVS = 256
 
 
-def eval_chunk(chunk) -> int:
+def lapack_stall_possible(env_cfg) -> bool:
+    """True where MJX's physics still calls jaxlib's LAPACK kernels on a jaxlib that deadlocks on them:
+    MJX on a CPU with jaxlib < 0.11 and ``env.inline_cholesky`` turned off."""
+    if getattr(env_cfg, "backend", None) != "mjx":
+        return False
+    from mipriv.envs.mjx_compat import default_inline_cholesky, resolve_inline_cholesky  # needs mujoco
+
+    return default_inline_cholesky() and not resolve_inline_cholesky(getattr(env_cfg, "inline_cholesky", None))
+
+
+def eval_chunk(chunk, env_cfg=None) -> int:
     """Envs per slice of the evaluation episodes (``eval.chunk``; 0 = one program for all of them).
 
-    null picks :data:`CPU_SAFE_ENVS` on CPU (the stall); GPUs are not affected, so they get one program."""
+    null picks :data:`CPU_SAFE_ENVS` where :func:`lapack_stall_possible`, else one program."""
     if chunk is None:
-        return CPU_SAFE_ENVS if jax.default_backend() == "cpu" else 0
+        return CPU_SAFE_ENVS if env_cfg is not None and lapack_stall_possible(env_cfg) else 0
     return int(chunk)
 
 
 def cpu_stall_warning(cfg) -> str | None:
-    """The warning before training a multi-pusher on MJX on a CPU with more than :data:`CPU_SAFE_ENVS`
-    envs per member: such programs of 512 envs stalled after 0-3 iterations in 7 of 9 runs (session 15)."""
+    """The warning before training a multi-pusher with more than :data:`CPU_SAFE_ENVS` envs per member
+    where :func:`lapack_stall_possible`: such programs of 512 envs stalled after 0-3 iterations in 7 of
+    9 runs (session 15; the cause, session 17: jaxlib 0.10's batched Cholesky blocking XLA's pool)."""
     n = int(cfg.ppo.num_envs)
-    if not (cfg.env.kind == "pusher" and cfg.env.backend == "mjx" and n > CPU_SAFE_ENVS
-            and jax.default_backend() == "cpu"):
+    if not (cfg.env.kind == "pusher" and n > CPU_SAFE_ENVS and lapack_stall_possible(cfg.env)):
         return None
-    return (f"ppo.num_envs={n} multi-pusher envs on MJX on a CPU: programs of 512 or more were seen to stall "
-            f"here (every thread idle, no error); use ppo.num_envs<={CPU_SAFE_ENVS} on CPU, fewer when several "
-            "arms or seeds train together")
+    return (f"env.inline_cholesky=false with ppo.num_envs={n} multi-pusher envs on MJX on a CPU: jaxlib "
+            f"{jaxlib.__version__}'s batched LAPACK kernels deadlock XLA:CPU's thread pool in programs of "
+            f"512 or more (every thread idle, no error); leave env.inline_cholesky at its default or use "
+            f"ppo.num_envs<={CPU_SAFE_ENVS}")
 
 
 class MIPPO:
@@ -202,7 +216,7 @@ class MIPPO:
         self.env_steps_per_iteration = self.N * self.L
         self.epochs = int(cfg.train.epochs)
         self.chunk = int(cfg.train.log_every)
-        self.eval_chunk = eval_chunk(cfg.eval.chunk)
+        self.eval_chunk = eval_chunk(cfg.eval.chunk, cfg.env)
         self.use_norm = bool(p.normalize_obs)
         self.mi_on = bool(m.enabled)
         self.k = int(m.k)

@@ -1,4 +1,7 @@
-"""Keeps MJX fast on XLA:CPU: a fusion barrier after every quaternion product of its kinematics.
+"""Keeps MJX fast and live on XLA:CPU: a fusion barrier after every quaternion product of its
+kinematics, and Cholesky factor / solve written in JAX ops instead of jaxlib's LAPACK kernels.
+
+**Rotation barrier.**
 
 MJX's forward kinematics (``mujoco.mjx._src.smooth.kinematics``) composes each body's orientation
 from its parent's with ``math.quat_mul`` and one ``axis_angle_to_quat`` (a sine and a cosine) per
@@ -15,8 +18,24 @@ is no slower. The GPU's fusion heuristics do not show the blow-up (the pusher st
 ~1M env steps/s on an H100/H200), so by default the barrier is used only when JAX's default backend
 is the CPU (``env.rotation_barrier``).
 
-The barrier is installed only while an env's physics is traced (:func:`rotation_barrier`), so other
-MJX users in the same process are not affected.
+**Inline Cholesky.** MJX factors the mass matrix and the Newton solver's Hessian with
+``jax.scipy.linalg.cho_factor`` / ``cho_solve``; vmapped, these become one batched LAPACK custom call
+(``lapack_spotrf_ffi``, ``lapack_strsm_ffi``). jaxlib 0.10's CPU LAPACK kernels split a large batch
+into chunks on XLA's intra-op thread pool and block that pool's worker until the chunks are done
+(``jax::ParallelBatchMap``); when every worker of the pool (2 on a 2-core machine) is inside such a
+kernel, nobody runs the chunks and the program deadlocks with every thread idle. That was the "CPU
+stall" of multi-pusher programs of >= 512 envs (gdb, session 17: both ``tf_XLAEigen`` workers in
+``BlockingCounter::Wait <- ParallelBatchMap <- CholeskyFactorization <- lapack_spotrf_ffi``; the
+same stack is reported for other jax 0.10 programs; jaxlib 0.11 runs the batch inline). While the
+physics is traced inside :func:`inline_cholesky`, MJX gets :func:`cho_factor` / :func:`cho_solve`
+below instead: the column-by-column Cholesky-Banachiewicz factorisation and forward / backward
+substitution, unrolled over the (static, small: 13 for the pusher, 14 for the ant) matrix size, so
+XLA compiles them into ordinary vectorised loops with no custom call. Same values to float
+rounding, gradients by autodiff through the same arithmetic. ``env.inline_cholesky`` (default: on
+where JAX's default backend is the CPU and jaxlib is older than 0.11).
+
+Both are installed only while an env's physics is traced (:func:`rotation_barrier`,
+:func:`inline_cholesky`), so other MJX or ``jax.scipy`` users in the same process are not affected.
 """
 
 from __future__ import annotations
@@ -25,6 +44,8 @@ import contextlib
 from typing import Iterator, Optional
 
 import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 from mujoco.mjx._src import math as mjx_math
 
 
@@ -55,3 +76,91 @@ def rotation_barrier(enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         mjx_math.quat_mul = original
+
+
+# ----------------------------------------------------------------------------- inline Cholesky
+def _jaxlib_version() -> tuple:
+    import jaxlib
+
+    return tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
+
+
+def default_inline_cholesky() -> bool:
+    """On where jaxlib's batched LAPACK kernels can deadlock XLA:CPU's pool (CPU backend, jaxlib < 0.11)."""
+    return jax.default_backend() == "cpu" and _jaxlib_version() < (0, 11)
+
+
+def resolve_inline_cholesky(setting: Optional[bool]) -> bool:
+    """``env.inline_cholesky``: True / False as given, None (the default) for :func:`default_inline_cholesky`."""
+    return default_inline_cholesky() if setting is None else bool(setting)
+
+
+def cholesky_lower(a: jax.Array) -> jax.Array:
+    """Lower Cholesky factor L (A = L L^T) of the symmetric positive-definite ``a [..., n, n]``.
+
+    Cholesky-Banachiewicz, one column per (unrolled) step: L[j, j] = sqrt(A[j, j] - sum_k L[j, k]^2),
+    L[i, j] = (A[i, j] - sum_k L[i, k] L[j, k]) / L[j, j] for i > j. Not positive-definite: NaNs, as
+    jax's own ``cholesky``. As jax's (LAPACK's potrf and its JVP rule): the value reads A's lower
+    triangle, the derivative is that of the symmetrised (A + A^T) / 2."""
+    n = a.shape[-1]
+    sym = 0.5 * (a + jnp.swapaxes(a, -1, -2))
+    from_lower = jnp.tril(a) + jnp.swapaxes(jnp.tril(a, -1), -1, -2)
+    a = sym + jax.lax.stop_gradient(from_lower - sym)
+    rows = jnp.arange(n)
+    lower = jnp.zeros_like(a)
+    for j in range(n):
+        # v_i = A[i, j] - sum_{k<j} L[i, k] L[j, k] (columns >= j of L are still zero)
+        v = a[..., :, j] - jnp.einsum("...ik,...k->...i", lower, lower[..., j, :])
+        d = jnp.sqrt(v[..., j])
+        col = jnp.where(rows > j, v / d[..., None], jnp.where(rows == j, d[..., None], 0.0))
+        lower = lower.at[..., :, j].set(col)
+    return lower
+
+
+def solve_lower(lower: jax.Array, b: jax.Array, transpose: bool = False) -> jax.Array:
+    """x with L x = b (``transpose``: L^T x = b), ``lower [n, n]``, ``b [n]`` or ``[n, m]``: substitution."""
+    n = lower.shape[-1]
+    vec = b.ndim == 1
+    b = b[:, None] if vec else b
+    a = lower.T if transpose else lower  # upper triangular when transposed: solve bottom-up
+    order = range(n - 1, -1, -1) if transpose else range(n)
+    x = jnp.zeros_like(b)
+    for i in order:
+        x = x.at[i].set((b[i] - a[i] @ x) / a[i, i])  # x's unsolved rows are still zero
+    return x[:, 0] if vec else x
+
+
+def cho_factor(a, lower: bool = False, overwrite_a: bool = False, check_finite: bool = True):
+    """``jax.scipy.linalg.cho_factor`` without LAPACK: ``(c, lower)``, c = L (lower) or L^T (upper)."""
+    del overwrite_a, check_finite
+    a = jnp.asarray(a)
+    if lower:
+        return cholesky_lower(a), lower
+    # upper: A = U^T U reads A's upper triangle, as jax's (the lower factor of A^T, transposed)
+    return jnp.swapaxes(cholesky_lower(jnp.swapaxes(a, -1, -2)), -1, -2), lower
+
+
+def cho_solve(c_and_lower, b, overwrite_b: bool = False, check_finite: bool = True):
+    """``jax.scipy.linalg.cho_solve`` without LAPACK: x with A x = b for A = L L^T from :func:`cho_factor`."""
+    del overwrite_b, check_finite
+    c, lower = c_and_lower
+    c, b = jnp.asarray(c), jnp.asarray(b)
+    factor = c if lower else c.T
+    if c.ndim != 2 or b.shape[0] != c.shape[0]:
+        raise ValueError(f"cho_solve: factor {c.shape} and right-hand side {b.shape} do not match")
+    return solve_lower(factor, solve_lower(factor, b), transpose=True)
+
+
+@contextlib.contextmanager
+def inline_cholesky(enabled: bool = True) -> Iterator[None]:
+    """While tracing inside this block, ``jax.scipy.linalg.cho_factor`` / ``cho_solve`` (what MJX calls)
+    are :func:`cho_factor` / :func:`cho_solve` above: no LAPACK custom call in the physics."""
+    if not enabled or jsl.cho_factor is cho_factor:
+        yield  # off, or already inside an inline block
+        return
+    originals = jsl.cho_factor, jsl.cho_solve
+    jsl.cho_factor, jsl.cho_solve = cho_factor, cho_solve
+    try:
+        yield
+    finally:
+        jsl.cho_factor, jsl.cho_solve = originals

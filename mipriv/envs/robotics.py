@@ -26,7 +26,9 @@ body with two hinges. On MJX the forward kinematics of a 10-deep chain, vmapped,
 only physical change: the small ``ef`` / ``wf`` capsules now also turn with the roll joints.
 On XLA:CPU the recomputation still cost ~20x on the shallow tree (jax 0.10, mujoco-mjx 4.1); the
 envs' physics is therefore traced with a fusion barrier after each quaternion product there
-(``env.rotation_barrier``, :mod:`mipriv.envs.mjx_compat`).
+(``env.rotation_barrier``, :mod:`mipriv.envs.mjx_compat`), and with MJX's Cholesky factor / solve
+written in JAX ops (``env.inline_cholesky``): jaxlib 0.10's batched LAPACK kernels deadlock XLA:CPU's
+thread pool on programs of >= 512 pusher envs.
 
 :class:`EpisodeEnv` adds the episode structure training needs: a step counter t, a time
 limit (episode length T), and auto-reset that restores the episode's first physics state
@@ -50,7 +52,7 @@ from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
 from mipriv.envs.brax_compat import install_validate_model_shim
-from mipriv.envs.mjx_compat import resolve_rotation_barrier, rotation_barrier
+from mipriv.envs.mjx_compat import inline_cholesky, resolve_inline_cholesky, resolve_rotation_barrier, rotation_barrier
 from mipriv.errors import UserError
 
 install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1 (no-op otherwise)
@@ -77,30 +79,37 @@ def _set_u(state: State, u) -> State:
     return state.replace(obs=state.obs.at[-1].set(u.astype(state.obs.dtype)), info=info)
 
 
-class _RotationBarrierPhysics:
-    """Traces the physics (``pipeline_init`` / ``pipeline_step``) inside :func:`rotation_barrier`
-    when ``self.rotation_barrier`` is set (MJX on XLA:CPU; see :mod:`mipriv.envs.mjx_compat`)."""
+class _CpuCompatPhysics:
+    """Traces the physics (``pipeline_init`` / ``pipeline_step``) inside :func:`rotation_barrier` and
+    :func:`inline_cholesky` when ``self.rotation_barrier`` / ``self.inline_cholesky`` are set (MJX on
+    XLA:CPU; see :mod:`mipriv.envs.mjx_compat`)."""
 
     rotation_barrier = False
+    inline_cholesky = False
+
+    def _set_cpu_compat(self, backend: str, rotation: Optional[bool], cholesky: Optional[bool]) -> None:
+        self.rotation_barrier = backend == "mjx" and resolve_rotation_barrier(rotation)
+        self.inline_cholesky = backend == "mjx" and resolve_inline_cholesky(cholesky)
 
     def pipeline_init(self, q, qd, act=None, ctrl=None):
-        with rotation_barrier(self.rotation_barrier):
+        with rotation_barrier(self.rotation_barrier), inline_cholesky(self.inline_cholesky):
             return super().pipeline_init(q, qd, act, ctrl)
 
     def pipeline_step(self, pipeline_state, action):
-        with rotation_barrier(self.rotation_barrier):
+        with rotation_barrier(self.rotation_barrier), inline_cholesky(self.inline_cholesky):
             return super().pipeline_step(pipeline_state, action)
 
 
-class TurningAnt(_RotationBarrierPhysics, Ant):
+class TurningAnt(_CpuCompatPhysics, Ant):
     """Brax ``Ant`` whose forward direction (x if u = 1, y if u = 0) is the sensitive state."""
 
     num_u = 2
 
-    def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None, **kwargs):
+    def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None,
+                 inline_cholesky: Optional[bool] = None, **kwargs):
         super().__init__(backend=backend, **kwargs)  # Brax's Ant already sets the MJX options above
         self.backend_name = backend
-        self.rotation_barrier = backend == "mjx" and resolve_rotation_barrier(rotation_barrier)
+        self._set_cpu_compat(backend, rotation_barrier, inline_cholesky)
 
     def reset(self, rng: jax.Array) -> State:
         k_u, k_env = jax.random.split(rng)
@@ -126,13 +135,14 @@ class TurningAnt(_RotationBarrierPhysics, Ant):
         return pipeline_state.x.pos[0, :2]
 
 
-class MultiPusher(_RotationBarrierPhysics, PipelineEnv):
+class MultiPusher(_CpuCompatPhysics, PipelineEnv):
     """Brax ``Pusher`` with two balls; u says which ball is active (paper section 5.5)."""
 
     num_u = 2
     GOAL_XY = (0.45, -0.05)  # the goal body's world xy in multi_pusher.xml (reset leaves its slides at 0)
 
-    def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None, **kwargs):
+    def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None,
+                 inline_cholesky: Optional[bool] = None, **kwargs):
         sys = mjcf.load(str(ASSETS / "multi_pusher.xml"))
         n_frames = 5
         if backend in ("spring", "positional"):  # as Brax's Pusher
@@ -144,7 +154,7 @@ class MultiPusher(_RotationBarrierPhysics, PipelineEnv):
         kwargs["n_frames"] = kwargs.get("n_frames", n_frames)
         super().__init__(sys=sys, backend=backend, **kwargs)
         self.backend_name = backend
-        self.rotation_barrier = backend == "mjx" and resolve_rotation_barrier(rotation_barrier)
+        self._set_cpu_compat(backend, rotation_barrier, inline_cholesky)
         names = self.sys.link_names
         self._tips_arm_idx = names.index("r_wrist_flex_link")  # tips_arm is fused into it (as in Brax)
         self._object_idx = jnp.array([names.index("object"), names.index("object2")])
@@ -256,10 +266,11 @@ ENV_CLASSES = {"ant": TurningAnt, "pusher": MultiPusher}
 
 
 def make_robotics_env(cfg) -> EpisodeEnv:
-    """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon, rotation_barrier)."""
+    """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon, rotation_barrier, inline_cholesky)."""
     if cfg.backend not in BACKENDS:
         raise UserError(f"env.backend must be one of {BACKENDS}, got {cfg.backend!r}")
     if cfg.horizon < 1:
         raise UserError(f"env.horizon must be >= 1, got {cfg.horizon}")
-    env = ENV_CLASSES[cfg.kind](backend=str(cfg.backend), rotation_barrier=getattr(cfg, "rotation_barrier", None))
+    env = ENV_CLASSES[cfg.kind](backend=str(cfg.backend), rotation_barrier=getattr(cfg, "rotation_barrier", None),
+                                 inline_cholesky=getattr(cfg, "inline_cholesky", None))
     return EpisodeEnv(env, int(cfg.horizon))
