@@ -85,9 +85,10 @@ class RoboticsEnvConfig:
     # XLA:CPU from recomputing the arm's rotation chain, ~20x faster pusher steps there).
     # null: on when JAX's default backend is the CPU (mipriv/envs/mjx_compat.py)
     rotation_barrier: Optional[bool] = None
-    # MJX only: Cholesky factor / solve in JAX ops instead of jaxlib's batched LAPACK kernels, which
-    # deadlock XLA:CPU's thread pool under jaxlib 0.10 (the ">= 512 pusher envs" stall).
-    # null: on when JAX's default backend is the CPU and jaxlib < 0.11 (mipriv/envs/mjx_compat.py)
+    # MJX only: Cholesky factor / solve in JAX ops instead of jaxlib's LAPACK kernels, whose batched
+    # calls deadlock XLA:CPU's thread pool under jaxlib 0.10 (the ">= 512 pusher envs" stall; the default
+    # cure is a sliced lowering of those calls). null: on only where that lowering could not be
+    # installed (CPU, jaxlib < 0.11, other jax internals; mipriv/envs/mjx_compat.py)
     inline_cholesky: Optional[bool] = None
 
 
@@ -175,8 +176,8 @@ class EvalConfig:
     episodes: int = 16384  # Monte-Carlo episodes per policy for the sampled figures
     log_episodes: int = 16  # episodes per policy written to trajectories.mcap / recording.rrd
     # robotics (MI-PPO) only: run the evaluation episodes in slices of this many envs, one member at a
-    # time (bounds memory); null = one program, except 256 where jaxlib 0.10's LAPACK kernels stay in the
-    # MJX physics on a CPU (env.inline_cholesky=false: programs of >= 512 pusher envs stall; README); 0 = never
+    # time (bounds memory); null = one program, except 256 where jaxlib 0.10's LAPACK kernels can still
+    # deadlock on a CPU (neither cure of mipriv/envs/mjx_compat.py in place; README); 0 = never
     chunk: Optional[int] = None
 
 

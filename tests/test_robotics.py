@@ -484,12 +484,18 @@ def test_evaluation_episodes_in_slices_match_one_program():
     from mipriv.algorithms.mi_ppo import MIPPO, eval_chunk
     from mipriv.runner import evaluate_members
 
-    from mipriv.envs.mjx_compat import default_inline_cholesky
+    from mipriv.envs import mjx_compat
 
     lapack = OmegaConf.create({"backend": "mjx", "inline_cholesky": False})
     assert eval_chunk(None) == 0 and eval_chunk(0) == 0 and eval_chunk(7, lapack) == 7
-    assert eval_chunk(None, OmegaConf.create({"backend": "mjx", "inline_cholesky": None})) == 0
-    assert eval_chunk(None, lapack) == (256 if default_inline_cholesky() else 0)  # jaxlib 0.10's stall
+    assert eval_chunk(None, lapack) == 0  # the sliced LAPACK lowering is installed: one program
+    if mjx_compat.lapack_can_deadlock():  # jaxlib 0.10 on CPU without the slicing: slices of 256
+        mjx_compat._SLICING["installed"] = False
+        try:
+            assert eval_chunk(None, lapack) == 256
+            assert eval_chunk(None, OmegaConf.create({"backend": "mjx", "inline_cholesky": None})) == 0
+        finally:
+            mjx_compat._SLICING["installed"] = True
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"eval.chunk": 4, "mi.eval_steps": 5}))
     assert algo.eval_chunk == 4
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member())

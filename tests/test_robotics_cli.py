@@ -37,29 +37,29 @@ def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, mes
     assert not (tmp_path / "r").exists()  # rejected before a run directory is made
 
 
-def test_pusher_on_cpu_with_lapack_kernels_and_many_envs_warns_of_the_stall(capsys):
+def test_pusher_on_cpu_warns_of_the_stall_only_without_either_cure(capsys, monkeypatch):
     """MI-PPO's training_warning, which the runner prints (mipriv.errors.warn) before training only
-    (not in `mipriv evaluate` / `audit`, which build the same algorithm): only where the physics keeps
-    jaxlib 0.10's LAPACK kernels (env.inline_cholesky=false on a CPU) and a program has > 256 envs."""
+    (not in `mipriv evaluate` / `audit`, which build the same algorithm): only where jaxlib 0.10's LAPACK
+    kernels can still deadlock (no sliced lowering, env.inline_cholesky off) and a program has > 256 envs."""
     from omegaconf import OmegaConf
 
     from mipriv.algorithms.mi_ppo import cpu_stall_warning
-    from mipriv.envs.mjx_compat import default_inline_cholesky
+    from mipriv.envs import mjx_compat
     from mipriv.errors import warn
 
     def cfg(kind, backend, n, inline=None):
         return OmegaConf.create({"env": {"kind": kind, "backend": backend, "inline_cholesky": inline},
                                  "ppo": {"num_envs": n}})
 
-    assert cpu_stall_warning(cfg("pusher", "mjx", 512)) is None  # the default: no LAPACK kernel, no stall
-    assert cpu_stall_warning(cfg("pusher", "mjx", 512, inline=True)) is None
-    if not default_inline_cholesky():  # a GPU, or a jaxlib without the deadlock
-        assert cpu_stall_warning(cfg("pusher", "mjx", 512, inline=False)) is None
+    for inline in (None, True, False):  # the default: the sliced lowering is installed
+        assert cpu_stall_warning(cfg("pusher", "mjx", 512, inline)) is None
+    if not mjx_compat.lapack_can_deadlock():  # a GPU, or a jaxlib without the deadlock
         return
+    monkeypatch.setitem(mjx_compat._SLICING, "installed", False)  # a jax whose lowerings could not be sliced
+    assert cpu_stall_warning(cfg("pusher", "mjx", 512)) is None  # then env.inline_cholesky defaults to on
     warn(cpu_stall_warning(cfg("pusher", "mjx", 512, inline=False)))
     err = capsys.readouterr().err
-    assert err.startswith("mipriv: warning: env.inline_cholesky=false with ppo.num_envs=512") and "<=256" in err
-    assert err.count("\n") == 1
+    assert err.startswith("mipriv: warning: ppo.num_envs=512") and "<=256" in err and err.count("\n") == 1
     assert cpu_stall_warning(cfg("pusher", "mjx", 256, inline=False)) is None
     assert cpu_stall_warning(cfg("ant", "mjx", 4096, inline=False)) is None
     assert cpu_stall_warning(cfg("pusher", "generalized", 512, inline=False)) is None

@@ -189,17 +189,17 @@ def test_inline_cholesky_matches_jax_scipy_values_triangles_and_gradients():
 
 
 def test_inline_cholesky_replaces_lapack_in_the_physics_only_while_traced():
-    """On CPU with jaxlib < 0.11 (whose batched LAPACK kernels deadlock XLA:CPU's pool: the >= 512 pusher
-    env stall) the envs' MJX physics traces with no cholesky / triangular_solve primitive; off, it has
-    them; jax.scipy.linalg is restored after tracing; 5 steps of 2 pusher envs agree either way (to the
-    rounding of the contact solve)."""
+    """env.inline_cholesky (the pure-JAX cure of the jaxlib 0.10 LAPACK deadlock): on, the envs' MJX
+    physics traces with no cholesky / triangular_solve primitive; off, it has them; jax.scipy.linalg is
+    restored after tracing; 5 steps of 2 pusher envs agree either way (to the rounding of the contact
+    solve)."""
     import jax.scipy.linalg as jsl
 
     from mipriv.envs import mjx_compat
 
     original = jsl.cho_factor, jsl.cho_solve
-    assert mjx_compat.default_inline_cholesky() == (jax.default_backend() == "cpu"
-                                                    and mjx_compat._jaxlib_version() < (0, 11))
+    assert mjx_compat.default_inline_cholesky() == (mjx_compat.lapack_can_deadlock()
+                                                    and not mjx_compat._SLICING["installed"])
     assert MultiPusher(backend="mjx", inline_cholesky=True).inline_cholesky
     assert not MultiPusher(backend="generalized", inline_cholesky=True).inline_cholesky  # brax's own solver
 
@@ -224,6 +224,60 @@ def test_inline_cholesky_replaces_lapack_in_the_physics_only_while_traced():
     lapack = rollout(MultiPusher(backend="mjx", inline_cholesky=False))
     assert np.all(np.isfinite(inline)) and np.abs(inline[-1] - inline[0]).max() > 1e-3
     np.testing.assert_allclose(inline, lapack, rtol=1e-3, atol=2e-3)
+
+
+def test_sliced_lapack_lowering_gives_the_unsliced_results_and_gradients():
+    """mjx_compat.install_lapack_slicing (installed by importing mipriv.envs.robotics under jaxlib < 0.11):
+    a batch of Cholesky factor / solve calls large enough to fan out over XLA:CPU's pool (and deadlock)
+    is lowered as a loop over inline-sized slices; results and gradients are those of calls on slices
+    small enough to run unsliced (the same kernel per matrix), short last slice included."""
+    import jax.scipy.linalg as jsl
+
+    from mipriv.envs import mjx_compat
+
+    if not mjx_compat._SLICING["installed"]:
+        pytest.skip("sliced lowering not installed (jaxlib >= 0.11 or other jax internals)")
+    per = mjx_compat.per_slice(13 ** 3 // 3)
+    n = 3 * per + 7  # not a multiple of the slice
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(n, 13, 13))
+    a = jnp.asarray(m @ np.swapaxes(m, -1, -2) + 13 * np.eye(13), jnp.float32)
+    b = jnp.asarray(rng.normal(size=(n, 13)), jnp.float32)
+    solve = jax.vmap(lambda a, b: jsl.cho_solve(jsl.cho_factor(a), b))
+    grad = jax.vmap(jax.grad(lambda a, b: jnp.sum(jnp.sin(jsl.cho_solve(jsl.cho_factor(a), b))), argnums=(0, 1)))
+    assert "while" in jax.jit(solve).lower(a, b).as_text()  # sliced
+    small = per // 2
+    assert "while" not in jax.jit(solve).lower(a[:small], b[:small]).as_text()  # runs inline: untouched
+    x = jax.jit(solve)(a, b)
+    x_ref = jnp.concatenate([jax.jit(solve)(a[i:i + small], b[i:i + small]) for i in range(0, n, small)])
+    np.testing.assert_array_equal(x, x_ref)
+    ga, gb = jax.jit(grad)(a, b)
+    parts = [jax.jit(grad)(a[i:i + small], b[i:i + small]) for i in range(0, n, small)]
+    np.testing.assert_allclose(ga, jnp.concatenate([p[0] for p in parts]), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(gb, jnp.concatenate([p[1] for p in parts]), rtol=1e-6, atol=1e-7)
+    exact = np.linalg.solve(np.asarray(a, np.float64), np.asarray(b, np.float64)[..., None])[..., 0]
+    np.testing.assert_allclose(x, exact, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_a_512_env_pusher_program_completes_on_cpu():
+    """The stall's regression check: 100 steps of 512 vmapped MJX multi-pusher envs in one XLA program
+    (what stopped with every thread idle under jaxlib 0.10's LAPACK kernels, session 9: after ~10 s of
+    compute) finish, in a child process with a time limit, with the default cure (the sliced lowering)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import jax, jax.numpy as jnp\n"
+        "from mipriv.envs.robotics import MultiPusher\n"
+        "env = MultiPusher(backend='mjx'); n = 512\n"
+        "def run(key):\n"
+        "    s = jax.vmap(env.reset)(jax.random.split(key, n))\n"
+        "    acts = jax.random.uniform(key, (100, n, env.action_size), minval=-1, maxval=1)\n"
+        "    return jax.lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), s, acts)[0].obs\n"
+        "obs = jax.jit(run)(jax.random.PRNGKey(0)); print('finite', bool(jnp.all(jnp.isfinite(obs))))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0 and "finite True" in out.stdout, out.stderr[-2000:]
 
 
 @pytest.mark.slow

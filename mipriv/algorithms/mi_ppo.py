@@ -152,19 +152,20 @@ def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
 
 # envs per XLA:CPU program below the stall that jaxlib 0.10's batched LAPACK kernels cause (they block
 # XLA's intra-op pool; programs stepping >= 512 MJX multi-pusher envs stopped with every thread idle;
-# mipriv/envs/mjx_compat.py, benchmarks/RESULTS.md sessions 9, 15 and 17). Only needed with
-# env.inline_cholesky off, which keeps those kernels in the physics.
+# mipriv/envs/mjx_compat.py, benchmarks/RESULTS.md sessions 9, 15 and 17). Only needed where neither
+# cure of mjx_compat is in place (lapack_stall_possible).
 CPU_SAFE_ENVS = 256
 
 
 def lapack_stall_possible(env_cfg) -> bool:
-    """True where MJX's physics still calls jaxlib's LAPACK kernels on a jaxlib that deadlocks on them:
-    MJX on a CPU with jaxlib < 0.11 and ``env.inline_cholesky`` turned off."""
+    """True where MJX's physics can still deadlock in jaxlib's LAPACK kernels: MJX on a CPU with jaxlib
+    < 0.11, neither the sliced lowering (mjx_compat.install_lapack_slicing) nor env.inline_cholesky."""
     if getattr(env_cfg, "backend", None) != "mjx":
         return False
-    from mipriv.envs.mjx_compat import default_inline_cholesky, resolve_inline_cholesky  # needs mujoco
+    from mipriv.envs import mjx_compat  # needs mujoco
 
-    return default_inline_cholesky() and not resolve_inline_cholesky(getattr(env_cfg, "inline_cholesky", None))
+    return (mjx_compat.lapack_can_deadlock() and not mjx_compat._SLICING["installed"]
+            and not mjx_compat.resolve_inline_cholesky(getattr(env_cfg, "inline_cholesky", None)))
 
 
 def eval_chunk(chunk, env_cfg=None) -> int:
@@ -183,10 +184,10 @@ def cpu_stall_warning(cfg) -> str | None:
     n = int(cfg.ppo.num_envs)
     if not (cfg.env.kind == "pusher" and n > CPU_SAFE_ENVS and lapack_stall_possible(cfg.env)):
         return None
-    return (f"env.inline_cholesky=false with ppo.num_envs={n} multi-pusher envs on MJX on a CPU: jaxlib "
+    return (f"ppo.num_envs={n} multi-pusher envs on MJX on a CPU with env.inline_cholesky=false: jaxlib "
             f"{jaxlib.__version__}'s batched LAPACK kernels deadlock XLA:CPU's thread pool in programs of "
-            f"512 or more (every thread idle, no error); leave env.inline_cholesky at its default or use "
-            f"ppo.num_envs<={CPU_SAFE_ENVS}")
+            f"512 or more (every thread idle, no error) and this jax's lowerings could not be sliced; set "
+            f"env.inline_cholesky=true or use ppo.num_envs<={CPU_SAFE_ENVS}")
 
 
 class MIPPO:

@@ -26,16 +26,25 @@ into chunks on XLA's intra-op thread pool and block that pool's worker until the
 kernel, nobody runs the chunks and the program deadlocks with every thread idle. That was the "CPU
 stall" of multi-pusher programs of >= 512 envs (gdb, session 17: both ``tf_XLAEigen`` workers in
 ``BlockingCounter::Wait <- ParallelBatchMap <- CholeskyFactorization <- lapack_spotrf_ffi``; the
-same stack is reported for other jax 0.10 programs; jaxlib 0.11 runs the batch inline). While the
-physics is traced inside :func:`inline_cholesky`, MJX gets :func:`cho_factor` / :func:`cho_solve`
-below instead: the column-by-column Cholesky-Banachiewicz factorisation and forward / backward
-substitution, unrolled over the (static, small: 13 for the pusher, 14 for the ant) matrix size, so
-XLA compiles them into ordinary vectorised loops with no custom call. Same values to float
-rounding, gradients by autodiff through the same arithmetic. ``env.inline_cholesky`` (default: on
-where JAX's default backend is the CPU and jaxlib is older than 0.11).
+same stack is reported for other jax 0.10 programs; jaxlib 0.11 runs the batch inline). The
+kernels fan out only when ``batch x cost >= 200,000``, cost n^3 / 3 for ``potrf`` (read from jaxlib
+0.10.2's ``_lapack.so``: 273 matrices of 13 x 13, 218 of 14 x 14). Two cures:
 
-Both are installed only while an env's physics is traced (:func:`rotation_barrier`,
-:func:`inline_cholesky`), so other MJX or ``jax.scipy`` users in the same process are not affected.
+* :func:`install_lapack_slicing` (the default; installed when :mod:`mipriv.envs.robotics` is imported
+  under jaxlib < 0.11): XLA:CPU lowers ``cholesky`` / ``triangular_solve`` calls whose batch would fan
+  out as a ``lax.map`` over slices small enough to run inline: the same LAPACK kernel on the same
+  matrices, no deadlock; derivatives untouched (only the lowering changes).
+* :func:`inline_cholesky` (``env.inline_cholesky=true``; the default only where the slicing cannot be
+  installed): while the physics is traced, MJX gets :func:`cho_factor` / :func:`cho_solve` below: the
+  column-by-column Cholesky-Banachiewicz factorisation and forward / backward substitution, unrolled
+  over the static matrix size (13 pusher, 14 ant), no custom call at all. Same values to float
+  rounding, gradients by autodiff; slower on 2 CPU cores (env steps 0.8x, a k = 10 reverse-mode
+  rollout 3x, compile 1.5x; benchmarks/RESULTS.md session 17).
+
+The barrier and the inline Cholesky are installed only while an env's physics is traced
+(:func:`rotation_barrier`, :func:`inline_cholesky`), so other MJX or ``jax.scipy`` users in the same
+process are not affected; the slicing is process-wide (lowering happens at compile time) and changes
+no result.
 """
 
 from __future__ import annotations
@@ -85,9 +94,14 @@ def _jaxlib_version() -> tuple:
     return tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
 
 
-def default_inline_cholesky() -> bool:
-    """On where jaxlib's batched LAPACK kernels can deadlock XLA:CPU's pool (CPU backend, jaxlib < 0.11)."""
+def lapack_can_deadlock() -> bool:
+    """jaxlib's batched LAPACK kernels can deadlock XLA:CPU's pool here: CPU backend, jaxlib < 0.11."""
     return jax.default_backend() == "cpu" and _jaxlib_version() < (0, 11)
+
+
+def default_inline_cholesky() -> bool:
+    """On where the LAPACK kernels can deadlock and :func:`install_lapack_slicing` is not installed."""
+    return lapack_can_deadlock() and not _SLICING["installed"]
 
 
 def resolve_inline_cholesky(setting: Optional[bool]) -> bool:
@@ -164,3 +178,73 @@ def inline_cholesky(enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         jsl.cho_factor, jsl.cho_solve = originals
+
+
+# ----------------------------------------------------------------------------- sliced LAPACK lowering
+FANOUT_WORK = 200_000  # jaxlib 0.10's kernels split a batch when batch x per-matrix cost >= this
+_SLICING = {"installed": False}
+
+
+def per_slice(cost: int) -> int:
+    """Matrices per LAPACK call that run inline (a factor 2 of margin on jaxlib's cost model)."""
+    return max(1, (FANOUT_WORK - 1) // max(1, 2 * cost))
+
+
+def _sliced_rule(prim, original, cost, pads):
+    """A CPU lowering of ``prim``: ``original`` (the LAPACK call) for a batch that runs inline, else a
+    ``lax.map`` over inline-sized slices of the flattened batch; ``pads`` give each operand's filler
+    (identity / zeros) for a short last slice."""
+    import math
+
+    from jax.interpreters import mlir
+
+    def rule(ctx, *args, **params):
+        avals = ctx.avals_in
+        batch_shape = avals[0].shape[:-2]
+        batch = math.prod(batch_shape)
+        per = per_slice(cost(*avals))
+        if batch <= per or any(a.shape[:-2] != batch_shape for a in avals):
+            return original(ctx, *args, **params)
+        count = -(-batch // per)
+        size = -(-batch // count)
+
+        def impl(*xs, **_):
+            flat = [x.reshape((batch,) + x.shape[-2:]) for x in xs]
+            if count * size > batch:
+                flat = [jnp.concatenate([f, jnp.broadcast_to(pad(f), (count * size - batch,) + f.shape[1:])])
+                        for f, pad in zip(flat, pads)]
+            slices = [f.reshape((count, size) + f.shape[1:]) for f in flat]
+            out = jax.lax.map(lambda xs: prim.bind(*xs, **params), slices)
+            return out.reshape((count * size,) + out.shape[2:])[:batch].reshape(batch_shape + out.shape[2:])
+
+        return mlir.lower_fun(impl, multiple_results=False)(ctx, *args, **params)
+
+    return rule
+
+
+def install_lapack_slicing() -> bool:
+    """Under jaxlib < 0.11, re-register XLA:CPU's lowerings of ``cholesky`` and ``triangular_solve`` (what
+    ``cho_factor`` / ``cho_solve`` and their derivatives use) so that no LAPACK call fans out over the
+    intra-op pool (module doc). Process-wide and result-neutral. Returns whether it is installed; a jax
+    without the expected lowerings is left alone (``env.inline_cholesky`` then defaults to on)."""
+    if _SLICING["installed"]:
+        return True
+    if _jaxlib_version() >= (0, 11):
+        return False
+    try:
+        from jax._src.lax import linalg as lax_linalg
+        from jax.interpreters import mlir
+
+        chol, trsm = lax_linalg._cholesky_cpu_lowering, lax_linalg._triangular_solve_cpu_lower
+        cholesky_p, triangular_solve_p = lax_linalg.cholesky_p, lax_linalg.triangular_solve_p
+    except (ImportError, AttributeError):
+        return False
+    eye = lambda f: jnp.eye(f.shape[-1], dtype=f.dtype)
+    zeros = lambda f: jnp.zeros(f.shape[1:], f.dtype)
+    mlir.register_lowering(cholesky_p, _sliced_rule(cholesky_p, chol, lambda a: a.shape[-1] ** 3 // 3, [eye]),
+                           platform="cpu")
+    mlir.register_lowering(triangular_solve_p, _sliced_rule(
+        triangular_solve_p, trsm, lambda a, b: a.shape[-1] * b.shape[-2] * b.shape[-1], [eye, zeros]),
+        platform="cpu")
+    _SLICING["installed"] = True
+    return True

@@ -26,9 +26,10 @@ body with two hinges. On MJX the forward kinematics of a 10-deep chain, vmapped,
 only physical change: the small ``ef`` / ``wf`` capsules now also turn with the roll joints.
 On XLA:CPU the recomputation still cost ~20x on the shallow tree (jax 0.10, mujoco-mjx 4.1); the
 envs' physics is therefore traced with a fusion barrier after each quaternion product there
-(``env.rotation_barrier``, :mod:`mipriv.envs.mjx_compat`), and with MJX's Cholesky factor / solve
-written in JAX ops (``env.inline_cholesky``): jaxlib 0.10's batched LAPACK kernels deadlock XLA:CPU's
-thread pool on programs of >= 512 pusher envs.
+(``env.rotation_barrier``, :mod:`mipriv.envs.mjx_compat`). jaxlib 0.10's batched LAPACK kernels
+deadlock XLA:CPU's thread pool in programs of >= 512 pusher envs; importing this module installs the
+cure (large batches lowered as inline-sized slices, :func:`~mipriv.envs.mjx_compat.install_lapack_slicing`;
+``env.inline_cholesky`` is the pure-JAX alternative).
 
 :class:`EpisodeEnv` adds the episode structure training needs: a step counter t, a time
 limit (episode length T), and auto-reset that restores the episode's first physics state
@@ -52,10 +53,12 @@ from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
 from mipriv.envs.brax_compat import install_validate_model_shim
-from mipriv.envs.mjx_compat import inline_cholesky, resolve_inline_cholesky, resolve_rotation_barrier, rotation_barrier
+from mipriv.envs.mjx_compat import (inline_cholesky, install_lapack_slicing, resolve_inline_cholesky,
+                                     resolve_rotation_barrier, rotation_barrier)
 from mipriv.errors import UserError
 
 install_validate_model_shim()  # brax's non-MJX pipelines on MuJoCo >= 4.1 (no-op otherwise)
+install_lapack_slicing()  # jaxlib < 0.11: no batched LAPACK call deadlocks XLA:CPU's pool (no-op otherwise)
 
 BACKENDS = ("mjx", "generalized", "positional")
 ASSETS = Path(__file__).resolve().parent / "assets"
