@@ -247,7 +247,9 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
     assert float(jnp.abs(jax.tree.leaves(state.mi_held)[0][1]).max()) > 0  # the held gradient is kept
     ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
     mi_full = np.asarray(ev["mi_per_t"]).mean(-1)
-    assert mi_full[0] > 0.5 and mi_full[1] < 0.15, mi_full  # lambda = 0 reveals u; held lambda = 2 hides it
+    # lambda = 0 reveals u (~0.67 nats of ln 2 = 0.69); held lambda = 2 hides it: 0.12-0.16 over five
+    # evaluation draws of the same trained policy (session 17), so the bound leaves room for the draw
+    assert mi_full[0] > 0.5 and mi_full[1] < 0.2, mi_full
 
     # directly: an iteration between unrolls applies lambda x the state's held gradient on its steps
     # (lambda = 2 member: moved by it; lambda = 0 member: not), and with mi.hold=false it does not

@@ -188,6 +188,7 @@ def test_inline_cholesky_matches_jax_scipy_values_triangles_and_gradients():
     np.testing.assert_allclose(batched[1], np.sqrt(2.0) * batched[0], rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_inline_cholesky_replaces_lapack_in_the_physics_only_while_traced():
     """env.inline_cholesky (the pure-JAX cure of the jaxlib 0.10 LAPACK deadlock): on, the envs' MJX
     physics traces with no cholesky / triangular_solve primitive; off, it has them; jax.scipy.linalg is
