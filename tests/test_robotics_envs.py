@@ -40,6 +40,16 @@ def _grads_both_u(env, k: int = K):
     return s0, actions, total, r, metrics, obs, g
 
 
+def _rollout_obs(env, steps: int = 5, n: int = 2) -> np.ndarray:
+    """Observations [steps, n, obs] of n envs under fixed uniform random actions (one jitted scan)."""
+    def run(key):
+        s = jax.vmap(env.reset)(jax.random.split(key, n))
+        acts = jax.random.uniform(jax.random.PRNGKey(1), (steps, n, env.action_size), minval=-1, maxval=1)
+        s, obs = jax.lax.scan(lambda s, a: (lambda m: (m, m.obs))(jax.vmap(env.step)(s, a)), s, acts)
+        return obs
+    return np.asarray(jax.jit(run)(jax.random.PRNGKey(0)))
+
+
 def test_mjx_solver_options_are_reverse_differentiable():
     for env in (TurningAnt(backend="mjx"), MultiPusher(backend="mjx")):
         opt = env.sys.opt
@@ -143,16 +153,8 @@ def test_rotation_barrier_is_on_for_mjx_on_cpu_and_only_while_the_physics_is_tra
 
 def test_rotation_barrier_leaves_the_pusher_physics_unchanged():
     """The barrier is the identity: 5 steps of 2 multi-pusher envs agree with and without it."""
-    def rollout(env):
-        def run(key):
-            s = jax.vmap(env.reset)(jax.random.split(key, 2))
-            acts = jax.random.uniform(jax.random.PRNGKey(1), (5, 2, env.action_size), minval=-1, maxval=1)
-            s, obs = jax.lax.scan(lambda s, a: (lambda n: (n, n.obs))(jax.vmap(env.step)(s, a)), s, acts)
-            return obs
-        return np.asarray(jax.jit(run)(jax.random.PRNGKey(0)))
-
-    with_barrier = rollout(MultiPusher(backend="mjx", rotation_barrier=True))
-    without = rollout(MultiPusher(backend="mjx", rotation_barrier=False))
+    with_barrier = _rollout_obs(MultiPusher(backend="mjx", rotation_barrier=True))
+    without = _rollout_obs(MultiPusher(backend="mjx", rotation_barrier=False))
     assert np.all(np.isfinite(with_barrier)) and np.abs(with_barrier[-1] - with_barrier[0]).max() > 1e-3
     np.testing.assert_allclose(with_barrier, without, rtol=1e-4, atol=1e-5)
 
@@ -213,16 +215,8 @@ def test_inline_cholesky_replaces_lapack_in_the_physics_only_while_traced():
     assert "cholesky" in off and "triangular_solve" in off
     assert (jsl.cho_factor, jsl.cho_solve) == original
 
-    def rollout(env):
-        def run(key):
-            s = jax.vmap(env.reset)(jax.random.split(key, 2))
-            acts = jax.random.uniform(jax.random.PRNGKey(1), (5, 2, env.action_size), minval=-1, maxval=1)
-            s, obs = jax.lax.scan(lambda s, a: (lambda n: (n, n.obs))(jax.vmap(env.step)(s, a)), s, acts)
-            return obs
-        return np.asarray(jax.jit(run)(jax.random.PRNGKey(0)))
-
-    inline = rollout(MultiPusher(backend="mjx", inline_cholesky=True))
-    lapack = rollout(MultiPusher(backend="mjx", inline_cholesky=False))
+    inline = _rollout_obs(MultiPusher(backend="mjx", inline_cholesky=True))
+    lapack = _rollout_obs(MultiPusher(backend="mjx", inline_cholesky=False))
     assert np.all(np.isfinite(inline)) and np.abs(inline[-1] - inline[0]).max() > 1e-3
     np.testing.assert_allclose(inline, lapack, rtol=1e-3, atol=2e-3)
 

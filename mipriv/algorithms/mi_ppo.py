@@ -162,10 +162,9 @@ def lapack_stall_possible(env_cfg) -> bool:
     < 0.11, neither the sliced lowering (mjx_compat.install_lapack_slicing) nor env.inline_cholesky."""
     if getattr(env_cfg, "backend", None) != "mjx":
         return False
-    from mipriv.envs import mjx_compat  # needs mujoco
+    from mipriv.envs.mjx_compat import lapack_stall_possible as stall_possible  # needs mujoco
 
-    return (mjx_compat.lapack_can_deadlock() and not mjx_compat._SLICING["installed"]
-            and not mjx_compat.resolve_inline_cholesky(getattr(env_cfg, "inline_cholesky", None)))
+    return stall_possible(getattr(env_cfg, "inline_cholesky", None))
 
 
 def eval_chunk(chunk, env_cfg=None) -> int:

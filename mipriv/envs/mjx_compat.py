@@ -1,5 +1,5 @@
 """Keeps MJX fast and live on XLA:CPU: a fusion barrier after every quaternion product of its
-kinematics, and Cholesky factor / solve written in JAX ops instead of jaxlib's LAPACK kernels.
+kinematics, and no batched LAPACK call that deadlocks jaxlib 0.10's thread pool.
 
 **Rotation barrier.**
 
@@ -109,6 +109,12 @@ def resolve_inline_cholesky(setting: Optional[bool]) -> bool:
     return default_inline_cholesky() if setting is None else bool(setting)
 
 
+def lapack_stall_possible(inline_setting: Optional[bool]) -> bool:
+    """MJX physics can still deadlock here: the kernels can (:func:`lapack_can_deadlock`), the slicing is
+    not installed, and ``env.inline_cholesky`` (``inline_setting``) resolves to off."""
+    return default_inline_cholesky() and not resolve_inline_cholesky(inline_setting)
+
+
 def cholesky_lower(a: jax.Array) -> jax.Array:
     """Lower Cholesky factor L (A = L L^T) of the symmetric positive-definite ``a [..., n, n]``.
 
@@ -159,9 +165,9 @@ def cho_solve(c_and_lower, b, overwrite_b: bool = False, check_finite: bool = Tr
     del overwrite_b, check_finite
     c, lower = c_and_lower
     c, b = jnp.asarray(c), jnp.asarray(b)
-    factor = c if lower else c.T
     if c.ndim != 2 or b.shape[0] != c.shape[0]:
         raise ValueError(f"cho_solve: factor {c.shape} and right-hand side {b.shape} do not match")
+    factor = c if lower else c.T
     return solve_lower(factor, solve_lower(factor, b), transpose=True)
 
 
