@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 
 import jax
@@ -181,6 +182,46 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
     assert np.linalg.norm(ends[1][0] - ends[1][1]) < 0.5 and np.all(ends[1][0] > 0.3)  # constrained: one diagonal
 
 
+# The held-gradient / mi.every tests share their runs (one compile each, cached per worker; the
+# xdist group keeps both tests on one worker): 40 iterations of 8 gradient steps on the toy turning
+# task, members lambda = 0, fixed lambda = 2, and eps = 0.01 with the PID.
+HELD_BASE = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
+             "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 64, "mi.windows": 64, "mi.d_model": 16,
+             "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
+HELD_MEMBERS = ("lambda=0", "lambda=2", "pid")
+
+
+def _held_members():
+    return jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(lam0=2.0), _member(eps=0.01, dual_lr=1.0))
+
+
+@functools.lru_cache(maxsize=None)
+def _held_run(hold: bool, predictor_every: int, every: int):
+    """(algo, final state, metrics) of one toy MI-PPO run with mi.hold / mi.predictor_every / mi.every."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    cfg = toy_cfg(**HELD_BASE, **{"mi.hold": hold, "mi.predictor_every": predictor_every, "mi.every": every})
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+    members = _held_members()
+    state = jax.jit(jax.vmap(algo.init))(members)
+    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+    return algo, state, jax.device_get(metrics)
+
+
+@functools.lru_cache(maxsize=None)
+def _held_evaluator():
+    """Fresh-predictor evaluation of the members' policies (512 episodes): the same program for every
+    run above (evaluation reads none of mi.hold / mi.every / mi.predictor_every), compiled once."""
+    algo = _held_run(True, 1, 8)[0]
+    return jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))
+
+
+def _held_full_mi(state):
+    """Full-trajectory MI per member, averaged over t (held-out fresh predictor)."""
+    return np.asarray(_held_evaluator()(state.policy_params, _held_members().key)["mi_per_t"]).mean(-1)
+
+
+@pytest.mark.xdist_group("toy_held_runs")
 def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     """mi.hold with mi.every = n: the unroll's d I / d phi, times lambda, is added on the n - 1 steps
     after it too. With lambda = 0 holding changes nothing (up to float rounding); with a fixed lambda = 2 the
@@ -188,22 +229,13 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     0.05 vs 0.67 at lambda = 0; unheld at lambda = 2 it stayed at 0.67, see benchmarks/RESULTS.md).
     mi.predictor_every = 4 (2 predictor steps of 4 x the windows per 8 gradient steps) changes the
     run, and its predictor still learns u at lambda = 0 (NLL 0.69 -> ~0.02) while u stays hidden at 2."""
-    from mipriv.algorithms.mi_ppo import MIPPO
-
-    base = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
-            "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 64, "mi.windows": 64, "mi.d_model": 16,
-            "mi.every": 8, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
-    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(lam0=2.0))
     out, mi, nll = {}, {}, {}
     for hold, pe in ((False, 1), (True, 1), (True, 4)):
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **{"mi.hold": hold, "mi.predictor_every": pe}))
-        state = jax.jit(jax.vmap(algo.init))(members)
-        state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+        _, state, metrics = _held_run(hold, pe, 8)
         out[hold, pe] = jax.tree.leaves(state.policy_params["net"])
         nll[hold, pe] = np.asarray(metrics["loss_predictor"])[:, -1]
         if hold:
-            ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
-            mi[pe] = np.asarray(ev["mi_per_t"]).mean(-1)  # unheld at lambda = 2 measured 0.67 (RESULTS.md)
+            mi[pe] = _held_full_mi(state)  # unheld at lambda = 2 measured 0.67 (RESULTS.md)
     p0, p1, p4 = out[False, 1], out[True, 1], out[True, 4]
     for a, b in zip(p0, p1):
         np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[0], rtol=1e-4, atol=1e-5)  # lambda = 0: same
@@ -214,6 +246,7 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
         assert nll[True, pe][0] < 0.15, (pe, nll)  # lambda = 0: the training predictor has learned u
 
 
+@pytest.mark.xdist_group("toy_held_runs")
 def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_across_them():
     """mi.every = 2 x the gradient steps per iteration: the k-step unroll and the PID step run on every
     second iteration only, and mi.hold carries that unroll's d I / d phi (in the train state) over the
@@ -222,17 +255,9 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
     between report the last unroll's MI, and with a fixed lambda = 2 the held gradient hides u."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    base = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
-            "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 64, "mi.windows": 64, "mi.d_model": 16,
-            "mi.hold": True, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
-    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(lam0=2.0), _member(eps=0.01, dual_lr=1.0))
-    runs = {}
-    for every in (8, 16):  # 8 gradient steps per iteration
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **{"mi.every": every}))
-        assert algo.mi_cycle == every // 8
-        state = jax.jit(jax.vmap(algo.init))(members)
-        state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
-        runs[every] = (algo, state, metrics)
+    members = _held_members()
+    runs = {every: _held_run(True, 1, every) for every in (8, 16)}  # 8 gradient steps per iteration
+    assert runs[8][0].mi_cycle == 1 and runs[16][0].mi_cycle == 2
     leaves = {e: jax.tree.leaves(runs[e][1].policy_params["net"]) for e in runs}
     for a, b in zip(leaves[8], leaves[16]):  # lambda = 0: the same run
         np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[0], rtol=1e-4, atol=1e-5)
@@ -245,8 +270,7 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
     assert np.sum(lam[2, 1::2] != lam[2, 0::2]) >= 15
     np.testing.assert_array_equal(lam[2, 2::2], lam[2, 1:-1:2])
     assert float(jnp.abs(jax.tree.leaves(state.mi_held)[0][1]).max()) > 0  # the held gradient is kept
-    ev = jax.jit(jax.vmap(lambda p, k: algo.evaluate(p, k, 512, 8)))(state.policy_params, members.key)
-    mi_full = np.asarray(ev["mi_per_t"]).mean(-1)
+    mi_full = _held_full_mi(state)
     # lambda = 0 reveals u (~0.67 nats of ln 2 = 0.69); held lambda = 2 hides it: 0.12-0.16 over five
     # evaluation draws of the same trained policy (session 17), so the bound leaves room for the draw
     assert mi_full[0] > 0.5 and mi_full[1] < 0.2, mi_full
@@ -258,7 +282,7 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
     held, unheld = jax.tree.leaves(between(state, members)), jax.tree.leaves(between(zero, members))
     gap = lambda i: max(float(np.abs(np.asarray(a)[i] - np.asarray(b)[i]).max()) for a, b in zip(held, unheld))
     assert gap(1) > 1e-5 and gap(0) < 1e-7, (gap(0), gap(1))  # (one iteration of AdamW steps: ~3e-4)
-    no_hold = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{**base, "mi.every": 16, "mi.hold": False}))
+    no_hold = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{**HELD_BASE, "mi.every": 16, "mi.hold": False}))
     between = jax.jit(jax.vmap(lambda s, m: no_hold.update(s, m, False)[0].policy_params["net"]))
     for a, b in zip(jax.tree.leaves(between(state, members)), unheld):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

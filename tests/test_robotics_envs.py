@@ -21,7 +21,7 @@ K = 2
 def _grads_both_u(env, k: int = K):
     """Gradients of a k-step return w.r.t. the actions, from one start state with u = 0 and u = 1
     (one compile: the same jitted function on both starts)."""
-    s0 = env.reset(jax.random.PRNGKey(0))
+    s0 = jax.jit(env.reset)(jax.random.PRNGKey(0))  # eager, an MJX reset takes ~70 s on 2 CPU cores
     actions = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (k, env.action_size))
 
     def ret(acts, s):
@@ -48,6 +48,13 @@ def _rollout_obs(env, steps: int = 5, n: int = 2) -> np.ndarray:
         s, obs = jax.lax.scan(lambda s, a: (lambda m: (m, m.obs))(jax.vmap(env.step)(s, a)), s, acts)
         return obs
     return np.asarray(jax.jit(run)(jax.random.PRNGKey(0)))
+
+
+def _step_jaxpr(env) -> str:
+    """The jaxpr of one env step, traced from the reset state's shapes (an eager MJX reset takes ~70 s
+    on 2 CPU cores, op by op; tracing needs only shapes)."""
+    s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    return str(jax.make_jaxpr(env.step)(s, jax.ShapeDtypeStruct((env.action_size,), jnp.float32)))
 
 
 def test_mjx_solver_options_are_reverse_differentiable():
@@ -137,9 +144,7 @@ def test_rotation_barrier_is_on_for_mjx_on_cpu_and_only_while_the_physics_is_tra
     original = mjx_math.quat_mul
 
     def primitives(env):
-        s = env.reset(jax.random.PRNGKey(0))
-        jaxpr = jax.make_jaxpr(env.step)(s, jnp.zeros(env.action_size))
-        return str(jaxpr)
+        return _step_jaxpr(env)
 
     assert "optimization_barrier" in primitives(MultiPusher(backend="mjx"))
     assert "optimization_barrier" not in primitives(MultiPusher(backend="mjx", rotation_barrier=False))
@@ -151,6 +156,46 @@ def test_rotation_barrier_is_on_for_mjx_on_cpu_and_only_while_the_physics_is_tra
     assert mjx_math.quat_mul is original
 
 
+def test_rotation_barrier_leaves_quat_mul_and_the_pusher_kinematics_unchanged():
+    """The barrier is the identity: patched quat_mul gives the original's values and gradients, and
+    MJX forward kinematics of the multi-pusher model (the rotation chain it guards) agree with and
+    without it. (The 5-step rollout comparison below is the end-to-end check, in -m slow.)"""
+    import mujoco
+    from mujoco import mjx
+    from mujoco.mjx._src import math as mjx_math
+
+    from mipriv.envs import mjx_compat
+    from mipriv.envs.robotics import ASSETS
+
+    q = jax.random.normal(jax.random.PRNGKey(0), (2, 16, 4))
+    loss = lambda f: lambda u, v: jnp.sum(jnp.sin(3.0 * f(u, v)))
+    original = mjx_math.quat_mul
+    with mjx_compat.rotation_barrier():
+        patched = mjx_math.quat_mul
+        assert patched is not original
+        got = jax.jit(jax.vmap(patched))(q[0], q[1]), jax.jit(jax.grad(loss(jax.vmap(patched)), (0, 1)))(q[0], q[1])
+    want = jax.jit(jax.vmap(original))(q[0], q[1]), jax.jit(jax.grad(loss(jax.vmap(original)), (0, 1)))(q[0], q[1])
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):  # (fusion order: float rounding)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-5)
+
+    model = mjx.put_model(mujoco.MjModel.from_xml_path(str(ASSETS / "multi_pusher.xml")))
+    qpos = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (model.nq,))
+
+    def kinematics(barrier):
+        with mjx_compat.rotation_barrier(barrier):  # active while jit traces
+            d = jax.jit(lambda qp: mjx.kinematics(model, mjx.make_data(model).replace(qpos=qp)))(qpos)
+        return np.asarray(d.xpos), np.asarray(d.xquat)
+
+    with mjx_compat.rotation_barrier():  # the chain does pass through the patched quat_mul
+        assert "optimization_barrier" in str(jax.make_jaxpr(lambda qp: mjx.kinematics(
+            model, mjx.make_data(model).replace(qpos=qp)).xquat)(qpos))
+    (p1, r1), (p0, r0) = kinematics(True), kinematics(False)
+    assert np.abs(r0[1:] - r0[1:2]).max() > 1e-2  # the bodies are rotated, not the identity chain
+    np.testing.assert_allclose(p1, p0, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(r1, r0, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.slow
 def test_rotation_barrier_leaves_the_pusher_physics_unchanged():
     """The barrier is the identity: 5 steps of 2 multi-pusher envs agree with and without it."""
     with_barrier = _rollout_obs(MultiPusher(backend="mjx", rotation_barrier=True))
@@ -174,19 +219,26 @@ def test_inline_cholesky_matches_jax_scipy_values_triangles_and_gradients():
         junk = jnp.asarray(rng.normal(size=(n, n)), jnp.float32)
         b = jnp.asarray(rng.normal(size=(n,)), jnp.float32)
         bm = jnp.asarray(rng.normal(size=(n, 3)), jnp.float32)
-        for lower in (False, True):
+        for lower in ((False, True) if n < 13 else (False,)):  # n = 13 (the pusher's): MJX's upper triangle
+            @jax.jit  # one program per (n, lower): eager, the unrolled n = 13 factor runs op by op for ~40 s
+            def both(a, m, b, bm):
+                out = {}
+                for name, lib in (("ours", mc), ("ref", jsl)):
+                    c = lib.cho_factor(a, lower=lower)[0]
+                    f = lambda m, b: jnp.sum(jnp.sin(lib.cho_solve(lib.cho_factor(spd(m), lower=lower), b)))
+                    out[name] = (c, lib.cho_solve((c, lower), b), lib.cho_solve((c, lower), bm),
+                                 jax.grad(f, argnums=(0, 1))(m, b))
+                return out
+
             a = spd(m) + (jnp.triu(junk, 1) if lower else jnp.tril(junk, -1))  # junk where it is not read
-            c, c_ref = mc.cho_factor(a, lower=lower)[0], jsl.cho_factor(a, lower=lower)[0]
+            out = both(a, m, b, bm)
+            (c, x, xm, g), (c_ref, x_ref, xm_ref, g_ref) = out["ours"], out["ref"]
             np.testing.assert_allclose(c, c_ref, rtol=1e-5, atol=1e-5)
-            for rhs in (b, bm):
-                np.testing.assert_allclose(mc.cho_solve((c, lower), rhs), jsl.cho_solve((c_ref, lower), rhs),
-                                           rtol=1e-4, atol=1e-5)
-            f = lambda m, b, lib: jnp.sum(jnp.sin(lib.cho_solve(lib.cho_factor(spd(m), lower=lower), b)))
-            g = jax.grad(f, argnums=(0, 1))(m, b, mc)
-            g_ref = jax.grad(f, argnums=(0, 1))(m, b, jsl)
-            for x, y in zip(g, g_ref):
-                np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5 * float(np.abs(y).max()))
-    batched = jax.vmap(lambda a: mc.cho_factor(a, lower=True)[0])(jnp.stack([spd(m), 2.0 * spd(m)]))
+            np.testing.assert_allclose(x, x_ref, rtol=1e-4, atol=1e-5)
+            np.testing.assert_allclose(xm, xm_ref, rtol=1e-4, atol=1e-5)
+            for gi, gi_ref in zip(g, g_ref):
+                np.testing.assert_allclose(gi, gi_ref, rtol=1e-4, atol=1e-5 * float(np.abs(gi_ref).max()))
+    batched = jax.jit(jax.vmap(lambda a: mc.cho_factor(a, lower=True)[0]))(jnp.stack([spd(m), 2.0 * spd(m)]))
     np.testing.assert_allclose(batched[1], np.sqrt(2.0) * batched[0], rtol=1e-5)
 
 
@@ -206,11 +258,8 @@ def test_inline_cholesky_replaces_lapack_in_the_physics_only_while_traced():
     assert MultiPusher(backend="mjx", inline_cholesky=True).inline_cholesky
     assert not MultiPusher(backend="generalized", inline_cholesky=True).inline_cholesky  # brax's own solver
 
-    def jaxpr(env):
-        s = env.reset(jax.random.PRNGKey(0))
-        return str(jax.make_jaxpr(env.step)(s, jnp.zeros(env.action_size)))
-
-    on, off = jaxpr(MultiPusher(backend="mjx", inline_cholesky=True)), jaxpr(MultiPusher(backend="mjx", inline_cholesky=False))
+    on = _step_jaxpr(MultiPusher(backend="mjx", inline_cholesky=True))
+    off = _step_jaxpr(MultiPusher(backend="mjx", inline_cholesky=False))
     assert "cholesky" not in on and "triangular_solve" not in on
     assert "cholesky" in off and "triangular_solve" in off
     assert (jsl.cho_factor, jsl.cho_solve) == original
