@@ -1,7 +1,9 @@
 """`mipriv run/sweep/plot/audit/report` on ant and pusher (CPU smoke configuration, +preset=robotics_smoke).
 
 Bad input is rejected before anything compiles (default suite). The end-to-end smoke runs compile MJX
-programs (the PPO step, the reverse-mode k-step unroll, the evaluation), minutes on 2 CPU cores: slow."""
+programs (the PPO step, the reverse-mode k-step unroll, the evaluation), minutes on 2 CPU cores: one
+`mipriv run pusher` is in the default suite, the ant run (with plot / audit / report) and the pusher
+sweep are in -m slow."""
 
 from __future__ import annotations
 
@@ -63,6 +65,38 @@ def test_pusher_on_cpu_warns_of_the_stall_only_without_either_cure(capsys, monke
     assert cpu_stall_warning(cfg("pusher", "mjx", 256, inline=False)) is None
     assert cpu_stall_warning(cfg("ant", "mjx", 4096, inline=False)) is None
     assert cpu_stall_warning(cfg("pusher", "generalized", 512, inline=False)) is None
+
+
+def test_pusher_run_smoke_on_cpu(tmp_path):
+    """`mipriv run pusher` at smoke size in the default suite (the issue's CPU smoke in CI): both arms
+    train with the MI term on, through k = 2 reverse-mode MJX steps (finite, non-zero d I / d phi, no
+    unroll dropped), and the run writes the output contract. XLA's CPU codegen runs at optimisation
+    level 0 here (the same programs and results, compiled in 129 s instead of 203 s on 2 cores); the
+    ant's smoke run, with plot / audit / report, is in -m slow."""
+    import csv
+
+    run_dir = tmp_path / "pusher"
+    env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip())
+    proc = subprocess.run([sys.executable, "-m", "mipriv", "run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, env=env, timeout=3000)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["experiment"] == "pusher" and set(results["arms"]) == {"unconstrained", "constrained"}
+    for name, arm in results["arms"].items():
+        assert np.isfinite(arm["reward_mean"]) and np.isfinite(arm["mi_mean"]), name
+        assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"])), name
+        assert arm["ball_motion"]["episodes"] == 2, name
+    assert results["training"]["iterations"] == 2 and results["training"]["stopped_by"] is None
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert len(rows) == 4  # 2 arms x 2 iterations
+    for row in rows:
+        assert 0 < float(row["mi_grad_norm"]) < 1e6 and float(row["mi_dropped"]) == 0, row
+        assert np.isfinite(float(row["grad_norm"])) and float(row["steps_skipped"]) == 0, row
+    with np.load(run_dir / "evaluation.npz") as ev:
+        assert ev["constrained::0::traj::x"].shape == (2, 10, 6)  # ball 0, ball 1, fingertip xy per step
+    for name in ("config.yaml", "trajectories.mcap", "recording.rrd", "checkpoint/LATEST.json"):
+        assert (run_dir / name).is_file(), name
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "completed"
 
 
 @pytest.mark.slow
