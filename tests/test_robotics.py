@@ -188,7 +188,6 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
 HELD_BASE = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo.unroll_length": 8,
              "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 64, "mi.windows": 64, "mi.d_model": 16,
              "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
-HELD_MEMBERS = ("lambda=0", "lambda=2", "pid")
 
 
 def _held_members():
@@ -240,7 +239,7 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     for a, b in zip(p0, p1):
         np.testing.assert_allclose(np.asarray(a)[0], np.asarray(b)[0], rtol=1e-4, atol=1e-5)  # lambda = 0: same
     assert max(float(np.abs(np.asarray(a)[1] - np.asarray(b)[1]).max()) for a, b in zip(p0, p1)) > 1e-3
-    assert max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(p1, p4)) > 1e-3
+    assert max(float(np.abs(np.asarray(a)[1] - np.asarray(b)[1]).max()) for a, b in zip(p1, p4)) > 1e-3  # lambda = 2
     for pe in (1, 4):  # held: u hidden (unheld, the penalty acts on 1/8 of the steps)
         assert mi[pe][0] > 0.5 and mi[pe][1] < 0.15, (pe, mi[pe])
         assert nll[True, pe][0] < 0.15, (pe, nll)  # lambda = 0: the training predictor has learned u
