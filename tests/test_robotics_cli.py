@@ -18,9 +18,9 @@ import pytest
 SMOKE = ["+preset=robotics_smoke", "progress=false"]
 
 
-def mipriv(*args, timeout=3000):
+def mipriv(*args, timeout=3000, env=None):
     return subprocess.run([sys.executable, "-m", "mipriv", *args], capture_output=True, text=True,
-                          env=dict(os.environ), timeout=timeout)
+                          env={**os.environ, **(env or {})}, timeout=timeout)
 
 
 @pytest.mark.parametrize("override, message", [
@@ -76,9 +76,8 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
     import csv
 
     run_dir = tmp_path / "pusher"
-    env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip())
-    proc = subprocess.run([sys.executable, "-m", "mipriv", "run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}"],
-                          capture_output=True, text=True, env=env, timeout=3000)
+    level0 = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}", env={"XLA_FLAGS": level0})
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["experiment"] == "pusher" and set(results["arms"]) == {"unconstrained", "constrained"}

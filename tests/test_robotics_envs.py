@@ -143,11 +143,8 @@ def test_rotation_barrier_is_on_for_mjx_on_cpu_and_only_while_the_physics_is_tra
     assert not MultiPusher(backend="generalized").rotation_barrier  # brax's own math: not MJX's
     original = mjx_math.quat_mul
 
-    def primitives(env):
-        return _step_jaxpr(env)
-
-    assert "optimization_barrier" in primitives(MultiPusher(backend="mjx"))
-    assert "optimization_barrier" not in primitives(MultiPusher(backend="mjx", rotation_barrier=False))
+    assert "optimization_barrier" in _step_jaxpr(MultiPusher(backend="mjx"))
+    assert "optimization_barrier" not in _step_jaxpr(MultiPusher(backend="mjx", rotation_barrier=False))
     assert mjx_math.quat_mul is original  # restored after tracing
     with mjx_compat.rotation_barrier():
         with mjx_compat.rotation_barrier():  # nested: one barrier, not two
@@ -181,14 +178,15 @@ def test_rotation_barrier_leaves_quat_mul_and_the_pusher_kinematics_unchanged():
     model = mjx.put_model(mujoco.MjModel.from_xml_path(str(ASSETS / "multi_pusher.xml")))
     qpos = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (model.nq,))
 
+    forward = lambda qp: mjx.kinematics(model, mjx.make_data(model).replace(qpos=qp))
+
     def kinematics(barrier):
-        with mjx_compat.rotation_barrier(barrier):  # active while jit traces
-            d = jax.jit(lambda qp: mjx.kinematics(model, mjx.make_data(model).replace(qpos=qp)))(qpos)
+        with mjx_compat.rotation_barrier(barrier):  # active while jit traces (a fresh lambda: no cache hit)
+            d = jax.jit(lambda qp: forward(qp))(qpos)
         return np.asarray(d.xpos), np.asarray(d.xquat)
 
     with mjx_compat.rotation_barrier():  # the chain does pass through the patched quat_mul
-        assert "optimization_barrier" in str(jax.make_jaxpr(lambda qp: mjx.kinematics(
-            model, mjx.make_data(model).replace(qpos=qp)).xquat)(qpos))
+        assert "optimization_barrier" in str(jax.make_jaxpr(forward)(qpos))
     (p1, r1), (p0, r0) = kinematics(True), kinematics(False)
     assert np.abs(r0[1:] - r0[1:2]).max() > 1e-2  # the bodies are rotated, not the identity chain
     np.testing.assert_allclose(p1, p0, rtol=1e-5, atol=1e-6)
