@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import site
 import subprocess
 import sys
 from pathlib import Path
@@ -197,8 +198,14 @@ def test_configs_ship_in_the_wheel(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
                     str(wheel_dir), str(repo)], check=True, capture_output=True, timeout=300)
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True, timeout=120)
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     py = venv / "bin" / "python"
+    # the dependencies: this interpreter's site directories (as --system-site-packages would, but also
+    # when the suite itself runs in a virtualenv, whose packages --system-site-packages would not see)
+    purelib = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             check=True, capture_output=True, text=True, timeout=60).stdout.strip()
+    dirs = [*site.getsitepackages(), site.getusersitepackages()]
+    Path(purelib, "_mipriv_test_deps.pth").write_text(f"import site; list(map(site.addsitedir, {dirs!r}))\n")
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", *map(str, wheel_dir.glob("*.whl"))],
                    check=True, capture_output=True, timeout=300)
     outside = tmp_path / "elsewhere"
