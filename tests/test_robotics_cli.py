@@ -7,6 +7,7 @@ sweep are in -m slow."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import subprocess
@@ -21,6 +22,12 @@ SMOKE = ["+preset=robotics_smoke", "progress=false"]
 def mipriv(*args, timeout=3000, env=None):
     return subprocess.run([sys.executable, "-m", "mipriv", *args], capture_output=True, text=True,
                           env={**os.environ, **(env or {})}, timeout=timeout)
+
+
+def _level0():
+    """XLA_FLAGS with XLA's CPU codegen at optimisation level 0: the same programs and results, the MJX
+    smoke runs compile in ~2/3 of the time on 2 cores (benchmarks/RESULTS.md, session 18)."""
+    return {"XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()}
 
 
 @pytest.mark.parametrize("override, message", [
@@ -72,12 +79,9 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
     train with the MI term on, through k = 2 reverse-mode MJX steps (finite, non-zero d I / d phi, no
     unroll dropped), and the run writes the output contract. XLA's CPU codegen runs at optimisation
     level 0 here (the same programs and results, compiled in 129 s instead of 203 s on 2 cores); the
-    ant's smoke run, with plot / audit / report, is in -m slow."""
-    import csv
-
+    ant's smoke run (next) is in -m slow."""
     run_dir = tmp_path / "pusher"
-    level0 = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}", env={"XLA_FLAGS": level0})
+    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}", env=_level0())
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["experiment"] == "pusher" and set(results["arms"]) == {"unconstrained", "constrained"}
@@ -100,25 +104,33 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
 
 @pytest.mark.slow
 def test_ant_smoke_run_plot_audit_report(tmp_path):
+    """`mipriv run ant` at smoke size (MI on through k = 2 reverse-mode MJX steps of the turning-ant, the
+    gradient-norm curve over k = 1, 2), then `mipriv plot ant`, `audit` and `report`. In -m slow: in the
+    default suite beside the pusher's smoke run it made the suite 18 min instead of ~16 on 2 cores
+    (session 19; the run alone is 115 s at XLA level 0, +46 s of compile for the gradient-norm curve)."""
     run_dir = tmp_path / "ant"
-    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}")
-    assert proc.returncode == 0, proc.stderr
+    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}", env=_level0())
+    assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
-    assert set(results["arms"]) == {"unconstrained", "constrained"}
+    assert results["experiment"] == "ant" and set(results["arms"]) == {"unconstrained", "constrained"}
     for arm in results["arms"].values():
         assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"]))
         assert np.isfinite(arm["reward_mean"])
     with np.load(run_dir / "evaluation.npz") as ev:
         assert ev["unconstrained::0::traj::x"].shape == (2, 10, 2)  # torso xy per step
     assert (run_dir / "checkpoint" / "LATEST.json").exists()
-    header = (run_dir / "metrics.csv").read_text().splitlines()[0]
-    assert "mi_grad_norm_k1" in header and "mi_grad_norm_k2" in header and "lam" in header
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert len(rows) == 4 and "lam" in rows[0]  # 2 arms x 2 iterations
+    for row in rows:
+        assert 0 < float(row["mi_grad_norm"]) < 1e6 and float(row["mi_dropped"]) == 0, row
+        assert 0 < float(row["mi_grad_norm_k1"]) < 1e6 and 0 < float(row["mi_grad_norm_k2"]) < 1e6, row
     plot = mipriv("plot", "ant", "--runs", str(run_dir))
     assert plot.returncode == 0, plot.stderr
     for stem in ("robotics_mi_reward_ant", "ant_qualitative", "grad_norm_horizon_ant"):
         assert (run_dir / "figures" / f"{stem}.png").is_file(), stem
     audit = mipriv("audit", str(run_dir), "--threat", "a_t", "--n", "100")
     assert audit.returncode == 0, audit.stderr
+    assert set(json.loads((run_dir / "audit.json").read_text())["arms"]) == {"unconstrained", "constrained"}
     report = mipriv("report", "--runs", str(tmp_path))
     assert report.returncode == 0 and "turning-ant" in report.stdout
 
