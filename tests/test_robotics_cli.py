@@ -106,8 +106,8 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
 def test_ant_smoke_run_plot_audit_report(tmp_path):
     """`mipriv run ant` at smoke size (MI on through k = 2 reverse-mode MJX steps of the turning-ant, the
     gradient-norm curve over k = 1, 2), then `mipriv plot ant`, `audit` and `report`. In -m slow: in the
-    default suite beside the pusher's smoke run it made the suite 18 min instead of ~16 on 2 cores
-    (session 19; the run alone is 115 s at XLA level 0, +46 s of compile for the gradient-norm curve)."""
+    default suite (without the curve and audit) it made the suite 1,079-1,089 s against 950-1,026 s
+    without it on 2 cores (session 19; the run alone is 115 s at XLA level 0, the curve +46 s of compile)."""
     run_dir = tmp_path / "ant"
     proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}", env=_level0())
     assert proc.returncode == 0, proc.stderr[-3000:]
