@@ -26,10 +26,10 @@ SMOKE = [
 ]
 
 
-def mipriv(*args, cwd=None, env_extra=None):
+def mipriv(*args, cwd=None, env_extra=None, timeout=600):
     env = dict(os.environ, **(env_extra or {}))
     return subprocess.run(
-        [sys.executable, "-m", "mipriv", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600
+        [sys.executable, "-m", "mipriv", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout
     )
 
 

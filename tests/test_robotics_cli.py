@@ -8,20 +8,17 @@ sweep are in -m slow."""
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from tests.test_cli import mipriv as cli_mipriv
+
 SMOKE = ["+preset=robotics_smoke", "progress=false"]
-
-
-def mipriv(*args, timeout=3000, env=None):
-    return subprocess.run([sys.executable, "-m", "mipriv", *args], capture_output=True, text=True,
-                          env={**os.environ, **(env or {})}, timeout=timeout)
+mipriv = functools.partial(cli_mipriv, timeout=3000)  # MJX programs compile for minutes on 2 CPU cores
 
 
 def _level0():
@@ -81,7 +78,7 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
     level 0 here (the same programs and results, compiled in 129 s instead of 203 s on 2 cores); the
     ant's smoke run (next) is in -m slow."""
     run_dir = tmp_path / "pusher"
-    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}", env=_level0())
+    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}", env_extra=_level0())
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["experiment"] == "pusher" and set(results["arms"]) == {"unconstrained", "constrained"}
@@ -109,7 +106,7 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
     default suite (without the curve and audit) it made the suite 1,079-1,089 s against 950-1,026 s
     without it on 2 cores (session 19; the run alone is 115 s at XLA level 0, the curve +46 s of compile)."""
     run_dir = tmp_path / "ant"
-    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}", env=_level0())
+    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}", env_extra=_level0())
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["experiment"] == "ant" and set(results["arms"]) == {"unconstrained", "constrained"}
