@@ -49,6 +49,7 @@ def test_pusher_on_cpu_warns_of_the_stall_only_without_either_cure(capsys, monke
     kernels can still deadlock (no sliced lowering, env.inline_cholesky off) and a program has > 256 envs."""
     from omegaconf import OmegaConf
 
+    import mipriv.envs.robotics  # noqa: F401  (importing it installs the sliced lowering: the default)
     from mipriv.algorithms.mi_ppo import cpu_stall_warning
     from mipriv.envs import mjx_compat
     from mipriv.errors import warn
