@@ -4,6 +4,10 @@
 # Installs the wheels, sets the numerics/compile environment, then runs each JOB in order, each
 # under its own time limit (seconds, overridable as env vars), writing everything under $OUT:
 #   pusher    mipriv sweep pusher (mjx, eps 0.001..0.3 + inf, +preset=robotics_fast), TL_PUSHER
+#             For the pusher's qualitative result give it its own PPO sizes back (the fast preset's 16
+#             gradient steps per iteration did not learn to push in 5.1M env steps, session 7; the
+#             pusher's default 2048 envs x 64 steps did in 13.5M, MI off, on CPU, session 20): EPS=0.01,inf
+#             EXTRA='ppo.num_envs=2048 ppo.num_minibatches=16 ppo.update_epochs=4 mi.every=64 mi.rollouts=1024'
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
