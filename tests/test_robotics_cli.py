@@ -27,6 +27,16 @@ def _level0():
     return {"XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()}
 
 
+def _mi_rows(run_dir):
+    """metrics.csv of a smoke run (2 arms x 2 iterations), each row with a finite, non-zero MI-gradient
+    norm and no dropped unroll (the MI term ran through the reverse-mode MJX steps)."""
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert len(rows) == 4
+    for row in rows:
+        assert 0 < float(row["mi_grad_norm"]) < 1e6 and float(row["mi_dropped"]) == 0, row
+    return rows
+
+
 @pytest.mark.parametrize("override, message", [
     ("ppo.num_envs=5", "must be a multiple of ppo.num_minibatches"),
     ("mi.k=9", "mi.k=9 must be <= ppo.unroll_length"),
@@ -88,10 +98,7 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
         assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"])), name
         assert arm["ball_motion"]["episodes"] == 2, name
     assert results["training"]["iterations"] == 2 and results["training"]["stopped_by"] is None
-    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
-    assert len(rows) == 4  # 2 arms x 2 iterations
-    for row in rows:
-        assert 0 < float(row["mi_grad_norm"]) < 1e6 and float(row["mi_dropped"]) == 0, row
+    for row in _mi_rows(run_dir):
         assert np.isfinite(float(row["grad_norm"])) and float(row["steps_skipped"]) == 0, row
     with np.load(run_dir / "evaluation.npz") as ev:
         assert ev["constrained::0::traj::x"].shape == (2, 10, 6)  # ball 0, ball 1, fingertip xy per step
@@ -117,10 +124,9 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
     with np.load(run_dir / "evaluation.npz") as ev:
         assert ev["unconstrained::0::traj::x"].shape == (2, 10, 2)  # torso xy per step
     assert (run_dir / "checkpoint" / "LATEST.json").exists()
-    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
-    assert len(rows) == 4 and "lam" in rows[0]  # 2 arms x 2 iterations
+    rows = _mi_rows(run_dir)
+    assert "lam" in rows[0]
     for row in rows:
-        assert 0 < float(row["mi_grad_norm"]) < 1e6 and float(row["mi_dropped"]) == 0, row
         assert 0 < float(row["mi_grad_norm_k1"]) < 1e6 and 0 < float(row["mi_grad_norm_k2"]) < 1e6, row
     plot = mipriv("plot", "ant", "--runs", str(run_dir))
     assert plot.returncode == 0, plot.stderr
