@@ -313,6 +313,36 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_with_the_mi_term_off_the_predictor_is_left_out_of_the_optimizer():
+    """mi.enabled=false: AdamW holds moments for the policy and value only (the predictor took a
+    weight-decay-only step on every gradient step before), the predictor stays at its init, and the
+    policy and value train as they do with the predictor's zero gradient in the optimizer."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    class AllThreeOptimized(MIPPO):  # the previous behaviour: the untrained predictor in the optimizer
+        def optimized(self, tree):
+            return tree
+
+    cfg = toy_cfg(**{"mi.enabled": False, "train.epochs": 2, "train.log_every": 2})
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member())
+    runs = {}
+    for name, cls in (("ours", MIPPO), ("all_three", AllThreeOptimized)):
+        algo = cls(EpisodeEnv(ToyTurning(), 8), cfg)
+        init = jax.jit(jax.vmap(algo.init))(members)
+        runs[name] = (init, jax.jit(jax.vmap(algo.run_chunk))(init, members)[0])
+    init, state = runs["ours"]
+    n_opt = lambda s: sum(x.size for x in jax.tree.leaves(s.opt_state))
+    n_params = lambda tree: sum(x.size for x in jax.tree.leaves(tree))
+    assert n_opt(state) == n_opt(runs["all_three"][1]) - 2 * n_params(state.predictor_params)  # no mu, nu
+    for a, b in zip(jax.tree.leaves(state.predictor_params), jax.tree.leaves(init.predictor_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    ref = runs["all_three"][1]
+    assert not np.array_equal(*(np.asarray(jax.tree.leaves(s.policy_params["net"])[0]) for s in (init, state)))
+    for a, b in zip(jax.tree.leaves((state.policy_params, state.critic_params)),
+                    jax.tree.leaves((ref.policy_params, ref.critic_params))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
 def test_ant_heading_by_u_separates_axis_walkers_from_diagonal_walkers():
     """experiments.ant.arm_extras: median heading of the torso's displacement per u, and the gap."""
     from types import SimpleNamespace

@@ -12,8 +12,9 @@ differentiable rollouts from r start states of the minibatch (mipriv.estimators.
 one start state per env and unroll is kept, not every physics state), and L_psi the predictor's
 negative log-likelihood on (a_{t-k:t}, u) windows of the minibatch (with dropout ``mi.dropout``,
 0.1 as in the paper; the MI term scores with the deterministic predictor). One AdamW (weight decay,
-global-norm clipping) steps all three parameter sets, as in the paper. After each step the PID
-controller (mipriv.lagrange.pid_update, Algorithm 4) moves lambda to hold I under eps; arms with
+global-norm clipping) steps all three parameter sets, as in the paper (with ``mi.enabled=false``
+only the policy and value: the untrained predictor is left out of the optimizer). After each step
+the PID controller (mipriv.lagrange.pid_update, Algorithm 4) moves lambda to hold I under eps; arms with
 a fixed multiplier (dual_lr = 0, e.g. the unconstrained one) keep lambda = lam0.
 
 GPU schedules (not Algorithm 3 verbatim; the k-step reverse-mode unroll is sequential and
@@ -238,6 +239,11 @@ class MIPPO:
         self.tx = optax.chain(optax.clip_by_global_norm(p.max_grad_norm),
                               optax.adamw(cfg.train.lr, weight_decay=p.weight_decay))
 
+    def optimized(self, tree: dict) -> dict:
+        """The parameter sets (``{"policy", "value", "predictor"}``) that the AdamW steps: all three,
+        or without the predictor when the MI term is off (it would only be weight-decayed there)."""
+        return tree if self.mi_on else {k: tree[k] for k in ("policy", "value")}
+
     # ------------------------------------------------------------------ policy
     def dist(self, net, norm, obs):
         """(loc, scale) float [..., A] of the pre-tanh Gaussian at raw observations ``obs``."""
@@ -274,7 +280,7 @@ class MIPPO:
             policy_params={"net": net, "norm": init_norm(self.O)},
             critic_params=vparams,
             predictor_params=psi,
-            opt_state=self.tx.init({"policy": net, "value": vparams, "predictor": psi}),
+            opt_state=self.tx.init(self.optimized({"policy": net, "value": vparams, "predictor": psi})),
             lagrange=init_pid(member.lam0[0]),
             env_state=env_state,
             key=key,
@@ -405,8 +411,8 @@ class MIPPO:
                 grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
             gn = global_norm(grads)
             step_ok = jnp.isfinite(gn)  # a non-finite gradient skips the step (counted in steps_skipped)
-            updates, new_opt = self.tx.update(grads, opt_state, params)
-            new_params = optax.apply_updates(params, updates)
+            updates, new_opt = self.tx.update(self.optimized(grads), opt_state, self.optimized(params))
+            new_params = {**params, **optax.apply_updates(self.optimized(params), updates)}
             params, opt_state = jax.tree.map(lambda a, b: jnp.where(step_ok, a, b), (new_params, new_opt),
                                              (params, opt_state))
             if with_mi:  # Algorithm 4 after each gradient step that measured I
