@@ -4,7 +4,11 @@ Many tests start ``python -m mipriv`` subprocesses that compile the same program
 resumed continuation, a sweep and its reference); with a shared on-disk cache each program is
 compiled once per session (a small VPN run: 13.7 s cold vs 5.4 s warm on the 2-core CI machine).
 The cache lives in a fresh temporary directory, removed at the end, so nothing leaks between
-sessions and results are unaffected (a cached executable is the same compiled program)."""
+sessions and results are unaffected (a cached executable is the same compiled program).
+
+XLA:CPU compiles at codegen optimisation level 0 here (tests/xla_flags.py): most tests are
+compile-bound (on 2 cores, session 21: three test files 287 s instead of 353 s back to back; the
+default suite 774 s, against 1,040-1,060 s at the default level in session 20)."""
 
 from __future__ import annotations
 
@@ -16,8 +20,12 @@ _CACHE = None
 
 
 def pytest_configure(config):
-    """Make (or, in an xdist worker or under a caller's JAX_COMPILATION_CACHE_DIR, join) the cache."""
+    """XLA level 0 (unless the caller's XLA_FLAGS choose a level); make (or, in an xdist worker or
+    under a caller's JAX_COMPILATION_CACHE_DIR, join) the cache."""
     global _CACHE
+    from tests.xla_flags import with_level0
+
+    os.environ["XLA_FLAGS"] = with_level0(os.environ.get("XLA_FLAGS", ""))  # before any JAX backend starts
     if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
         _CACHE = tempfile.mkdtemp(prefix="mipriv-test-jaxcache-")
         os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # subprocesses and xdist workers inherit it

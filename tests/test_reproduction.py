@@ -1,15 +1,18 @@
 """`mipriv run vpn` in the paper's configuration reproduces section 5.1 (about 50 s on 2 cores, with its four audits)."""
 
 import json
+import os
 
 import numpy as np
 
 from tests.test_cli import mipriv
+from tests.xla_flags import default_level
 
 
 def test_default_vpn_run_reproduces_the_paper(tmp_path):
     run_dir = tmp_path / "vpn"
-    proc = mipriv("run", "vpn", "progress=false", f"hydra.run.dir={run_dir}")
+    # execution-bound: 62 s at XLA's default codegen level, 104 s at the suite's level 0
+    proc = mipriv("run", "vpn", "progress=false", f"hydra.run.dir={run_dir}", env_extra=default_level(os.environ))
     assert proc.returncode == 0, proc.stderr
     arms = json.loads((run_dir / "results.json").read_text())["arms"]
     free, private = arms["lambda=0"], arms["lambda=1"]

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import functools
 import json
-import os
 
 import numpy as np
 import pytest
@@ -19,12 +18,6 @@ from tests.test_cli import mipriv as cli_mipriv
 
 SMOKE = ["+preset=robotics_smoke", "progress=false"]
 mipriv = functools.partial(cli_mipriv, timeout=3000)  # MJX programs compile for minutes on 2 CPU cores
-
-
-def _level0():
-    """XLA_FLAGS with XLA's CPU codegen at optimisation level 0: the same programs and results, the MJX
-    smoke runs compile in ~2/3 of the time on 2 cores (benchmarks/RESULTS.md, session 18)."""
-    return {"XLA_FLAGS": (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()}
 
 
 def _mi_rows(run_dir):
@@ -86,10 +79,10 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
     """`mipriv run pusher` at smoke size in the default suite (the issue's CPU smoke in CI): both arms
     train with the MI term on, through k = 2 reverse-mode MJX steps (finite, non-zero d I / d phi, no
     unroll dropped), and the run writes the output contract. XLA's CPU codegen runs at optimisation
-    level 0 here (the same programs and results, compiled in 129 s instead of 203 s on 2 cores); the
-    ant's smoke run (next) is in -m slow."""
+    level 0, as in the whole suite (tests/xla_flags.py: compiled in 129 s instead of 203 s on 2 cores);
+    the ant's smoke run (next) is in -m slow."""
     run_dir = tmp_path / "pusher"
-    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}", env_extra=_level0())
+    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["experiment"] == "pusher" and set(results["arms"]) == {"unconstrained", "constrained"}
@@ -114,7 +107,7 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
     default suite (without the curve and audit) it made the suite 1,079-1,089 s against 950-1,026 s
     without it on 2 cores (session 19; the run alone is 115 s at XLA level 0, the curve +46 s of compile)."""
     run_dir = tmp_path / "ant"
-    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}", env_extra=_level0())
+    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["experiment"] == "ant" and set(results["arms"]) == {"unconstrained", "constrained"}
