@@ -90,6 +90,9 @@ class RoboticsEnvConfig:
     # cure is a sliced lowering of those calls). null: on only where that lowering could not be
     # installed (CPU, jaxlib < 0.11, other jax internals; mipriv/envs/mjx_compat.py)
     inline_cholesky: Optional[bool] = None
+    # pusher only: shared (both balls i.i.d. over Brax's region) | split (ball 0 on one side of the
+    # goal, ball 1 on the other: the ball the arm goes to reveals u; mipriv/envs/robotics.py)
+    ball_layout: str = "shared"
 
 
 # ----------------------------------------------------------------------- other groups
@@ -505,6 +508,9 @@ def validate_robotics(cfg) -> None:
     p, m = cfg.ppo, cfg.mi
     if cfg.env.backend not in ("mjx", "generalized", "positional"):
         raise UserError(f"env.backend must be one of ('mjx', 'generalized', 'positional'), got {cfg.env.backend!r}")
+    if cfg.env.ball_layout not in ("shared", "split") or (cfg.env.kind != "pusher" and cfg.env.ball_layout != "shared"):
+        raise UserError(f"env.ball_layout must be 'shared' or 'split' (the multi-pusher only), got {cfg.env.ball_layout!r}"
+                        f" for env.kind={cfg.env.kind!r}")
     for key, value in {"ppo.num_envs": p.num_envs, "ppo.unroll_length": p.unroll_length,
                        "ppo.num_minibatches": p.num_minibatches, "ppo.update_epochs": p.update_epochs,
                        "mi.k": m.k, "mi.rollouts": m.rollouts, "mi.every": m.every, "mi.predictor_every": m.predictor_every, "mi.windows": m.windows, "mi.eval_steps": m.eval_steps,

@@ -35,6 +35,7 @@ def _mi_rows(run_dir):
     ("mi.k=9", "mi.k=9 must be <= ppo.unroll_length"),
     ("env.backend=spring", "env.backend must be one of"),
     ("mi.grad_norm_ks=[0]", "mi.grad_norm_ks must be > 0"),
+    ("env.ball_layout=split", "env.ball_layout must be 'shared' or 'split' (the multi-pusher only)"),
 ])
 def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, message):
     from mipriv.cli import main

@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mipriv.envs.robotics import EpisodeEnv, MultiPusher, TurningAnt, _set_u
+from mipriv.envs.robotics import EpisodeEnv, MultiPusher, TurningAnt, _set_u, ball_position
+from mipriv.errors import UserError
 
 K = 2
 
@@ -334,6 +335,25 @@ def test_turning_ant_gradients_and_reward_axis():
         np.testing.assert_allclose(r[u], vel + 1.0 - ctrl, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(metrics["x_velocity"][0], metrics["x_velocity"][1], rtol=1e-5, atol=1e-5)
     assert EpisodeEnv(env, 100).obs_size == 28
+
+
+def test_ball_layouts_draw_brax_pusher_positions_on_shared_or_split_sides():
+    """ball_position: Brax's Pusher region ([-0.3, 0) x [-0.2, 0.2], at least 0.17 from the goal) over
+    both sides (shared) or one side of the second offset (split); the split pusher's reset puts ball 0
+    below and ball 1 above it in every episode."""
+    keys = jax.random.split(jax.random.PRNGKey(0), 2000)
+    for side in (0, -1, 1):
+        pos = np.asarray(jax.vmap(lambda k: ball_position(k, side))(keys))
+        assert np.all(np.linalg.norm(pos, axis=1) >= 0.17 - 1e-6) and np.all(pos[:, 0] < 0), side
+        assert pos[:, 0].min() < -0.29 and np.abs(pos[:, 1]).max() > 0.19, side
+        assert {0: (pos[:, 1] < 0).mean() > 0.4 and (pos[:, 1] > 0).mean() > 0.4,
+                -1: np.all(pos[:, 1] <= 0), 1: np.all(pos[:, 1] >= 0)}[side], side
+    with pytest.raises(UserError, match="env.ball_layout must be one of"):
+        MultiPusher(backend="mjx", ball_layout="left")
+    assert MultiPusher(backend="mjx")._sides == (0, 0)  # the default: shared
+    env = MultiPusher(backend="mjx", ball_layout="split")
+    q = np.asarray(jax.jit(jax.vmap(env.reset))(keys[:32]).pipeline_state.q)  # 7 arm joints, ball 0, ball 1, goal
+    assert np.all(q[:, 8] < 0) and np.all(q[:, 10] > 0), q[:, 7:11]
 
 
 @pytest.mark.slow

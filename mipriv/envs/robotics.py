@@ -6,7 +6,11 @@ observation (last entry) and keep it in ``state.info["u"]``:
 - :class:`TurningAnt` (Brax's ``Ant``): the forward reward is the torso velocity along x
   when u = 1 and along y when u = 0 (healthy bonus and control cost as in Brax).
 - :class:`MultiPusher` (Brax's ``Pusher`` with a second ball, ``assets/multi_pusher.xml``):
-  the distance terms of the reward use the active ball (ball u) only.
+  the distance terms of the reward use the active ball (ball u) only. ``env.ball_layout``:
+  ``shared`` (default) draws both balls i.i.d. over Brax's region, so a policy that treats
+  the active ball the same whichever it is hides u while pushing one ball; ``split`` puts
+  ball 0 on one side of the goal and ball 1 on the other, so the ball the arm visits tells u
+  and hiding it takes a policy that goes to both (the paper's Figure 3 behaviour).
 
 Physics backend: ``mjx`` by default; ``generalized`` / ``positional`` are allowed (the
 issue asks which trains the MI term better). On ``mjx`` the constraint solver must run a
@@ -138,6 +142,21 @@ class TurningAnt(_CpuCompatPhysics, Ant):
         return pipeline_state.x.pos[0, :2]
 
 
+BALL_SIDES = {"shared": (0, 0), "split": (-1, 1)}  # env.ball_layout: each ball's side of the goal
+
+
+def ball_position(rng, side: int = 0):
+    """A ball's slide offsets from the goal as Brax's Pusher draws them: [-0.3, 0) x [-0.2, 0.2],
+    scaled out to at least 0.17 from the goal; ``side`` -1 / +1 keeps the second offset below /
+    above 0 (``env.ball_layout=split``), 0 draws it over the whole range (the same draw as Brax)."""
+    r0, r1 = jax.random.split(rng)
+    lo, hi = {0: (-0.2, 0.2), -1: (-0.2, 0.0), 1: (0.0, 0.2)}[side]
+    pos = jnp.concatenate([jax.random.uniform(r0, (1,), minval=-0.3, maxval=-1e-6),
+                           jax.random.uniform(r1, (1,), minval=lo, maxval=hi)])
+    norm = math.safe_norm(pos)
+    return pos * jnp.where(norm < 0.17, 0.17 / norm, 1.0)
+
+
 class MultiPusher(_CpuCompatPhysics, PipelineEnv):
     """Brax ``Pusher`` with two balls; u says which ball is active (paper section 5.5)."""
 
@@ -145,7 +164,10 @@ class MultiPusher(_CpuCompatPhysics, PipelineEnv):
     GOAL_XY = (0.45, -0.05)  # the goal body's world xy in multi_pusher.xml (reset leaves its slides at 0)
 
     def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None,
-                 inline_cholesky: Optional[bool] = None, **kwargs):
+                 inline_cholesky: Optional[bool] = None, ball_layout: str = "shared", **kwargs):
+        if ball_layout not in BALL_SIDES:
+            raise UserError(f"env.ball_layout must be one of {tuple(BALL_SIDES)}, got {ball_layout!r}")
+        self._sides = BALL_SIDES[ball_layout]
         sys = mjcf.load(str(ASSETS / "multi_pusher.xml"))
         n_frames = 5
         if backend in ("spring", "positional"):  # as Brax's Pusher
@@ -163,19 +185,12 @@ class MultiPusher(_CpuCompatPhysics, PipelineEnv):
         self._object_idx = jnp.array([names.index("object"), names.index("object2")])
         self._goal_idx = names.index("goal")
 
-    def _ball_pos(self, rng):
-        """A ball position as Brax's Pusher draws it (at least 0.17 from the goal)."""
-        r0, r1 = jax.random.split(rng)
-        pos = jnp.concatenate([jax.random.uniform(r0, (1,), minval=-0.3, maxval=-1e-6),
-                               jax.random.uniform(r1, (1,), minval=-0.2, maxval=0.2)])
-        norm = math.safe_norm(pos)
-        return pos * jnp.where(norm < 0.17, 0.17 / norm, 1.0)
-
     def reset(self, rng: jax.Array) -> State:
         k_u, k0, k1, k_v = jax.random.split(rng, 4)
         qpos = self.sys.init_q
         # qpos: 7 arm joints, ball 0 (2), ball 1 (2), goal (2, at its origin)
-        qpos = qpos.at[-6:].set(jnp.concatenate([self._ball_pos(k0), self._ball_pos(k1), jnp.zeros(2)]))
+        balls = [ball_position(k, side) for k, side in zip((k0, k1), self._sides)]
+        qpos = qpos.at[-6:].set(jnp.concatenate([*balls, jnp.zeros(2)]))
         qvel = jax.random.uniform(k_v, (self.sys.qd_size(),), minval=-0.005, maxval=0.005).at[-6:].set(0.0)
         pipeline_state = self.pipeline_init(qpos, qvel)
         u = jax.random.bernoulli(k_u).astype(jnp.int32)
@@ -269,11 +284,13 @@ ENV_CLASSES = {"ant": TurningAnt, "pusher": MultiPusher}
 
 
 def make_robotics_env(cfg) -> EpisodeEnv:
-    """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon, rotation_barrier, inline_cholesky)."""
+    """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon, rotation_barrier, inline_cholesky,
+    ball_layout)."""
     if cfg.backend not in BACKENDS:
         raise UserError(f"env.backend must be one of {BACKENDS}, got {cfg.backend!r}")
     if cfg.horizon < 1:
         raise UserError(f"env.horizon must be >= 1, got {cfg.horizon}")
+    extra = {"ball_layout": str(getattr(cfg, "ball_layout", "shared"))} if cfg.kind == "pusher" else {}
     env = ENV_CLASSES[cfg.kind](backend=str(cfg.backend), rotation_barrier=getattr(cfg, "rotation_barrier", None),
-                                 inline_cholesky=getattr(cfg, "inline_cholesky", None))
+                                 inline_cholesky=getattr(cfg, "inline_cholesky", None), **extra)
     return EpisodeEnv(env, int(cfg.horizon))

@@ -1,0 +1,12 @@
+- ~arms.unconstrained
+- mi.every=64
+- mi.hold=true
+- mi.rollouts=512
+- mi.num_layers=2
+- mi.d_model=64
+- train.epochs=5000
+- train.time_limit_s=3000
+- train.log_every=10
+- checkpoint_every=50
+- eval.episodes=1024
+- hydra.run.dir=/tmp/pcpu/mi_eps001
