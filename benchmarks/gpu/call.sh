@@ -8,6 +8,8 @@
 #             gradient steps per iteration did not learn to push in 5.1M env steps, session 7; the
 #             pusher's default 2048 envs x 64 steps did in 13.5M, MI off, on CPU, session 20): EPS=0.01,inf
 #             EXTRA='ppo.num_envs=2048 ppo.num_minibatches=16 ppo.update_epochs=4 mi.every=64 mi.rollouts=1024'
+#             (add env.ball_layout=split for the paper's both-balls behaviour: with the default shared
+#             layout a constrained policy hid u while pushing one ball, CPU session 21)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
