@@ -1,0 +1,7 @@
+- mi.enabled=false
+- ~arms.constrained
+- train.epochs=410
+- train.time_limit_s=2400
+- train.log_every=10
+- checkpoint_every=50
+- hydra.run.dir=/tmp/pcpu/mioff_it410
