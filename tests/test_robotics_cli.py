@@ -2,8 +2,8 @@
 
 Bad input is rejected before anything compiles (default suite). The end-to-end smoke runs compile MJX
 programs (the PPO step, the reverse-mode k-step unroll, the evaluation), minutes on 2 CPU cores: one
-`mipriv run pusher` is in the default suite, the ant run (with plot / audit / report) and the pusher
-sweep are in -m slow."""
+`mipriv run pusher` and one `mipriv run ant` are in the default suite (the issue's CPU smoke in CI);
+the ant run with the gradient-norm curve, plot / audit / report, and the pusher sweep are in -m slow."""
 
 from __future__ import annotations
 
@@ -28,6 +28,27 @@ def _mi_rows(run_dir):
     for row in rows:
         assert 0 < float(row["mi_grad_norm"]) < 1e6 and float(row["mi_dropped"]) == 0, row
     return rows
+
+
+def _check_smoke_run(run_dir, experiment, traj_shape):
+    """The output contract of a finished two-arm smoke run (2 iterations, horizon 10, 2 logged episodes
+    of per-step positions ``traj_shape``): finite reward and MI per arm, MI per t, a resumable
+    checkpoint, the logs; returns (results, metrics rows)."""
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["experiment"] == experiment and set(results["arms"]) == {"unconstrained", "constrained"}
+    for name, arm in results["arms"].items():
+        assert np.isfinite(arm["reward_mean"]) and np.isfinite(arm["mi_mean"]), name
+        assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"])), name
+    assert results["training"]["iterations"] == 2 and results["training"]["stopped_by"] is None
+    rows = _mi_rows(run_dir)
+    for row in rows:
+        assert np.isfinite(float(row["grad_norm"])) and float(row["steps_skipped"]) == 0, row
+    with np.load(run_dir / "evaluation.npz") as ev:
+        assert ev["constrained::0::traj::x"].shape == traj_shape
+    for name in ("config.yaml", "trajectories.mcap", "recording.rrd", "checkpoint/LATEST.json"):
+        assert (run_dir / name).is_file(), name
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "completed"
+    return results, rows
 
 
 @pytest.mark.parametrize("override, message", [
@@ -80,45 +101,34 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
     """`mipriv run pusher` at smoke size in the default suite (the issue's CPU smoke in CI): both arms
     train with the MI term on, through k = 2 reverse-mode MJX steps (finite, non-zero d I / d phi, no
     unroll dropped), and the run writes the output contract. XLA's CPU codegen runs at optimisation
-    level 0, as in the whole suite (tests/xla_flags.py: compiled in 129 s instead of 203 s on 2 cores);
-    the ant's smoke run (next) is in -m slow."""
+    level 0, as in the whole suite (tests/xla_flags.py: compiled in 129 s instead of 203 s on 2 cores)."""
     run_dir = tmp_path / "pusher"
     proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    results = json.loads((run_dir / "results.json").read_text())
-    assert results["experiment"] == "pusher" and set(results["arms"]) == {"unconstrained", "constrained"}
+    results, _ = _check_smoke_run(run_dir, "pusher", (2, 10, 6))  # ball 0, ball 1, fingertip xy per step
     for name, arm in results["arms"].items():
-        assert np.isfinite(arm["reward_mean"]) and np.isfinite(arm["mi_mean"]), name
-        assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"])), name
         assert arm["ball_motion"]["episodes"] == 2, name
-    assert results["training"]["iterations"] == 2 and results["training"]["stopped_by"] is None
-    for row in _mi_rows(run_dir):
-        assert np.isfinite(float(row["grad_norm"])) and float(row["steps_skipped"]) == 0, row
-    with np.load(run_dir / "evaluation.npz") as ev:
-        assert ev["constrained::0::traj::x"].shape == (2, 10, 6)  # ball 0, ball 1, fingertip xy per step
-    for name in ("config.yaml", "trajectories.mcap", "recording.rrd", "checkpoint/LATEST.json"):
-        assert (run_dir / name).is_file(), name
-    assert json.loads((run_dir / "status.json").read_text())["state"] == "completed"
+
+
+def test_ant_run_smoke_on_cpu(tmp_path):
+    """`mipriv run ant` at smoke size in the default suite (the issue's CPU smoke in CI), as the pusher's:
+    the MI term through k = 2 reverse-mode MJX steps of the turning-ant, the output contract, torso xy
+    per logged step. (The gradient-norm curve, plot, audit and report: the -m slow test below.)"""
+    run_dir = tmp_path / "ant"
+    proc = mipriv("run", "ant", *SMOKE, f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    _check_smoke_run(run_dir, "ant", (2, 10, 2))
 
 
 @pytest.mark.slow
 def test_ant_smoke_run_plot_audit_report(tmp_path):
-    """`mipriv run ant` at smoke size (MI on through k = 2 reverse-mode MJX steps of the turning-ant, the
-    gradient-norm curve over k = 1, 2), then `mipriv plot ant`, `audit` and `report`. In -m slow: in the
-    default suite (without the curve and audit) it made the suite 1,079-1,089 s against 950-1,026 s
-    without it on 2 cores (session 19; the run alone is 115 s at XLA level 0, the curve +46 s of compile)."""
+    """`mipriv run ant` at smoke size with the gradient-norm curve over k = 1, 2 (+46 s of compile on 2
+    cores, session 19), then `mipriv plot ant`, `audit` and `report`. In -m slow; the plain run is in
+    the default suite (above)."""
     run_dir = tmp_path / "ant"
     proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    results = json.loads((run_dir / "results.json").read_text())
-    assert results["experiment"] == "ant" and set(results["arms"]) == {"unconstrained", "constrained"}
-    for arm in results["arms"].values():
-        assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"]))
-        assert np.isfinite(arm["reward_mean"])
-    with np.load(run_dir / "evaluation.npz") as ev:
-        assert ev["unconstrained::0::traj::x"].shape == (2, 10, 2)  # torso xy per step
-    assert (run_dir / "checkpoint" / "LATEST.json").exists()
-    rows = _mi_rows(run_dir)
+    _, rows = _check_smoke_run(run_dir, "ant", (2, 10, 2))  # torso xy per step
     assert "lam" in rows[0]
     for row in rows:
         assert 0 < float(row["mi_grad_norm_k1"]) < 1e6 and 0 < float(row["mi_grad_norm_k2"]) < 1e6, row
