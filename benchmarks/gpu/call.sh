@@ -9,7 +9,8 @@
 #             pusher's default 2048 envs x 64 steps did in 13.5M, MI off, on CPU, session 20): EPS=0.01,inf
 #             EXTRA='ppo.num_envs=2048 ppo.num_minibatches=16 ppo.update_epochs=4 mi.every=64 mi.rollouts=1024'
 #             (add env.ball_layout=split for the paper's both-balls behaviour: with the default shared
-#             layout a constrained policy hid u while pushing one ball, CPU session 21)
+#             layout a constrained policy hid u while pushing one ball, CPU session 21; with split at
+#             300 iterations eps 0.01 kept the truncated MI at budget but turned late, full MI 0.26, session 22)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
