@@ -37,13 +37,6 @@ def pytest_configure(config):
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
-def pytest_collection_modifyitems(config, items):
-    """Tests marked ``heavy`` (the MJX smoke runs, 2-3 minutes each on 2 cores) go first. The xdist
-    scheduler (``--dist loadgroup``) hands tests out in collection order, so collected last they ran
-    after everything else and one worker ran alone at the end (stable sort: the rest keep their order)."""
-    items.sort(key=lambda item: item.get_closest_marker("heavy") is None)
-
-
 def pytest_unconfigure(config):
     if _CACHE is not None:  # only the process that made it
         shutil.rmtree(_CACHE, ignore_errors=True)

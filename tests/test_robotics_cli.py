@@ -97,7 +97,6 @@ def test_pusher_on_cpu_warns_of_the_stall_only_without_either_cure(capsys, monke
     assert cpu_stall_warning(cfg("pusher", "generalized", 512, inline=False)) is None
 
 
-@pytest.mark.heavy
 def test_pusher_run_smoke_on_cpu(tmp_path):
     """`mipriv run pusher` at smoke size in the default suite (the issue's CPU smoke in CI): both arms
     train with the MI term on, through k = 2 reverse-mode MJX steps (finite, non-zero d I / d phi, no
@@ -111,7 +110,6 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
         assert arm["ball_motion"]["episodes"] == 2, name
 
 
-@pytest.mark.heavy
 def test_ant_run_smoke_on_cpu(tmp_path):
     """`mipriv run ant` at smoke size in the default suite (the issue's CPU smoke in CI), as the pusher's:
     the MI term through k = 2 reverse-mode MJX steps of the turning-ant, the output contract, torso xy
