@@ -1,6 +1,7 @@
 """``mipriv``: run, sweep, plot and list experiments.
 
     mipriv run EXP [hydra overrides...]          e.g. mipriv run vpn seed=3 train.epochs=500
+    mipriv run --resume RUN_DIR [--epochs N]     continue a run from its checkpoint (--epochs: train on to N)
     mipriv sweep EXP [--eps 0,0.1] [--seeds 5] [overrides...]
     mipriv plot [EXP] [--runs DIR]
     mipriv list
@@ -128,6 +129,8 @@ def cmd_run(args) -> int:
         args.experiment = None
     if args.resume:
         return _resume(args)
+    if args.epochs is not None:
+        raise UserError(f"--epochs goes with --resume RUN_DIR (a new run takes train.epochs={args.epochs})")
     if args.experiment is None:
         raise UserError("run needs an experiment name (see `mipriv list`) or --resume RUN_DIR")
     module, cfg, env, algo, run_dir, _ = _setup(args.experiment, args.overrides)
@@ -140,7 +143,7 @@ def _resume(args) -> int:
 
     from mipriv.checkpoint import checkpoint_iteration
     from mipriv.config import typed_config, validate
-    from mipriv.errors import UserError
+    from mipriv.errors import UserError, warn
     from mipriv.experiments import load_experiment
     from mipriv.runner import RESULTS, results_table, run_state, time_limited
 
@@ -160,21 +163,60 @@ def _resume(args) -> int:
     state = run_state(run_dir)
     if state == "completed" and time_limited(run_dir):
         state = "time_limited"  # stopped at train.time_limit_s: continue from its checkpoint
+    if state == "running":
+        raise UserError(f"--resume {run_dir}: the run is still going (its process is alive)")
+    if args.epochs is not None:
+        cfg, overrides = _extend_epochs(run_dir, plain, overrides, args.epochs, state)
+        state = "extended"
     if state == "completed":
         print(f"[{cfg.name}] {run_dir} is already completed; nothing to resume", file=sys.stderr)
         import json
 
         print(results_table(json.loads((run_dir / RESULTS).read_text())))
         return 0
-    if state == "running":
-        raise UserError(f"--resume {run_dir}: the run is still going (its process is alive)")
     module = load_experiment(cfg.name)
     validate(cfg)
     env, algo = module.build(cfg)
     iteration = checkpoint_iteration(run_dir)
+    dependence = getattr(algo, "epochs_dependence", lambda: None)() if state == "extended" else None
+    if dependence:
+        warn(f"{dependence}: from iteration {iteration} this run follows the {cfg.train.epochs}-iteration "
+             "schedule, so it differs from a fresh run of that length")
     where = f"from the checkpoint at iteration {iteration}" if iteration is not None else "from the start (no checkpoint yet)"
     print(f"[{module.NAME}] resuming {run_dir} {where}", file=sys.stderr)
     return _execute(module, cfg, env, algo, run_dir, overrides, resume_iteration=iteration)
+
+
+def _extend_epochs(run_dir: Path, plain, overrides: list, epochs: int, state: str):
+    """``run --resume DIR --epochs N``: train the run on to N iterations (train.epochs = N), a completed
+    run too. Rewrites config.yaml / overrides.yaml (so a later plain --resume goes on to N) and keeps a
+    completed run's results as results.itI.json (I = iterations trained). The continued run equals a
+    fresh N-iteration run unless the algorithm's training depends on train.epochs (``epochs_dependence``)."""
+    import shutil
+
+    from omegaconf import OmegaConf
+
+    from mipriv.checkpoint import checkpoint_iteration
+    from mipriv.config import typed_config
+    from mipriv.errors import UserError
+    from mipriv.runner import RESULTS
+
+    if epochs <= 0:
+        raise UserError(f"--epochs must be > 0, got {epochs}")
+    trained = checkpoint_iteration(run_dir)
+    if trained is None:
+        raise UserError(f"--resume {run_dir} --epochs: the run has no checkpoint to continue from")
+    if epochs <= trained:
+        raise UserError(f"--epochs {epochs} must be more than the {trained} iterations {run_dir} has trained")
+    plain.train.epochs = epochs
+    cfg = typed_config(plain)
+    if state == "completed" and (run_dir / RESULTS).is_file():
+        shutil.copyfile(run_dir / RESULTS, run_dir / f"results.it{trained}.json")
+    overrides = [o for o in overrides if not str(o).startswith("train.epochs=")] + [f"train.epochs={epochs}"]
+    OmegaConf.save(plain, run_dir / "config.yaml")
+    OmegaConf.save(OmegaConf.create(overrides), run_dir / "overrides.yaml")
+    print(f"[{cfg.name}] train.epochs {trained} -> {epochs} in {run_dir / 'config.yaml'}", file=sys.stderr)
+    return cfg, overrides
 
 
 def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration) -> int:
@@ -296,6 +338,8 @@ def build_parser() -> _Parser:
     r.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. seed=3 train.epochs=500 hydra.run.dir=PATH")
     r.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue an interrupted run from its last checkpoint (with its saved config)")
+    r.add_argument("--epochs", type=int, default=None, metavar="N",
+                   help="with --resume: train on to N iterations (train.epochs=N), a completed run too")
     r.set_defaults(func=cmd_run)
     s = sub.add_parser("sweep", help="sweep budgets eps (x seeds) as one vmapped program")
     s.add_argument("experiment")

@@ -187,6 +187,9 @@ def test_bad_inputs(tmp_path, capsys):
         (["run", "--resume", str(corrupt)], "corrupted"),
         (["run", "--resume", str(corrupt), "seed=2"], "takes no overrides"),
         (["run", "dpql-compare", "--resume", str(corrupt)], "is a 'vpn' run"),
+        (["run", "vpn", "--epochs", "300"], "--epochs goes with --resume"),
+        (["run", "--resume", str(corrupt), "--epochs", "0"], "--epochs must be > 0"),
+        (["run", "--resume", str(corrupt), "--epochs", "150"], "must be more than the 200 iterations"),
         (["sweep", "vpn", "--eps", "x"], "comma-separated"),
         (["sweep", "vpn", "--seeds", "-2"], "--seeds must be > 0"),
         (["plot", "vpn", "--runs", str(tmp_path / "none")], "does not exist"),
@@ -201,31 +204,42 @@ def test_bad_inputs(tmp_path, capsys):
         assert "Traceback" not in err, argv
 
 
-def test_time_limited_run_reports_partial_training_and_resumes_to_the_uninterrupted_result(tmp_path):
+def test_time_limited_run_resumes_and_extends_to_the_uninterrupted_result(tmp_path, capsys):
     """train.time_limit_s: each invocation stops after its first chunk past the limit, writes
-    results marked partial, and --resume continues to exactly the uninterrupted run."""
-    args = ["train.epochs=300", "train.log_every=100", "checkpoint_every=1000", "seeds=1", "eval.episodes=512",
-            "eval.log_episodes=2", "progress=false"]
+    results marked partial, and --resume continues it; --resume --epochs then trains the completed
+    run on (200 -> 300 iterations) to exactly the uninterrupted 300-iteration run."""
+    args = ["train.log_every=100", "checkpoint_every=1000", "seeds=1", "eval.episodes=512",
+            "eval.log_episodes=2", "progress=false", "train.entropy_schedule=inv_log"]  # linear spans train.epochs
     ref = tmp_path / "ref"
-    assert mipriv("run", "vpn", *args, f"hydra.run.dir={ref}").returncode == 0
+    assert mipriv("run", "vpn", "train.epochs=300", *args, f"hydra.run.dir={ref}").returncode == 0
     run_dir = tmp_path / "limited"
-    first = mipriv("run", "vpn", *args, "train.time_limit_s=1e-9", f"hydra.run.dir={run_dir}")
+    first = mipriv("run", "vpn", "train.epochs=200", *args, "train.time_limit_s=1e-9", f"hydra.run.dir={run_dir}")
     assert first.returncode == 0, first.stderr
-    assert "PARTIAL: trained 100 of 300 iterations" in first.stdout
+    assert "PARTIAL: trained 100 of 200 iterations" in first.stdout
     results = json.loads((run_dir / "results.json").read_text())
-    assert results["training"] == {"iterations": 100, "epochs": 300, "stopped_by": "train.time_limit_s"}
+    assert results["training"] == {"iterations": 100, "epochs": 200, "stopped_by": "train.time_limit_s"}
     status = json.loads((run_dir / "status.json").read_text())
     assert status["state"] == "completed" and status["time_limited"] and status["iteration"] == 100
     assert checkpoint_iteration(run_dir) == 100
-    for expected in (200, 300):
-        resumed = mipriv("run", "--resume", str(run_dir))
-        assert resumed.returncode == 0, resumed.stderr
-        assert f"from the checkpoint at iteration {expected - 100}" in resumed.stderr
-    assert json.loads((run_dir / "results.json").read_text())["training"]["stopped_by"] is None
+    resumed = mipriv("run", "--resume", str(run_dir))
+    assert resumed.returncode == 0, resumed.stderr
+    assert "from the checkpoint at iteration 100" in resumed.stderr
+    at_200 = json.loads((run_dir / "results.json").read_text())
+    assert at_200["training"] == {"iterations": 200, "epochs": 200, "stopped_by": None}
     assert "time_limited" not in json.loads((run_dir / "status.json").read_text())
+    assert "already completed" in mipriv("run", "--resume", str(run_dir)).stderr
+    assert main(["run", "--resume", str(run_dir), "--epochs", "200"]) == 2  # nothing more to train
+    assert "must be more than the 200 iterations" in capsys.readouterr().err
+
+    extended = mipriv("run", "--resume", str(run_dir), "--epochs", "300")
+    assert extended.returncode == 0, extended.stderr
+    assert "train.epochs 200 -> 300" in extended.stderr and "from the checkpoint at iteration 200" in extended.stderr
+    assert "mipriv: warning" not in extended.stderr  # (with the linear entropy schedule it warns)
+    assert json.loads((run_dir / "results.it200.json").read_text()) == at_200  # the earlier result, kept
     assert (run_dir / "results.json").read_text() == (ref / "results.json").read_text()
     assert (run_dir / "metrics.csv").read_text() == (ref / "metrics.csv").read_text()
-    assert "already completed" in mipriv("run", "--resume", str(run_dir)).stderr
+    assert "train.epochs=300" in (run_dir / "overrides.yaml").read_text()
+    assert "already completed" in mipriv("run", "--resume", str(run_dir)).stderr  # its config says 300 now
 
 
 def test_structure_mismatch_names_the_differing_leaves(tmp_path):

@@ -176,6 +176,12 @@ class ScorePG:
         self.tabular = is_tabular(env)
         self.discriminator = make_discriminator(cfg, env)
 
+    def epochs_dependence(self) -> str | None:
+        """What of training depends on train.epochs (``run --resume --epochs`` warns of it), or None."""
+        if self.cfg.train.entropy_schedule == "linear":
+            return "train.entropy_schedule=linear decays the entropy bonus over train.epochs"
+        return None
+
     # ---------------------------------------------------------------- network inputs
     def _with_time(self, obs, t):
         tf = jnp.broadcast_to(time_features(t, self.T), obs.shape[:-1] + (self.T,))
