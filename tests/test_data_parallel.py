@@ -3,9 +3,12 @@ environments of one member split across the devices, parameters / predictor / PI
 the same updates as on one device up to floating-point reduction order."""
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
+
+from tests.xla_flags import fake_devices
 
 SCRIPT = textwrap.dedent('''
     import json, jax, jax.numpy as jnp, numpy as np
@@ -34,9 +37,7 @@ SCRIPT = textwrap.dedent('''
 
 
 def test_mi_ppo_data_parallel_matches_one_device():
-    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
-    import os
-
+    env = fake_devices(4, os.environ)  # with the session's level-0 flags (tests/conftest.py)
     proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=900,
                           env=dict(os.environ, **env))
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -2,10 +2,12 @@
 XLA_FLAGS=--xla_force_host_platform_device_count=4 makes the host look like 4 devices."""
 
 import csv
+import os
 
 from tests.test_cli import mipriv
+from tests.xla_flags import fake_devices
 
-FAKE4 = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+FAKE4 = fake_devices(4, os.environ)  # with the session's level-0 flags (tests/conftest.py)
 SMALL = ["seeds=3", "train.epochs=10", "train.log_every=10", "eval.episodes=256", "progress=false"]
 
 

@@ -17,3 +17,9 @@ def with_level0(flags: str) -> str:
 def default_level(environ) -> dict:
     """``env_extra`` for a subprocess at XLA's default codegen level (the session's flags without level 0)."""
     return {"XLA_FLAGS": " ".join(f for f in environ.get("XLA_FLAGS", "").split() if f != LEVEL0)}
+
+
+def fake_devices(n: int, environ) -> dict:
+    """``env_extra`` for a subprocess on ``n`` fake CPU devices, keeping the session's XLA flags (level 0)."""
+    flags = " ".join(f for f in environ.get("XLA_FLAGS", "").split() if "xla_force_host_platform_device_count" not in f)
+    return {"XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={n}".strip(), "JAX_PLATFORMS": "cpu"}
