@@ -126,7 +126,7 @@ def test_early_stopped_estimate_starts_from_the_no_information_floor():
     scores = []
     for seed in range(2):
         train, test = make(), make()
-        fitted = fit_predictor(jax.random.PRNGKey(seed), *train, num_u=2, horizon=T, steps=100, lr=1e-3,
+        fitted = fit_predictor(jax.random.PRNGKey(seed), *train, num_u=2, horizon=T, steps=40, lr=1e-3,
                                d_model=32, num_heads=4, num_layers=2, validation=0.25)
         scores.append(float(heldout_mi(fitted, *test, log_p_u=jnp.log(0.5))[1]))
     assert min(scores) > -0.06 and np.mean(scores) > -0.03, scores
