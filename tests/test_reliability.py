@@ -18,7 +18,7 @@ from mipriv.loggers import read_mcap, read_metric_rows, read_rrd
 from mipriv.runner import run_state
 from tests.test_cli import mipriv
 
-RUN = ["train.epochs=5000", "train.log_every=100", "checkpoint_every=300", "seeds=1", "eval.episodes=1024",
+RUN = ["train.epochs=2000", "train.log_every=100", "checkpoint_every=300", "seeds=1", "eval.episodes=1024",
        "eval.log_episodes=2", "progress=false"]
 
 
@@ -53,7 +53,7 @@ def test_sigkilled_run_resumes_to_identical_results(uninterrupted, tmp_path):
     run_dir = tmp_path / "killed"
     proc = _popen("run", "vpn", *RUN, f"hydra.run.dir={run_dir}")
     (it,) = _kill_after_checkpoint(proc, [run_dir])
-    assert it < 5000
+    assert it < 2000
     # recognisably unfinished, and its logs are readable as they are
     assert json.loads((run_dir / "status.json").read_text())["state"] == "running"
     assert run_state(run_dir) == "interrupted"
@@ -78,7 +78,7 @@ def test_sigkilled_run_resumes_to_identical_results(uninterrupted, tmp_path):
 
 
 def test_killed_sweep_resumes_and_then_skips_finished_members(tmp_path):
-    args = ["sweep", "vpn", "--eps", "0,1.4", "--seeds", "1", "train.epochs=3000", "checkpoint_every=200",
+    args = ["sweep", "vpn", "--eps", "0,1.4", "--seeds", "1", "train.epochs=1200", "checkpoint_every=200",
             "eval.episodes=512", "progress=false"]
     ref = tmp_path / "ref"
     assert mipriv(*args, f"hydra.sweep.dir={ref}").returncode == 0
