@@ -10,7 +10,8 @@
 #             EXTRA='ppo.num_envs=2048 ppo.num_minibatches=16 ppo.update_epochs=4 mi.every=64 mi.rollouts=1024'
 #             (add env.ball_layout=split for the paper's both-balls behaviour: with the default shared
 #             layout a constrained policy hid u while pushing one ball, CPU session 21; with split at
-#             300 iterations eps 0.01 kept the truncated MI at budget but turned late, full MI 0.26, session 22)
+#             300 iterations eps 0.01 kept the truncated MI at budget but turned late, full MI 0.26, session 22;
+#             trained on to 400 / 420 it got worse, full MI 0.50 / 0.44 and a tail of bad episodes, session 23)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
