@@ -165,10 +165,10 @@ def _resume(args) -> int:
         state = "time_limited"  # stopped at train.time_limit_s: continue from its checkpoint
     if state == "running":
         raise UserError(f"--resume {run_dir}: the run is still going (its process is alive)")
-    if args.epochs is not None:
+    extend = args.epochs is not None
+    if extend:
         cfg, overrides = _extend_epochs(run_dir, plain, overrides, args.epochs, state)
-        state = "extended"
-    if state == "completed":
+    elif state == "completed":
         print(f"[{cfg.name}] {run_dir} is already completed; nothing to resume", file=sys.stderr)
         import json
 
@@ -178,7 +178,7 @@ def _resume(args) -> int:
     validate(cfg)
     env, algo = module.build(cfg)
     iteration = checkpoint_iteration(run_dir)
-    dependence = getattr(algo, "epochs_dependence", lambda: None)() if state == "extended" else None
+    dependence = getattr(algo, "epochs_dependence", lambda: None)() if extend else None
     if dependence:
         warn(f"{dependence}: from iteration {iteration} this run follows the {cfg.train.epochs}-iteration "
              "schedule, so it differs from a fresh run of that length")
