@@ -33,10 +33,10 @@ class ToyTurning:
     def __init__(self, fall: float = 1e9):
         self.fall = fall
 
-    def reset(self, rng):
+    def reset(self, rng, start=None):
         k_u, k_p = jax.random.split(rng)
         u = jax.random.bernoulli(k_u).astype(jnp.int32)
-        pos = 0.01 * jax.random.normal(k_p, (2,))
+        pos = 0.01 * jax.random.normal(k_p, (2,)) if start is None else start
         ps = {"pos": pos, "vel": jnp.zeros(2)}
         return State(ps, self._obs(ps, u), jnp.zeros(()), jnp.zeros(()), {"reward_forward": jnp.zeros(())}, {"u": u})
 
@@ -567,6 +567,12 @@ def test_evaluation_episodes_in_slices_match_one_program():
         np.testing.assert_allclose(np.asarray(got), np.concatenate([np.asarray(w) for w in want])[:10], atol=1e-6)
     for a, b in zip(episodes(one, key, 10, 16), whole):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+    # reset_kwargs reach each episode's reset, in slices too (the last slice wraps round to the first starts)
+    starts = jnp.stack([jnp.arange(10.0), -jnp.arange(10.0)], 1)
+    given = jax.jit(lambda p, k, s, c: algo.episodes(p, k, 10, c, {"start": s}), static_argnums=3)
+    for chunk in (4, 0):
+        a, _, _, _, pos, _ = given(one, key, starts, chunk)
+        np.testing.assert_allclose(np.asarray(pos[:, 0]), np.asarray(starts + ToyTurning.dt * a[:, 0]), atol=1e-5)
 
     ev = lambda p, k: algo.episodes(p, k, 6)  # the members' sliced episodes (the predictor fit adds only compile time)
     keys = jnp.stack([jax.random.PRNGKey(4), jax.random.PRNGKey(5)])

@@ -352,8 +352,15 @@ def test_ball_layouts_draw_brax_pusher_positions_on_shared_or_split_sides():
         MultiPusher(backend="mjx", ball_layout="left")
     assert MultiPusher(backend="mjx")._sides == (0, 0)  # the default: shared
     env = MultiPusher(backend="mjx", ball_layout="split")
-    q = np.asarray(jax.jit(jax.vmap(env.reset))(keys[:32]).pipeline_state.q)  # 7 arm joints, ball 0, ball 1, goal
+    drawn = jax.jit(jax.vmap(env.reset))(keys[:32])
+    q = np.asarray(drawn.pipeline_state.q)  # 7 arm joints, ball 0 (slide y, x), ball 1 (y, x), goal
     assert np.all(q[:, 8] < 0) and np.all(q[:, 10] > 0), q[:, 7:11]
+    # given balls (replaying start states): those positions, the same u as the same key draws
+    balls = jnp.asarray(q[::-1, 7:11])
+    given = jax.jit(jax.vmap(lambda k, b: env.reset(k, balls=b)))(keys[:32], balls)
+    np.testing.assert_allclose(np.asarray(given.pipeline_state.q[:, 7:11]), np.asarray(balls), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(given.info["u"]), np.asarray(drawn.info["u"]))
+    np.testing.assert_allclose(np.asarray(given.obs[:, -10:-4]), np.asarray(drawn.obs[::-1, -10:-4]), atol=1e-5)
 
 
 @pytest.mark.slow

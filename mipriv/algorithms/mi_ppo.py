@@ -538,22 +538,27 @@ class MIPPO:
         return state, metrics, {}
 
     # -------------------------------------------------------------- evaluation
-    def episodes(self, params, key, n: int, chunk: int | None = None):
+    def episodes(self, params, key, n: int, chunk: int | None = None, reset_kwargs: dict | None = None):
         """n fresh episodes of length T with the stochastic policy, no auto-reset.
 
         Returns actions [n, T, A], u [n], rewards [n, T] (0 after done), alive [n, T], positions [n, T, P]
         and the env's forward reward [n, T] (ant; zeros for pusher). With ``chunk`` (default: the
         ``eval.chunk`` of the config) and n > chunk, the episodes run as ceil(n / chunk) slices of
-        ``chunk`` envs under ``lax.map`` (one slice's memory; a CPU work-around, see README)."""
+        ``chunk`` envs under ``lax.map`` (one slice's memory; a CPU work-around, see README).
+        ``reset_kwargs``: arrays with leading dimension n passed per episode to the env's ``reset``
+        (e.g. the pusher's ``balls``, to replay given start states)."""
         chunk = self.eval_chunk if chunk is None else int(chunk)
         if chunk and n > chunk:
             c = -(-n // chunk)
-            out = jax.lax.map(lambda k: self.episodes(params, k, chunk, chunk=0), jax.random.split(key, c))
+            wrap = jnp.arange(c * chunk) % n  # the last slice wraps round to the first episodes' kwargs
+            sliced = jax.tree.map(lambda x: x[wrap].reshape(c, chunk, *x.shape[1:]), reset_kwargs or {})
+            out = jax.lax.map(lambda kw: self.episodes(params, kw[0], chunk, chunk=0, reset_kwargs=kw[1]),
+                              (jax.random.split(key, c), sliced))
             return jax.tree.map(lambda x: x.reshape(c * chunk, *x.shape[2:])[:n], out)
         env = self.env.env
         net, norm = params["net"], params["norm"]
         k_reset, k_act = jax.random.split(key)
-        s0 = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        s0 = jax.vmap(lambda k, kw: env.reset(k, **kw))(jax.random.split(k_reset, n), reset_kwargs or {})
         act = self.policy_action(net, norm)
 
         def step(carry, zeta):

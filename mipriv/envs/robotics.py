@@ -185,12 +185,15 @@ class MultiPusher(_CpuCompatPhysics, PipelineEnv):
         self._object_idx = jnp.array([names.index("object"), names.index("object2")])
         self._goal_idx = names.index("goal")
 
-    def reset(self, rng: jax.Array) -> State:
+    def reset(self, rng: jax.Array, balls: Optional[jax.Array] = None) -> State:
+        """A fresh episode; ``balls`` (float [4]: both balls' slide offsets, qpos[7:11]) replaces
+        the drawn ball positions, e.g. to replay the start states training saw."""
         k_u, k0, k1, k_v = jax.random.split(rng, 4)
         qpos = self.sys.init_q
         # qpos: 7 arm joints, ball 0 (2), ball 1 (2), goal (2, at its origin)
-        balls = [ball_position(k, side) for k, side in zip((k0, k1), self._sides)]
-        qpos = qpos.at[-6:].set(jnp.concatenate([*balls, jnp.zeros(2)]))
+        if balls is None:
+            balls = jnp.concatenate([ball_position(k, side) for k, side in zip((k0, k1), self._sides)])
+        qpos = qpos.at[-6:].set(jnp.concatenate([balls, jnp.zeros(2)]))
         qvel = jax.random.uniform(k_v, (self.sys.qd_size(),), minval=-0.005, maxval=0.005).at[-6:].set(0.0)
         pipeline_state = self.pipeline_init(qpos, qvel)
         u = jax.random.bernoulli(k_u).astype(jnp.int32)
