@@ -280,6 +280,9 @@ class PPOConfig:
     max_grad_norm: float = 10.0
     weight_decay: float = 1.0e-6
     normalize_obs: bool = True
+    # early stop of an iteration's gradient steps once a minibatch's approximate KL from the
+    # behaviour policy exceeds 1.5 x this (Stable-Baselines3's target_kl); null = off (Brax's PPO)
+    target_kl: Optional[float] = None
     hidden: List[int] = field(default_factory=lambda: [32, 32, 32, 32])  # swish (Brax default)
     critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256, 256, 256])
 
@@ -549,5 +552,7 @@ def validate_robotics(cfg) -> None:
         raise UserError("ppo.gamma and ppo.gae_lambda must be in [0, 1]")
     if p.clip_eps <= 0 or p.max_grad_norm <= 0 or p.reward_scaling <= 0:
         raise UserError("ppo.clip_eps, ppo.max_grad_norm and ppo.reward_scaling must be > 0")
+    if p.target_kl is not None and not p.target_kl > 0:
+        raise UserError(f"ppo.target_kl must be > 0 or null (off), got {p.target_kl}")
     if cfg.eval.episodes < 4:
         raise UserError(f"eval.episodes must be >= 4 (half fit the evaluation predictor, half test it), got {cfg.eval.episodes}")

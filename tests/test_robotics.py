@@ -313,6 +313,57 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_batch_kl_estimates_the_closed_form_gaussian_kl():
+    """MIPPO.batch_kl (the approx_kl metric and ppo.target_kl's measure): the k3 estimate over actions
+    drawn from the behaviour policy matches KL(behaviour || new) of the pre-tanh Gaussians in closed form."""
+    from types import SimpleNamespace
+
+    from mipriv.algorithms.mi_ppo import MIPPO, init_norm
+
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
+    k_net, k_shift, k_obs, k_raw = jax.random.split(jax.random.PRNGKey(0), 4)
+    old = algo.policy_net.init(k_net, jnp.zeros((algo.O,)))
+    leaves, tree = jax.tree_util.tree_flatten(old)
+    shifts = jax.random.split(k_shift, len(leaves))
+    new = tree.unflatten([x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, shifts)])
+    norm = init_norm(algo.O)
+    obs = jax.random.normal(k_obs, (40000, algo.O))
+    (m0, s0), (m1, s1) = algo.dist(old, norm, obs), algo.dist(new, norm, obs)
+    raw = m0 + s0 * jax.random.normal(k_raw, m0.shape)
+    tr = SimpleNamespace(obs=obs, raw=raw, logp=algo.log_prob(m0, s0, raw))
+    exact = jnp.mean(jnp.sum(jnp.log(s1 / s0) + (s0 ** 2 + (m0 - m1) ** 2) / (2 * s1 ** 2) - 0.5, -1))
+    assert float(exact) > 1e-3  # a real change of the policy
+    np.testing.assert_allclose(float(algo.batch_kl(new, norm, tr)), float(exact), rtol=0.05)
+    assert abs(float(algo.batch_kl(old, norm, tr))) < 1e-6
+
+
+def test_target_kl_stops_the_iterations_gradient_steps_once_the_policy_moved_too_far():
+    """ppo.target_kl: with a tiny target the first step (the behaviour policy itself, KL 0) is taken and
+    the iteration's 3 later ones are left out (kl_stopped_steps), so the policy moves less (approx_kl);
+    a target never reached trains exactly as none (the default)."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.config import validate_robotics
+    from mipriv.errors import UserError
+
+    member = _member(lam0=1.0, eps=0.01, dual_lr=0.1)
+    out = {}
+    for name, target in (("none", None), ("tiny", 1e-9), ("huge", 1e9)):
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"ppo.target_kl": target}))
+        state = jax.jit(algo.init)(member)
+        out[name] = jax.jit(algo.update)(state, member)
+    steps = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg()).steps_per_iteration
+    assert steps == 4
+    (none, m_none), (tiny, m_tiny), (huge, m_huge) = out["none"], out["tiny"], out["huge"]
+    assert int(m_none["kl_stopped_steps"]) == 0 and int(m_huge["kl_stopped_steps"]) == 0
+    assert int(m_tiny["kl_stopped_steps"]) == steps - 1
+    assert 0 < float(m_tiny["approx_kl"]) < float(m_none["approx_kl"])
+    for a, b in zip(jax.tree.leaves((huge.policy_params, huge.critic_params, huge.predictor_params, huge.lagrange)),
+                    jax.tree.leaves((none.policy_params, none.critic_params, none.predictor_params, none.lagrange))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(UserError, match="ppo.target_kl must be > 0"):
+        validate_robotics(toy_cfg(**{"ppo.target_kl": 0.0}))
+
+
 def test_with_the_mi_term_off_the_predictor_is_left_out_of_the_optimizer():
     """mi.enabled=false: AdamW holds moments for the policy and value only (the predictor took a
     weight-decay-only step on every gradient step before), the predictor stays at its init, and the

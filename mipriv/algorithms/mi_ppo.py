@@ -254,6 +254,12 @@ class MIPPO:
     def value(self, vparams, norm, obs):
         return self.value_net.apply(vparams, normalize(norm, obs, self.use_norm))[..., 0]
 
+    def batch_kl(self, net, norm, tr: Transition):
+        """Approximate KL(behaviour || pi_net) over a batch, the k3 estimator mean((r - 1) - log r)
+        of the ratio r of pi_net to the behaviour policy at the batch's pre-tanh actions."""
+        log_ratio = self.log_prob(*self.dist(net, norm, tr.obs), tr.raw) - tr.logp
+        return jnp.mean(jnp.expm1(log_ratio) - log_ratio)
+
     @staticmethod
     def log_prob(loc, scale, raw):
         return jnp.sum(-0.5 * ((raw - loc) / scale) ** 2 - jnp.log(scale) - 0.5 * LOG_2PI, -1)
@@ -311,14 +317,16 @@ class MIPPO:
     def ppo_loss(self, net, vparams, norm, mb: Transition, adv, target):
         p = self.cfg.ppo
         loc, scale = self.dist(net, norm, mb.obs)
-        ratio = jnp.exp(self.log_prob(loc, scale, mb.raw) - mb.logp)
+        log_ratio = self.log_prob(loc, scale, mb.raw) - mb.logp
+        ratio = jnp.exp(log_ratio)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - p.clip_eps, 1 + p.clip_eps) * adv)
         loss_pi = -jnp.mean(surrogate)
         loss_v = 0.5 * jnp.mean((self.value(vparams, norm, mb.obs) - target) ** 2)
         entropy = jnp.mean(jnp.sum(jnp.log(scale) + 0.5 * (1.0 + LOG_2PI), -1))
         loss = loss_pi + p.value_cost * loss_v - p.entropy_cost * entropy
-        return loss, (loss_pi, loss_v, entropy)
+        approx_kl = jax.lax.stop_gradient(jnp.mean(jnp.expm1(log_ratio) - log_ratio))  # as batch_kl
+        return loss, (loss_pi, loss_v, entropy, approx_kl)
 
     def mi_loss(self, net, norm, psi, starts, key):
         """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n]."""
@@ -380,14 +388,20 @@ class MIPPO:
         def grad_step(carry, inp, with_mi: bool, held=None, with_psi: bool = True):
             """One minibatch step; ``held``: an earlier step's d I / d phi, added (times the current
             lambda) on a step without its own unroll (``mi.hold``); ``with_psi``: whether the predictor
-            takes its likelihood step here (``mi.predictor_every``). Returns the step's d I / d phi too."""
-            params, opt_state, pid = carry
+            takes its likelihood step here (``mi.predictor_every``). Returns the step's d I / d phi too.
+            ``ppo.target_kl``: once a minibatch's approximate KL from the behaviour policy exceeds 1.5 x
+            the target (checked before its step, as Stable-Baselines3's PPO), this and the iteration's
+            later steps change nothing (nor does the PID step; the carry counts those steps)."""
+            params, opt_state, pid, kl_skips = carry
             idx, k = inp
             mb = jax.tree.map(lambda x: x[:, idx], tr)
             a_mb, t_mb = adv[:, idx], target[:, idx]
             k_mi, k_psi = jax.random.split(k)
-            (loss, (l_pi, l_v, ent)), g = jax.value_and_grad(self.ppo_loss, argnums=(0, 1), has_aux=True)(
+            (loss, (l_pi, l_v, ent, kl)), g = jax.value_and_grad(self.ppo_loss, argnums=(0, 1), has_aux=True)(
                 params["policy"], params["value"], norm, mb, a_mb, t_mb)
+            stopped = jnp.asarray(False)
+            if p.target_kl is not None:
+                stopped = (kl_skips > 0) | (kl > 1.5 * p.target_kl)
             grads = {"policy": g[0], "value": g[1], "predictor": jax.tree.map(jnp.zeros_like, params["predictor"])}
             lam = pid.lam
             mi = l_psi = mi_gn = jnp.zeros(())
@@ -413,24 +427,24 @@ class MIPPO:
             step_ok = jnp.isfinite(gn)  # a non-finite gradient skips the step (counted in steps_skipped)
             updates, new_opt = self.tx.update(self.optimized(grads), opt_state, self.optimized(params))
             new_params = {**params, **optax.apply_updates(self.optimized(params), updates)}
-            params, opt_state = jax.tree.map(lambda a, b: jnp.where(step_ok, a, b), (new_params, new_opt),
+            params, opt_state = jax.tree.map(lambda a, b: jnp.where(step_ok & ~stopped, a, b), (new_params, new_opt),
                                              (params, opt_state))
             if with_mi:  # Algorithm 4 after each gradient step that measured I
                 new_pid = pid_update(pid, mi, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
-                keep = use_pid & mi_ok
+                keep = use_pid & mi_ok & ~stopped
                 pid = jax.tree.map(lambda a, b, c: jnp.where(keep, a, jnp.where(use_pid, c, b)), new_pid,
                                    init_pid(lam0), pid)
             out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
                    "mi_grad_norm": mi_gn, "grad_norm": jnp.where(step_ok, gn, 0.0), "lam": lam,
                    "mi_dropped": 1.0 - mi_ok.astype(jnp.float32), "skipped": 1.0 - step_ok.astype(jnp.float32)}
-            return (params, opt_state, pid), out, g_mi
+            return (params, opt_state, pid, kl_skips + stopped.astype(jnp.int32)), out, g_mi
 
         n_steps = self.steps_per_iteration
         perms = jax.vmap(lambda kk: jax.random.permutation(kk, self.N))(jax.random.split(k_perm, self.epochs_per_batch))
         idxs = perms.reshape(n_steps, self.N // self.M)
         keys = jax.random.split(k_steps, n_steps)
         params = {"policy": state.policy_params["net"], "value": state.critic_params, "predictor": state.predictor_params}
-        carry = (params, state.opt_state, state.lagrange)
+        carry = (params, state.opt_state, state.lagrange, jnp.zeros((), jnp.int32))
         every = self.mi_every if self.mi_on else 1
         if every == 1:
             carry, out = jax.lax.scan(lambda c, x: grad_step(c, x, self.mi_on)[:2], carry, (idxs, keys))
@@ -481,7 +495,7 @@ class MIPPO:
             if self.mi_cycle > 1:  # one group: its unroll's gradient is held in the state
                 out, g_held = out
                 mi_held = jax.tree.map(lambda x: x[-1], g_held)
-        params, opt_state, pid = carry
+        params, opt_state, pid, kl_skips = carry
         valid_mi, own_ok = 1.0 - out["mi_dropped"], 1.0 - out["skipped"]
         masked = lambda x, w: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # mean over the valid steps
         # this iteration's unrolls (0 where all were dropped, as mi_dropped says); an iteration
@@ -523,6 +537,8 @@ class MIPPO:
             "mi_dropped": jnp.sum(out["mi_dropped"]),  # unrolls with a non-finite I or d I / d phi (dropped)
             "steps_skipped": jnp.sum(out["skipped_total"]),  # gradient steps skipped for a non-finite gradient
             "episodes_done": jnp.sum(tr.done),
+            "approx_kl": self.batch_kl(params["policy"], norm, tr),  # how far the iteration moved the policy
+            "kl_stopped_steps": kl_skips,  # gradient steps left out by ppo.target_kl
             "fell": jnp.sum(tr.terminal),
         }
         if self.grad_norm_ks:  # diagnostic: d I_k / d phi for several k, one unroll and one reverse pass
