@@ -11,7 +11,8 @@ and evaluates every ``--eval-every``.
 
 The run's checkpoint must hold the env states (``checkpoint_env=true``), so that training goes on
 from where it stopped. Only the first member of a sweep's checkpoint is used. Nothing is written
-into the run directory.
+into the run directory; with ``--out F.json`` the rows go to F.json and the final policy to
+F.policy.npz (params.npz's layout, under the run's first arm).
 
     python benchmarks/robotics_train_on.py RUN_DIR [--iterations 120] [--eval-every 20]
         [--episodes 512] [--unrolls 0] [--out rows.json] [KEY=VALUE ...]
@@ -29,7 +30,7 @@ import numpy as np
 
 
 def build(run_dir: Path, overrides: list[str]):
-    """(cfg, algo, state, member) of the run's first member, restored from its checkpoint."""
+    """(cfg, algo, state, member, arm label) of the run's first member, restored from its checkpoint."""
     import jax
     import jax.numpy as jnp
     from omegaconf import OmegaConf
@@ -44,13 +45,13 @@ def build(run_dir: Path, overrides: list[str]):
     if not cfg.checkpoint_env:
         sys.exit(f"robotics_train_on: {run_dir} was run with checkpoint_env=false: its checkpoint has no env states")
     _, algo = load_experiment(cfg.name).build(cfg)
-    arm = next(iter(cfg.arms.values()))
+    name, arm = next(iter(cfg.arms.items()))
     eps = arm["eps"] if arm.get("eps") is not None else None
     members = stack_members([MemberSpec("m0", int(cfg.seed), list(arm["lam"]), eps, None)], cfg.lagrange.dual_lr)
     template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(jax.vmap(algo.init), members))
     state, _ = restore_checkpoint(run_dir, template, algo, True)
     first = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)
-    return cfg, algo, first(state), first(members)
+    return cfg, algo, first(state), first(members), arm.get("label") or name
 
 
 def policy_kl(algo, old, new, obs):
@@ -80,7 +81,7 @@ def main(argv=None) -> int:
         sys.exit("robotics_train_on: --eval-every >= 1, --episodes >= 2, --iterations and --unrolls >= 0")
     import jax
 
-    cfg, algo, st, member = build(args.run, args.overrides)
+    cfg, algo, st, member, label = build(args.run, args.overrides)
     episodes = jax.jit(lambda params, key: algo.episodes(params, key, args.episodes))
 
     def evaluate(st) -> dict:
@@ -118,6 +119,12 @@ def main(argv=None) -> int:
         out["iterations"].append(row)
         print(json.dumps(row), flush=True)
         save()
+    if args.out and args.iterations:  # the final policy in params.npz's layout (``mipriv evaluate`` of a copy of
+        # the run with this as its params.npz evaluates it as the run's own evaluation would)
+        from flax.traverse_util import flatten_dict
+
+        flat = flatten_dict(jax.device_get(st.policy_params))
+        np.savez(args.out.with_suffix(".policy.npz"), **{f"{label}::0::policy/{'/'.join(k)}": v for k, v in flat.items()})
     return 0
 
 

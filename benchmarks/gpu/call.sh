@@ -11,7 +11,9 @@
 #             (add env.ball_layout=split for the paper's both-balls behaviour: with the default shared
 #             layout a constrained policy hid u while pushing one ball, CPU session 21; with split at
 #             300 iterations eps 0.01 kept the truncated MI at budget but turned late, full MI 0.26, session 22;
-#             trained on to 400 / 420 it got worse, full MI 0.50 / 0.44 and a tail of bad episodes, session 23)
+#             trained on to 400 / 420 it got worse, full MI 0.50 / 0.44 and a tail of bad episodes, session 23;
+#             trained on from 300 at train.lr=1e-4 instead: reward -22.4, full MI 0.096 at 420, one seed, session 24;
+#             ppo.target_kl caps each iteration's policy change, see RESULTS.md)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
