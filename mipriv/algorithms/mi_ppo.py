@@ -136,6 +136,12 @@ def normalize(norm: dict, x, enabled: bool = True):
     return jnp.clip((x - norm["mean"]) / jnp.sqrt(norm["var"] + 1e-6), -10.0, 10.0)
 
 
+def approx_kl(log_ratio):
+    """The k3 estimate mean((r - 1) - log r) of KL(behaviour || pi) from log r = log pi - log behaviour
+    at actions the behaviour policy drew (non-negative per sample; used by ``ppo.target_kl``)."""
+    return jnp.mean(jnp.expm1(log_ratio) - log_ratio)
+
+
 def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
     """Generalised advantage estimates and value targets, float [L, N] each."""
     reward = tr.reward * scale + gamma * tr.truncated * tr.value_final  # time limit: bootstrap once
@@ -255,10 +261,8 @@ class MIPPO:
         return self.value_net.apply(vparams, normalize(norm, obs, self.use_norm))[..., 0]
 
     def batch_kl(self, net, norm, tr: Transition):
-        """Approximate KL(behaviour || pi_net) over a batch, the k3 estimator mean((r - 1) - log r)
-        of the ratio r of pi_net to the behaviour policy at the batch's pre-tanh actions."""
-        log_ratio = self.log_prob(*self.dist(net, norm, tr.obs), tr.raw) - tr.logp
-        return jnp.mean(jnp.expm1(log_ratio) - log_ratio)
+        """:func:`approx_kl` of pi_net over a batch, at its pre-tanh actions."""
+        return approx_kl(self.log_prob(*self.dist(net, norm, tr.obs), tr.raw) - tr.logp)
 
     @staticmethod
     def log_prob(loc, scale, raw):
@@ -325,8 +329,7 @@ class MIPPO:
         loss_v = 0.5 * jnp.mean((self.value(vparams, norm, mb.obs) - target) ** 2)
         entropy = jnp.mean(jnp.sum(jnp.log(scale) + 0.5 * (1.0 + LOG_2PI), -1))
         loss = loss_pi + p.value_cost * loss_v - p.entropy_cost * entropy
-        approx_kl = jax.lax.stop_gradient(jnp.mean(jnp.expm1(log_ratio) - log_ratio))  # as batch_kl
-        return loss, (loss_pi, loss_v, entropy, approx_kl)
+        return loss, (loss_pi, loss_v, entropy, jax.lax.stop_gradient(approx_kl(log_ratio)))
 
     def mi_loss(self, net, norm, psi, starts, key):
         """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n]."""
