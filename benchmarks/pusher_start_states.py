@@ -24,16 +24,12 @@ import numpy as np
 def training_layouts(run_dir: Path) -> np.ndarray:
     """float [members, num_envs, 4]: the balls' slide offsets (qpos[7:11]) of every training env's
     episode start, from the run's checkpoint."""
-    marker_path = run_dir / "checkpoint" / "LATEST.json"
-    if not marker_path.is_file():
-        sys.exit(f"pusher_start_states: {run_dir} has no checkpoint/LATEST.json")
-    marker = json.loads(marker_path.read_text())
-    paths = [leaf["path"] for leaf in marker["leaves"]]
-    if ".env_state.first.qpos" not in paths:
+    from mipriv.checkpoint import load_checkpoint_leaf
+
+    qpos = load_checkpoint_leaf(run_dir, ".env_state.first.qpos")
+    if qpos is None:
         sys.exit(f"pusher_start_states: {run_dir}'s checkpoint holds no env states (run with checkpoint_env=true)")
-    i = paths.index(".env_state.first.qpos")
-    with np.load(marker_path.parent / marker["file"], allow_pickle=False) as data:
-        return np.asarray(data[f"leaf_{i:05d}"])[..., 7:11]
+    return qpos[..., 7:11]
 
 
 def summary(ret: np.ndarray) -> dict:
@@ -93,20 +89,14 @@ def compare(run_dir: Path, episodes: int, seed: int) -> dict:
 
 
 def table(out: dict) -> str:
+    line = lambda name, what, r: (f"{name:<22} {what:<18} {r['mean']:7.2f} {r['median']:7.2f} {r['p5']:7.2f} "
+                                  f"{r['p1']:7.2f} {r['share_below_-35']:6.1%}")
     rows = [f"{'member':<22} {'starts':<18} {'mean':>7} {'median':>7} {'p5':>7} {'p1':>7} {'<-35':>6}"]
     for name, m in out["members"].items():
-        for what, key in (("fresh", "fresh"), ("training layouts", "training_layouts")):
-            r = m[key]
-            rows.append(f"{name:<22} {what:<18} {r['mean']:7.2f} {r['median']:7.2f} {r['p5']:7.2f} {r['p1']:7.2f} "
-                        f"{r['share_below_-35']:6.1%}")
-        for what in ("fresh_by_u", "training_by_u"):
-            for v, r in m[what].items():
-                rows.append(f"{'':<22} {what[:-5] + ' u=' + str(v):<18} {r['mean']:7.2f} {r['median']:7.2f} "
-                            f"{r['p5']:7.2f} {r['p1']:7.2f} {r['share_below_-35']:6.1%}")
-        for r in m["fresh_by_nearest_training_layout"]:
-            what = f"near {r['nearest_from']:.3f}-{r['nearest_to']:.3f}"
-            rows.append(f"{'':<22} {what:<18} {r['mean']:7.2f} {r['median']:7.2f} {r['p5']:7.2f} {r['p1']:7.2f} "
-                        f"{r['share_below_-35']:6.1%}")
+        rows += [line(name, "fresh", m["fresh"]), line(name, "training layouts", m["training_layouts"])]
+        rows += [line("", f"{what[:-5]} u={v}", r) for what in ("fresh_by_u", "training_by_u") for v, r in m[what].items()]
+        rows += [line("", f"near {r['nearest_from']:.3f}-{r['nearest_to']:.3f}", r)
+                 for r in m["fresh_by_nearest_training_layout"]]
     return "\n".join(rows)
 
 

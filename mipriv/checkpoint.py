@@ -100,6 +100,23 @@ def checkpoint_leaf_paths(run_dir: Path) -> list[str] | None:
         return None
 
 
+def load_checkpoint_leaf(run_dir: Path, leaf_path: str):
+    """One array of the run's checkpoint by its leaf path (``jax.tree_util.keystr``, e.g.
+    ``.env_state.first.qpos``), checksum-verified; None when the checkpoint has no such leaf."""
+    paths = checkpoint_leaf_paths(run_dir)
+    if paths is None:
+        raise UserError(f"{run_dir} has no readable checkpoint")
+    if leaf_path not in paths:
+        return None
+    ckpt = Path(run_dir) / CHECKPOINT_DIR
+    marker = json.loads((ckpt / MARKER).read_text())
+    path = ckpt / marker["file"]
+    if not path.exists() or _sha256(path) != marker["sha256"]:
+        raise UserError(f"checkpoint {path} is missing or corrupted (checksum mismatch)")
+    with np.load(path, allow_pickle=False) as data:
+        return np.asarray(data[f"leaf_{paths.index(leaf_path):05d}"])
+
+
 def checkpoint_members(run_dir: Path) -> list[str]:
     """Labels ("LABEL seed S") of the members stacked in the run's checkpoint ("member i" when its
     meta does not name them); UserError when there is no readable checkpoint marker."""

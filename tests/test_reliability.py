@@ -259,3 +259,22 @@ def test_structure_mismatch_names_the_differing_leaves(tmp_path):
         load_checkpoint(tmp_path, {"params": np.zeros(2), "pid": np.zeros(3), **{f"x{i}": np.ones(1) for i in range(5)}, **many})
     restored, it, _ = load_checkpoint(tmp_path, {"params": np.ones(2), "pid": np.ones(3), **{f"x{i}": np.ones(1) for i in range(5)}})
     assert it == 7 and np.all(restored["pid"] == 0)
+
+
+def test_one_checkpoint_leaf_loads_by_path_and_is_checksum_verified(tmp_path):
+    """load_checkpoint_leaf: the array stored under a leaf path, None for a path not stored, and a
+    one-line UserError for a checkpoint whose file no longer matches its marker's checksum."""
+    import numpy as np
+
+    from mipriv.checkpoint import load_checkpoint_leaf, save_checkpoint
+    from mipriv.errors import UserError
+
+    state = {"a": np.arange(3.0), "b": {"c": np.ones((2, 2), np.int32)}}
+    path = save_checkpoint(tmp_path, state, 7)
+    np.testing.assert_array_equal(load_checkpoint_leaf(tmp_path, "['b']['c']"), state["b"]["c"])
+    assert load_checkpoint_leaf(tmp_path, "['missing']") is None
+    path.write_bytes(path.read_bytes()[:-8])
+    with pytest.raises(UserError, match="checksum mismatch"):
+        load_checkpoint_leaf(tmp_path, "['a']")
+    with pytest.raises(UserError, match="no readable checkpoint"):
+        load_checkpoint_leaf(tmp_path / "nowhere", "['a']")
