@@ -283,6 +283,10 @@ class PPOConfig:
     # early stop of an iteration's gradient steps once a minibatch's approximate KL from the
     # behaviour policy exceeds 1.5 x this (Stable-Baselines3's target_kl); null = off (Brax's PPO)
     target_kl: Optional[float] = None
+    # learning-rate schedule: null = constant train.lr (Brax's PPO); a number = linear from train.lr at
+    # the first gradient step to this at the last of train.epochs iterations (PureJaxRL's anneal_lr
+    # with 0). Session 24: lr 1e-4 from iteration 300 kept the split pusher from collapsing
+    lr_final: Optional[float] = None
     hidden: List[int] = field(default_factory=lambda: [32, 32, 32, 32])  # swish (Brax default)
     critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256, 256, 256])
 
@@ -554,5 +558,7 @@ def validate_robotics(cfg) -> None:
         raise UserError("ppo.clip_eps, ppo.max_grad_norm and ppo.reward_scaling must be > 0")
     if p.target_kl is not None and not p.target_kl > 0:
         raise UserError(f"ppo.target_kl must be > 0 or null (off), got {p.target_kl}")
+    if p.lr_final is not None and not p.lr_final >= 0:
+        raise UserError(f"ppo.lr_final must be >= 0 or null (constant train.lr), got {p.lr_final}")
     if cfg.eval.episodes < 4:
         raise UserError(f"eval.episodes must be >= 4 (half fit the evaluation predictor, half test it), got {cfg.eval.episodes}")

@@ -364,6 +364,41 @@ def test_target_kl_stops_the_iterations_gradient_steps_once_the_policy_moved_too
         validate_robotics(toy_cfg(**{"ppo.target_kl": 0.0}))
 
 
+def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
+    """ppo.lr_final: AdamW's step on a constant gradient (Adam's normalised update = the step size)
+    falls linearly from train.lr at the first of epochs x steps-per-iteration gradient steps to lr_final
+    at the last and stays there; null keeps train.lr; the count lives in the optimizer state that
+    training carries (and checkpoints), so an iteration advances it by its gradient steps."""
+    import optax
+
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.config import validate_robotics
+    from mipriv.errors import UserError
+
+    lr, lr_final = 3e-3, 3e-4
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"ppo.lr_final": lr_final}))
+    total = algo.epochs * algo.steps_per_iteration
+    assert total == 12
+    x = {"w": jnp.zeros(())}
+    opt = algo.tx.init(x)
+    sizes = []
+    for _ in range(total + 3):
+        upd, opt = algo.tx.update({"w": jnp.ones(())}, opt, x)
+        sizes.append(-float(upd["w"]))
+    np.testing.assert_allclose(sizes, list(np.linspace(lr, lr_final, total)) + [lr_final] * 3, rtol=1e-4)
+    const = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
+    upd, _ = const.tx.update({"w": jnp.ones(())}, const.tx.init(x), x)
+    np.testing.assert_allclose(-float(upd["w"]), lr, rtol=1e-4)
+
+    member = _member(lam0=1.0, eps=0.01, dual_lr=0.1)
+    state = jax.jit(algo.update)(jax.jit(algo.init)(member), member)[0]
+    counts = [s.count for s in jax.tree.leaves(state.opt_state, is_leaf=lambda s: isinstance(s, optax.ScaleByScheduleState))
+              if isinstance(s, optax.ScaleByScheduleState)]
+    assert [int(c) for c in counts] == [algo.steps_per_iteration]
+    with pytest.raises(UserError, match="ppo.lr_final must be >= 0"):
+        validate_robotics(toy_cfg(**{"ppo.lr_final": -1e-4}))
+
+
 def test_with_the_mi_term_off_the_predictor_is_left_out_of_the_optimizer():
     """mi.enabled=false: AdamW holds moments for the policy and value only (the predictor took a
     weight-decay-only step on every gradient step before), the predictor stays at its init, and the

@@ -142,6 +142,15 @@ def approx_kl(log_ratio):
     return jnp.mean(jnp.expm1(log_ratio) - log_ratio)
 
 
+def learning_rate(lr: float, lr_final: float | None, total_steps: int):
+    """AdamW's step size: ``lr`` throughout (``ppo.lr_final`` null, Brax's PPO), else linear from ``lr``
+    at the first gradient step to ``lr_final`` at the last of ``total_steps`` and constant after (a
+    resumed run goes on from its optimizer state's step count)."""
+    if lr_final is None:
+        return float(lr)
+    return optax.linear_schedule(float(lr), float(lr_final), max(1, total_steps - 1))
+
+
 def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
     """Generalised advantage estimates and value targets, float [L, N] each."""
     reward = tr.reward * scale + gamma * tr.truncated * tr.value_final  # time limit: bootstrap once
@@ -243,7 +252,8 @@ class MIPPO:
                                                     num_heads=int(m.num_heads), num_layers=int(m.num_layers),
                                                     dropout=float(m.dropout), precision=m.predictor_precision)
         self.tx = optax.chain(optax.clip_by_global_norm(p.max_grad_norm),
-                              optax.adamw(cfg.train.lr, weight_decay=p.weight_decay))
+                              optax.adamw(learning_rate(cfg.train.lr, p.lr_final, self.epochs * self.steps_per_iteration),
+                                          weight_decay=p.weight_decay))
 
     def optimized(self, tree: dict) -> dict:
         """The parameter sets (``{"policy", "value", "predictor"}``) that the AdamW steps: all three,
