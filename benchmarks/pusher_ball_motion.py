@@ -39,14 +39,13 @@ def policies(run_dir: Path, cfg, algo) -> tuple[dict, int | None]:
 
     from mipriv.audit import load_policies
     from mipriv.checkpoint import checkpoint_members
-    from mipriv.runner import MemberSpec, restore_checkpoint, stack_members
+    from mipriv.runner import MemberSpec, restore_members, stack_members
 
     if (run_dir / "params.npz").is_file():
         return {f"{label} seed {seed}": p for (label, seed), p in sorted(load_policies(run_dir, algo).items())}, None
     n_members = len(checkpoint_members(run_dir))
     members = stack_members([MemberSpec(f"m{i}", 0, [0.0], [0.01], None) for i in range(n_members)], 1.0)
-    template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(jax.vmap(algo.init), members))
-    state, iteration = restore_checkpoint(run_dir, template, algo, bool(cfg.checkpoint_env))
+    state, iteration = restore_members(run_dir, algo, members, bool(cfg.checkpoint_env))
     return {f"member {i}": jax.tree.map(lambda x: jnp.asarray(x[i]), state.policy_params)
             for i in range(n_members)}, iteration
 

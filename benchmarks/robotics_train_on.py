@@ -37,7 +37,7 @@ def build(run_dir: Path, overrides: list[str]):
 
     from mipriv.config import typed_config
     from mipriv.experiments import load_experiment
-    from mipriv.runner import MemberSpec, restore_checkpoint, stack_members
+    from mipriv.runner import MemberSpec, restore_members, stack_members
 
     cfg = typed_config(OmegaConf.merge(OmegaConf.load(run_dir / "config.yaml"), OmegaConf.from_dotlist(overrides)))
     if cfg.name not in ("pusher", "ant"):
@@ -48,8 +48,7 @@ def build(run_dir: Path, overrides: list[str]):
     name, arm = next(iter(cfg.arms.items()))
     eps = arm["eps"] if arm.get("eps") is not None else None
     members = stack_members([MemberSpec("m0", int(cfg.seed), list(arm["lam"]), eps, None)], cfg.lagrange.dual_lr)
-    template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(jax.vmap(algo.init), members))
-    state, _ = restore_checkpoint(run_dir, template, algo, True)
+    state, _ = restore_members(run_dir, algo, members, True)
     first = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)
     return cfg, algo, first(state), first(members), arm.get("label") or name
 

@@ -300,6 +300,14 @@ def restore_checkpoint(run_dir, fresh, algo, keep_env: bool):
     return restored_state(fresh, part, skip), iteration
 
 
+def restore_members(run_dir, algo, members, keep_env: bool):
+    """:func:`restore_checkpoint` for offline tools (evaluation, training on from a checkpoint) onto a
+    zero state shaped like ``algo.init`` of ``members`` (stacked), traced only: no env reset is run, so
+    the env states are zeros unless ``keep_env`` restores them. Returns (state, iteration)."""
+    template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(jax.vmap(algo.init), members))
+    return restore_checkpoint(run_dir, template, algo, keep_env)
+
+
 def missing_late_fields(run_dir, algo) -> tuple:
     """The state fields added to ``algo``'s state after some checkpoints were written
     (``algo.late_fields``, e.g. MI-PPO's held MI gradient) that ``run_dir``'s checkpoint lacks: a

@@ -399,6 +399,34 @@ def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
         validate_robotics(toy_cfg(**{"ppo.lr_final": -1e-4}))
 
 
+def test_restore_members_gives_back_the_checkpointed_training_state_without_an_env_reset(tmp_path):
+    """mipriv.runner.restore_members (the offline tools' restore): the state the runner checkpointed,
+    leaf for leaf, onto a template traced from algo.init; with keep_env=false the env states are not
+    read (zeros), and a checkpoint written without them refuses keep_env=true in one line."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.checkpoint import save_checkpoint
+    from mipriv.errors import UserError
+    from mipriv.runner import checkpointed_part, restore_members
+
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0, eps=0.01, dual_lr=0.1))
+    state = jax.jit(jax.vmap(algo.update))(jax.jit(jax.vmap(algo.init))(members), members)[0]
+    for d in ("full", "no_env"):
+        (tmp_path / d).mkdir()
+    save_checkpoint(tmp_path / "full", state, 1)
+    got, iteration = restore_members(tmp_path / "full", algo, members, True)
+    assert iteration == 1
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    save_checkpoint(tmp_path / "no_env", checkpointed_part(state, ("env_state",)), 1)
+    got, _ = restore_members(tmp_path / "no_env", algo, members, False)
+    for a, b in zip(jax.tree.leaves(got.policy_params), jax.tree.leaves(state.policy_params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert all(not np.any(np.asarray(x)) for x in jax.tree.leaves(got.env_state))
+    with pytest.raises(UserError, match="checkpoint_env=false"):
+        restore_members(tmp_path / "no_env", algo, members, True)
+
+
 def test_with_the_mi_term_off_the_predictor_is_left_out_of_the_optimizer():
     """mi.enabled=false: AdamW holds moments for the policy and value only (the predictor took a
     weight-decay-only step on every gradient step before), the predictor stays at its init, and the
