@@ -1,0 +1,14 @@
+- ~arms.unconstrained
+- env.ball_layout=split
+- mi.every=64
+- mi.hold=true
+- mi.rollouts=512
+- mi.num_layers=2
+- mi.d_model=64
+- train.epochs=300
+- train.time_limit_s=7000
+- train.log_every=10
+- checkpoint_every=50
+- eval.episodes=1024
+- ppo.lr_final=3e-5
+- hydra.run.dir=/tmp/psplit/mi_eps001_anneal
