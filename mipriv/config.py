@@ -285,7 +285,8 @@ class PPOConfig:
     target_kl: Optional[float] = None
     # learning-rate schedule: null = constant train.lr (Brax's PPO); a number = linear from train.lr at
     # the first gradient step to this at the last of train.epochs iterations (PureJaxRL's anneal_lr
-    # with 0). Session 24: lr 1e-4 from iteration 300 kept the split pusher from collapsing
+    # with 0); steps that ppo.target_kl or a non-finite gradient leave out do not advance it. On the
+    # split pusher 3e-4 -> 3e-5 trained more smoothly but ended at a higher MI (RESULTS.md, session 25)
     lr_final: Optional[float] = None
     hidden: List[int] = field(default_factory=lambda: [32, 32, 32, 32])  # swish (Brax default)
     critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256, 256, 256])

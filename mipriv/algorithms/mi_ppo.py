@@ -144,8 +144,9 @@ def approx_kl(log_ratio):
 
 def learning_rate(lr: float, lr_final: float | None, total_steps: int):
     """AdamW's step size: ``lr`` throughout (``ppo.lr_final`` null, Brax's PPO), else linear from ``lr``
-    at the first gradient step to ``lr_final`` at the last of ``total_steps`` and constant after (a
-    resumed run goes on from its optimizer state's step count)."""
+    at the first gradient step to ``lr_final`` at the last of ``total_steps`` and constant after. The
+    count is the optimizer state's (checkpointed: a resumed run goes on along the line), which a
+    step left out (``ppo.target_kl``, a non-finite gradient) does not advance."""
     if lr_final is None:
         return float(lr)
     return optax.linear_schedule(float(lr), float(lr_final), max(1, total_steps - 1))
