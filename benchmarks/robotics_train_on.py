@@ -120,10 +120,10 @@ def main(argv=None) -> int:
         save()
     if args.out and args.iterations:  # the final policy in params.npz's layout (``mipriv evaluate`` of a copy of
         # the run with this as its params.npz evaluates it as the run's own evaluation would)
-        from flax.traverse_util import flatten_dict
+        from mipriv.runner import params_arrays
 
-        flat = flatten_dict(jax.device_get(st.policy_params))
-        np.savez(args.out.with_suffix(".policy.npz"), **{f"{label}::0::policy/{'/'.join(k)}": v for k, v in flat.items()})
+        np.savez(args.out.with_suffix(".policy.npz"),
+                 **params_arrays(label, int(cfg.seed), {"policy": jax.device_get(st.policy_params)}))
     return 0
 
 

@@ -103,16 +103,10 @@ def checkpoint_leaf_paths(run_dir: Path) -> list[str] | None:
 def load_checkpoint_leaf(run_dir: Path, leaf_path: str):
     """One array of the run's checkpoint by its leaf path (``jax.tree_util.keystr``, e.g.
     ``.env_state.first.qpos``), checksum-verified; None when the checkpoint has no such leaf."""
-    paths = checkpoint_leaf_paths(run_dir)
-    if paths is None:
-        raise UserError(f"{run_dir} has no readable checkpoint")
+    marker, path = _verified_checkpoint(run_dir, f"{run_dir} has no readable checkpoint")
+    paths = [leaf["path"] for leaf in marker["leaves"]]
     if leaf_path not in paths:
         return None
-    ckpt = Path(run_dir) / CHECKPOINT_DIR
-    marker = json.loads((ckpt / MARKER).read_text())
-    path = ckpt / marker["file"]
-    if not path.exists() or _sha256(path) != marker["sha256"]:
-        raise UserError(f"checkpoint {path} is missing or corrupted (checksum mismatch)")
     with np.load(path, allow_pickle=False) as data:
         return np.asarray(data[f"leaf_{paths.index(leaf_path):05d}"])
 
@@ -146,15 +140,13 @@ def structure_difference(stored: list, expected: list, show: int = 3) -> str:
     return "; ".join(parts) or "same leaves in another order"
 
 
-def load_checkpoint(run_dir: Path, template):
-    """Restore a state with the structure of ``template``; (state, iteration, meta).
-
-    A missing, truncated, altered or mismatched checkpoint raises UserError (one line).
-    """
+def _verified_checkpoint(run_dir: Path, missing: str) -> tuple[dict, Path]:
+    """(marker, .npz path) of the run's checkpoint once the file matches the marker's checksum;
+    UserError ``missing`` without a marker, or naming a corrupted marker or file."""
     ckpt = Path(run_dir) / CHECKPOINT_DIR
     marker_path = ckpt / MARKER
     if not marker_path.exists():
-        raise UserError(f"{run_dir} has no complete checkpoint to resume from")
+        raise UserError(missing)
     try:
         marker = json.loads(marker_path.read_text())
         path = ckpt / marker["file"]
@@ -162,6 +154,15 @@ def load_checkpoint(run_dir: Path, template):
         raise UserError(f"checkpoint marker {marker_path} is corrupted") from None
     if not path.exists() or _sha256(path) != marker["sha256"]:
         raise UserError(f"checkpoint {path} is missing or corrupted (checksum mismatch)")
+    return marker, path
+
+
+def load_checkpoint(run_dir: Path, template):
+    """Restore a state with the structure of ``template``; (state, iteration, meta).
+
+    A missing, truncated, altered or mismatched checkpoint raises UserError (one line).
+    """
+    marker, path = _verified_checkpoint(run_dir, f"{run_dir} has no complete checkpoint to resume from")
     leaves_with_paths, treedef = jax.tree_util.tree_flatten_with_path(template)
     expected = [jax.tree_util.keystr(p) for p, _ in leaves_with_paths]
     stored = [leaf["path"] for leaf in marker["leaves"]]

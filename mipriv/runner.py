@@ -500,11 +500,15 @@ def _flat_key(*parts) -> str:
     return "::".join(str(p) for p in parts)
 
 
+def params_arrays(label: str, seed: int, params: dict) -> dict:
+    """params.npz's entries for one member: ``LABEL::SEED::policy/...`` (and ``critic/...``) arrays."""
+    return {_flat_key(label, seed, k): np.asarray(v) for k, v in flatten_dict(params, sep="/").items()}
+
+
 def save_member_arrays(run_dir: Path, specs: list[MemberSpec], extra_evaluation: dict | None = None) -> None:
     params, evaluation = {}, dict(extra_evaluation or {})
     for s in specs:
-        for k, v in flatten_dict(s.result["params"], sep="/").items():
-            params[_flat_key(s.label, s.seed, k)] = np.asarray(v)
+        params.update(params_arrays(s.label, s.seed, s.result["params"]))
         ev = s.result["evaluation"]
         for k, v in ev["trajectories"].items():
             evaluation[_flat_key(s.label, s.seed, "traj", k)] = np.asarray(v)
