@@ -9,6 +9,7 @@ import pytest
 from mipriv.errors import UserError
 from mipriv.estimators.predictor import (
     CausalTransformerPredictor,
+    episode_windows,
     fit_predictor,
     heldout_mi,
     predictor_log_prob,
@@ -160,3 +161,22 @@ def test_precision_reaches_every_matmul_and_leaves_the_values_alone():
     with pytest.raises(UserError, match="precision"):
         CausalTransformerPredictor(num_u=2, horizon=10, d_model=16, num_heads=2, precision="fp8").init(
             jax.random.PRNGKey(0), actions, t_index)
+
+
+def test_episode_windows_cut_each_episodes_actions_at_their_starts_with_absolute_times_and_alive_mask():
+    n, t, a_dim, k = 3, 7, 2, 3
+    actions = np.arange(n * t * a_dim, dtype=np.float32).reshape(n, t, a_dim)
+    alive = np.ones((n, t), np.float32)
+    alive[1, 5:] = 0.0  # episode 1 ends after step 4
+    u = np.array([0, 1, 0])
+    starts = np.array([[0, 4], [3, 4], [2, 2]])
+    acts, ts, us, mask = map(np.asarray, episode_windows(actions, alive, u, k, starts))
+    assert acts.shape == (6, k, a_dim) and ts.shape == mask.shape == (6, k) and us.shape == (6,)
+    for i in range(n):
+        for j in range(2):
+            w, t0 = 2 * i + j, starts[i, j]
+            np.testing.assert_array_equal(acts[w], actions[i, t0:t0 + k])
+            np.testing.assert_array_equal(ts[w], np.arange(t0, t0 + k))
+            np.testing.assert_array_equal(mask[w], alive[i, t0:t0 + k])
+            assert us[w] == u[i]
+    np.testing.assert_array_equal(mask[3], [1.0, 0.0, 0.0])  # episode 1 from t0 = 4: only step 4 alive

@@ -209,6 +209,23 @@ def _fit_jit(model, steps, batch_size, n_val, key, actions, t_index, u, mask, lr
     return _FIT_CACHE[cache_key](key, actions, t_index, u, mask, jnp.float32(lr))
 
 
+def episode_windows(actions, alive, u, k: int, starts):
+    """Length-k windows (a_{t0..t0+k-1}) of whole episodes, the training predictor's input of
+    Algorithm 3 cut from evaluation rollouts: actions [N, T, A], alive [N, T] (1 before done), u [N]
+    and window starts int [N, S] (t0 in [0, T - k]). Returns (actions [N*S, k, A], t_index [N*S, k],
+    u [N*S], mask [N*S, k]) with the mask the alive flags of the window's steps."""
+    actions, alive = jnp.asarray(actions, jnp.float32), jnp.asarray(alive, jnp.float32)
+    starts = jnp.asarray(starts, jnp.int32)
+    n, s = starts.shape
+    cut = lambda x, t0: jax.lax.dynamic_slice_in_dim(x, t0, k, 0)
+    per_episode = jax.vmap(lambda a, m, t0s: jax.vmap(lambda t0: (cut(a, t0), cut(m, t0)))(t0s))
+    acts, mask = per_episode(actions, alive, starts)  # [N, S, k, A], [N, S, k]
+    t_index = starts[..., None] + jnp.arange(k, dtype=jnp.int32)
+    us = jnp.broadcast_to(jnp.asarray(u, jnp.int32)[:, None], (n, s))
+    flat = lambda x: x.reshape(n * s, *x.shape[2:])
+    return flat(acts), flat(t_index), flat(us), flat(mask)
+
+
 def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None):
     """Held-out MI estimate per window position and its mean: (float [K], scalar).
 
