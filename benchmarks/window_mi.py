@@ -52,7 +52,7 @@ def restore(run_dir: Path):
     name, arm = next(iter(cfg.arms.items()))
     eps = arm["eps"] if arm.get("eps") is not None else None
     members = stack_members([MemberSpec("m0", int(cfg.seed), list(arm["lam"]), eps, None)], cfg.lagrange.dual_lr)
-    state, iteration = restore_members(run_dir, algo, members, False)
+    state, iteration = restore_members(run_dir, algo, members, bool(cfg.checkpoint_env))
     first = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)
     return cfg, algo, first(state.policy_params), first(state.predictor_params), int(iteration)
 
