@@ -8,16 +8,18 @@ fool the predictor it trains against without hiding u. This script draws fresh e
 policy, cuts ``--per-episode`` length-k windows (a_{t0..t0+k-1}) from each at random starts t0
 (``mipriv.estimators.predictor.episode_windows``), and scores u on them
 
-- with the checkpoint's training predictor, as it is (no dropout), and
+- with the checkpoint's training predictor, as it is (no dropout),
 - with a fresh predictor (``fit_predictor``, the evaluation's sizes and steps, early-stopped) fit on
-  the windows of one half of the episodes and scored on the other half's.
+  the windows of one half of the episodes and scored on the other half's, and
+- with the training predictor fine-tuned the same way (``init_params``): if it then reads much more,
+  the training predictor lags the policy, which may be fooling it.
 
-Both numbers are the Algorithm-3 quantity: the mean over window positions j of
-log p(u | a_{t0..t0+j}) - log p(u), by window start t0. If the fresh predictor reads much more than
-the training one, the constraint is held against a weak adversary, and a longer horizon k alone
-cannot close the gap between the truncated term and the full-trajectory MI.
+Each number is the Algorithm-3 quantity: the mean over window positions j of
+log p(u | a_{t0..t0+j}) - log p(u), by window start t0. If the fresh or the fine-tuned predictor
+reads much more than the training one, the constraint is held against a weak adversary, and a
+longer horizon k alone cannot close the gap between the truncated term and the full-trajectory MI.
 
-    python benchmarks/window_mi.py RUN_DIR [--episodes 1024] [--per-episode 16] [--k K] [--out F.json]
+    python benchmarks/window_mi.py RUN_DIR [--episodes 1024] [--per-episode 16] [--k K] [--steps N] [--out F.json]
 """
 
 from __future__ import annotations
@@ -75,13 +77,14 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=1024)
     p.add_argument("--per-episode", type=int, default=16, help="windows cut from each episode")
     p.add_argument("--k", type=int, default=None, help="window length (default: the run's mi.k)")
+    p.add_argument("--steps", type=int, default=None, help="the fresh predictor's steps (default: the run's mi.eval_steps)")
     p.add_argument("--seed", type=int, default=5)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if not (args.run / "checkpoint" / "LATEST.json").is_file():
         sys.exit(f"window_mi: {args.run} has no checkpoint")
-    if args.episodes < 4 or args.per_episode < 1:
-        sys.exit("window_mi: --episodes >= 4 and --per-episode >= 1")
+    if args.episodes < 4 or args.per_episode < 1 or (args.steps is not None and args.steps < 1):
+        sys.exit("window_mi: --episodes >= 4, --per-episode >= 1 and --steps >= 1")
     import jax
     import jax.numpy as jnp
 
@@ -104,14 +107,20 @@ def main(argv=None) -> int:
 
     rows = {"training predictor (checkpoint)": by_start(held(algo.predictor.apply, psi), m_held, t0)}
     m = cfg.mi
-    fitted = fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=int(m.eval_steps),
+    steps = int(args.steps or m.eval_steps)
+    fitted = fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,
                            lr=float(m.eval_lr), d_model=int(m.eval_d_model), num_heads=int(m.num_heads),
                            num_layers=int(m.eval_layers), mask=mask[:h], validation=float(m.eval_validation))
     rows["fresh predictor (evaluation's sizes)"] = by_start(held(fitted.model.apply, fitted.params), m_held, t0)
+    tuned = fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,
+                          lr=float(m.eval_lr), d_model=int(m.d_model), num_heads=int(m.num_heads),
+                          num_layers=int(m.num_layers), mask=mask[:h], validation=float(m.eval_validation),
+                          init_params=psi)
+    rows["training predictor fine-tuned on these windows"] = by_start(held(tuned.model.apply, tuned.params), m_held, t0)
     out = {"run": str(args.run), "iteration": iteration, "k": k, "episodes": args.episodes,
            "windows_scored": int(len(t0)), "reward_mean": float(np.asarray(r).sum(1).mean()),
            "training_predictor": {"d_model": int(m.d_model), "num_layers": int(m.num_layers)},
-           "fresh_predictor": {"d_model": int(m.eval_d_model), "num_layers": int(m.eval_layers), "steps": int(m.eval_steps)},
+           "fresh_predictor": {"d_model": int(m.eval_d_model), "num_layers": int(m.eval_layers), "steps": steps},
            "window_mi_nats": rows, "seconds": round(time.time() - t_start, 1)}
     cols = list(next(iter(rows.values())))
     print(f"{args.run} at iteration {iteration}: truncated MI (nats) on {len(t0)} held-out k = {k} windows "

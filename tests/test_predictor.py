@@ -180,3 +180,16 @@ def test_episode_windows_cut_each_episodes_actions_at_their_starts_with_absolute
             np.testing.assert_array_equal(mask[w], alive[i, t0:t0 + k])
             assert us[w] == u[i]
     np.testing.assert_array_equal(mask[3], [1.0, 0.0, 0.0])  # episode 1 from t0 = 4: only step 4 alive
+
+
+def test_fit_predictor_from_init_params_fine_tunes_those_params_instead_of_a_fresh_start():
+    # a predictor fit where u is revealed at position 2, then "fine-tuned" at lr 0: exactly the same
+    # parameters and held-out estimate (no re-initialisation); at a real lr on data where u is revealed
+    # at position 4 instead, it learns the new position (it trains from those parameters)
+    fitted, per_t, _ = _fit_and_score(0, reveal_at=[2])
+    train = _toy(0, reveal_at=[2])
+    kept = fit_predictor(jax.random.PRNGKey(7), *train, **{**FIT, "steps": 5, "lr": 0.0}, init_params=fitted.params)
+    jax.tree.map(np.testing.assert_array_equal, kept.params, fitted.params)
+    moved = fit_predictor(jax.random.PRNGKey(7), *_toy(4, reveal_at=[4]), **FIT, init_params=fitted.params)
+    moved_t, _ = heldout_mi(moved, *_toy(5, reveal_at=[4]), log_p_u=jnp.log(0.5))
+    assert np.all(np.asarray(moved_t)[4:] > LOG2 - 0.1), moved_t

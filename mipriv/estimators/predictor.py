@@ -145,7 +145,8 @@ class FittedPredictor(NamedTuple):
 
 
 def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_size=256, lr=3e-3,
-                  d_model=32, num_heads=4, num_layers=2, mask=None, validation: float = 0.0) -> FittedPredictor:
+                  d_model=32, num_heads=4, num_layers=2, mask=None, validation: float = 0.0,
+                  init_params=None) -> FittedPredictor:
     """Train a fresh predictor by maximum likelihood (Adam, minibatches drawn with replacement).
 
     actions float [N, K, act_dim], t_index int [N, K] (or [K]), u int [N] or [N, K], mask [N, K] or None.
@@ -153,6 +154,8 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     and the parameters with the lowest validation NLL over the steps are returned (early stopping:
     without it a predictor that overfits sequences carrying no information about u scores far
     below 0 nats on new data, an uninformative lower bound).
+    ``init_params``: start from these variables (a predictor of the same sizes, e.g. a training
+    predictor to fine-tune) instead of a fresh initialisation; early stopping then starts from them.
     """
     actions = jnp.asarray(actions, jnp.float32)
     n = actions.shape[0]
@@ -164,14 +167,15 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     n_val = max(1, int(round(n * validation))) if validation > 0 else 0
     if validation and not n_val < n:
         raise UserError(f"fit_predictor: validation={validation} leaves no training or validation sequences of {n}")
-    params, losses = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u, mask, lr)
+    params, losses = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u, mask, lr,
+                              init_params)
     return FittedPredictor(model, params, losses)
 
 
 def _make_fit(model, steps, batch_size, n_val):
-    def fit(key, actions, t_index, u, mask, lr):
+    def fit(key, actions, t_index, u, mask, lr, init_params):
         init_key, key = jax.random.split(key)
-        params = model.init(init_key, actions[:1], t_index[:1])
+        params = model.init(init_key, actions[:1], t_index[:1]) if init_params is None else init_params
         tx = optax.adam(lr)
         opt_state = tx.init(params)
         n_train = actions.shape[0] - n_val
@@ -202,11 +206,11 @@ def _make_fit(model, steps, batch_size, n_val):
 _FIT_CACHE: dict = {}
 
 
-def _fit_jit(model, steps, batch_size, n_val, key, actions, t_index, u, mask, lr):
+def _fit_jit(model, steps, batch_size, n_val, key, actions, t_index, u, mask, lr, init_params=None):
     cache_key = (model, steps, batch_size, n_val)
     if cache_key not in _FIT_CACHE:
         _FIT_CACHE[cache_key] = jax.jit(_make_fit(model, steps, batch_size, n_val))
-    return _FIT_CACHE[cache_key](key, actions, t_index, u, mask, jnp.float32(lr))
+    return _FIT_CACHE[cache_key](key, actions, t_index, u, mask, jnp.float32(lr), init_params)
 
 
 def episode_windows(actions, alive, u, k: int, starts):
