@@ -1,5 +1,6 @@
 """Is the training predictor a weak adversary? The truncated MI of a pusher / ant run's checkpointed
-policy, measured by its own training predictor and by a fresh one.
+policy, measured by its own training predictor and by a fresh one. Uses the run's first member
+(its first arm's first seed), as ``robotics_train_on.py`` does.
 
 The PID of Algorithm 4 holds the training predictor's estimate of the truncated MI
 I(a_{t-k:t}; u_t) (``mi_batch``) under eps. That estimate is a Barber-Agakov lower bound, and the

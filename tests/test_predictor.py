@@ -184,9 +184,9 @@ def test_episode_windows_cut_each_episodes_actions_at_their_starts_with_absolute
 
 def test_fit_predictor_from_init_params_fine_tunes_those_params_instead_of_a_fresh_start():
     # a predictor fit where u is revealed at position 2, then "fine-tuned" at lr 0: exactly the same
-    # parameters and held-out estimate (no re-initialisation); at a real lr on data where u is revealed
-    # at position 4 instead, it learns the new position (it trains from those parameters)
-    fitted, per_t, _ = _fit_and_score(0, reveal_at=[2])
+    # parameters (no re-initialisation); at a real lr on data where u is revealed at position 4
+    # instead, it still trains from them and learns the new position
+    fitted, _, _ = _fit_and_score(0, reveal_at=[2])
     train = _toy(0, reveal_at=[2])
     kept = fit_predictor(jax.random.PRNGKey(7), *train, **{**FIT, "steps": 5, "lr": 0.0}, init_params=fitted.params)
     jax.tree.map(np.testing.assert_array_equal, kept.params, fitted.params)

@@ -216,7 +216,8 @@ def _fit_jit(model, steps, batch_size, n_val, key, actions, t_index, u, mask, lr
 def episode_windows(actions, alive, u, k: int, starts):
     """Length-k windows (a_{t0..t0+k-1}) of whole episodes, the training predictor's input of
     Algorithm 3 cut from evaluation rollouts: actions [N, T, A], alive [N, T] (1 before done), u [N]
-    and window starts int [N, S] (t0 in [0, T - k]). Returns (actions [N*S, k, A], t_index [N*S, k],
+    and window starts int [N, S] (t0 in [0, T - k]: a later start is clamped by ``dynamic_slice``
+    while its t_index is not). Returns (actions [N*S, k, A], t_index [N*S, k],
     u [N*S], mask [N*S, k]) with the mask the alive flags of the window's steps."""
     actions, alive = jnp.asarray(actions, jnp.float32), jnp.asarray(alive, jnp.float32)
     starts = jnp.asarray(starts, jnp.int32)
