@@ -31,13 +31,11 @@ import numpy as np
 
 def build(run_dir: Path, overrides: list[str]):
     """(cfg, algo, state, member, arm label) of the run's first member, restored from its checkpoint."""
-    import jax
-    import jax.numpy as jnp
     from omegaconf import OmegaConf
 
     from mipriv.config import typed_config
     from mipriv.experiments import load_experiment
-    from mipriv.runner import MemberSpec, restore_members, stack_members
+    from mipriv.runner import restore_first_member
 
     cfg = typed_config(OmegaConf.merge(OmegaConf.load(run_dir / "config.yaml"), OmegaConf.from_dotlist(overrides)))
     if cfg.name not in ("pusher", "ant"):
@@ -45,12 +43,8 @@ def build(run_dir: Path, overrides: list[str]):
     if not cfg.checkpoint_env:
         sys.exit(f"robotics_train_on: {run_dir} was run with checkpoint_env=false: its checkpoint has no env states")
     _, algo = load_experiment(cfg.name).build(cfg)
-    name, arm = next(iter(cfg.arms.items()))
-    eps = arm["eps"] if arm.get("eps") is not None else None
-    members = stack_members([MemberSpec("m0", int(cfg.seed), list(arm["lam"]), eps, None)], cfg.lagrange.dual_lr)
-    state, _ = restore_members(run_dir, algo, members, True)
-    first = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)
-    return cfg, algo, first(state), first(members), arm.get("label") or name
+    state, member, label, _ = restore_first_member(run_dir, cfg, algo, True)
+    return cfg, algo, state, member, label
 
 
 def policy_kl(algo, old, new, obs):

@@ -1,6 +1,6 @@
 """Is the training predictor a weak adversary? The truncated MI of a pusher / ant run's checkpointed
 policy, measured by its own training predictor and by a fresh one. Uses the run's first member
-(its first arm's first seed), as ``robotics_train_on.py`` does.
+(its first arm's first seed, ``mipriv.runner.restore_first_member``), as ``robotics_train_on.py`` does.
 
 The PID of Algorithm 4 holds the training predictor's estimate of the truncated MI
 I(a_{t-k:t}; u_t) (``mi_batch``) under eps. That estimate is a Barber-Agakov lower bound, and the
@@ -38,13 +38,11 @@ BUCKETS = ((0, 20), (20, 40), (40, None))
 
 def restore(run_dir: Path):
     """(cfg, algo, policy params, predictor params, iteration) of the run's first member."""
-    import jax
-    import jax.numpy as jnp
     from omegaconf import OmegaConf
 
     from mipriv.config import typed_config
     from mipriv.experiments import load_experiment
-    from mipriv.runner import MemberSpec, restore_members, stack_members
+    from mipriv.runner import restore_first_member
 
     cfg = typed_config(OmegaConf.load(run_dir / "config.yaml"))
     if cfg.name not in ("pusher", "ant"):
@@ -52,23 +50,18 @@ def restore(run_dir: Path):
     if not cfg.mi.enabled:
         sys.exit(f"window_mi: {run_dir} was run with mi.enabled=false: it has no training predictor")
     _, algo = load_experiment(cfg.name).build(cfg)
-    name, arm = next(iter(cfg.arms.items()))
-    eps = arm["eps"] if arm.get("eps") is not None else None
-    members = stack_members([MemberSpec("m0", int(cfg.seed), list(arm["lam"]), eps, None)], cfg.lagrange.dual_lr)
-    state, iteration = restore_members(run_dir, algo, members, bool(cfg.checkpoint_env))
-    first = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)
-    return cfg, algo, first(state.policy_params), first(state.predictor_params), int(iteration)
+    state, _, _, iteration = restore_first_member(run_dir, cfg, algo, bool(cfg.checkpoint_env))
+    return cfg, algo, state.policy_params, state.predictor_params, iteration
 
 
 def by_start(terms: np.ndarray, mask: np.ndarray, t0: np.ndarray) -> dict:
-    """Masked mean of per-position terms [W, k] over all windows and per bucket of window start."""
-    def mean(sel):
-        m = mask[sel]
-        return float((terms[sel] * m).sum() / max(m.sum(), 1.0))
-    out = {"all": mean(slice(None)), "last_position": float((terms[:, -1] * mask[:, -1]).sum() / max(mask[:, -1].sum(), 1.0))}
+    """Masked mean of per-position terms [W, k] over all windows, at the windows' last position, and
+    per bucket of window start."""
+    mean = lambda x, m: float((x * m).sum() / max(m.sum(), 1.0))
+    out = {"all": mean(terms, mask), "last_position": mean(terms[:, -1], mask[:, -1])}
     for lo, hi in BUCKETS:
-        sel = (t0 >= lo) & (t0 < (hi if hi is not None else 1 << 30))
-        out[f"t0 {lo}-{hi - 1}" if hi else f"t0 >= {lo}"] = mean(sel) if sel.any() else None
+        sel = (t0 >= lo) & (hi is None or t0 < hi)
+        out[f"t0 {lo}-{hi - 1}" if hi else f"t0 >= {lo}"] = mean(terms[sel], mask[sel]) if sel.any() else None
     return out
 
 
@@ -87,7 +80,6 @@ def main(argv=None) -> int:
     if args.episodes < 4 or args.per_episode < 1 or (args.steps is not None and args.steps < 1):
         sys.exit("window_mi: --episodes >= 4, --per-episode >= 1 and --steps >= 1")
     import jax
-    import jax.numpy as jnp
 
     from mipriv.estimators.predictor import episode_windows, fit_predictor, predictor_log_prob
 
@@ -109,14 +101,12 @@ def main(argv=None) -> int:
     rows = {"training predictor (checkpoint)": by_start(held(algo.predictor.apply, psi), m_held, t0)}
     m = cfg.mi
     steps = int(args.steps or m.eval_steps)
-    fitted = fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,
-                           lr=float(m.eval_lr), d_model=int(m.eval_d_model), num_heads=int(m.num_heads),
-                           num_layers=int(m.eval_layers), mask=mask[:h], validation=float(m.eval_validation))
+    fit = lambda **sizes: fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,
+                                        lr=float(m.eval_lr), num_heads=int(m.num_heads), mask=mask[:h],
+                                        validation=float(m.eval_validation), **sizes)
+    fitted = fit(d_model=int(m.eval_d_model), num_layers=int(m.eval_layers))
     rows["fresh predictor (evaluation's sizes)"] = by_start(held(fitted.model.apply, fitted.params), m_held, t0)
-    tuned = fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,
-                          lr=float(m.eval_lr), d_model=int(m.d_model), num_heads=int(m.num_heads),
-                          num_layers=int(m.num_layers), mask=mask[:h], validation=float(m.eval_validation),
-                          init_params=psi)
+    tuned = fit(d_model=int(m.d_model), num_layers=int(m.num_layers), init_params=psi)
     rows["training predictor fine-tuned on these windows"] = by_start(held(tuned.model.apply, tuned.params), m_held, t0)
     out = {"run": str(args.run), "iteration": iteration, "k": k, "episodes": args.episodes,
            "windows_scored": int(len(t0)), "reward_mean": float(np.asarray(r).sum(1).mean()),

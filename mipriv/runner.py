@@ -308,6 +308,17 @@ def restore_members(run_dir, algo, members, keep_env: bool):
     return restore_checkpoint(run_dir, template, algo, keep_env)
 
 
+def restore_first_member(run_dir, cfg, algo, keep_env: bool):
+    """The checkpointed state of ``run_dir``'s first member (its first arm's first seed), for offline
+    tools: (state, member, arm label, iteration), without the member axis."""
+    name, arm = next(iter(cfg.arms.items()))
+    eps = arm["eps"] if arm.get("eps") is not None else None
+    members = stack_members([MemberSpec("m0", int(cfg.seed), list(arm["lam"]), eps, None)], cfg.lagrange.dual_lr)
+    state, iteration = restore_members(run_dir, algo, members, keep_env)
+    first = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)
+    return first(state), first(members), arm.get("label") or name, int(iteration)
+
+
 def missing_late_fields(run_dir, algo) -> tuple:
     """The state fields added to ``algo``'s state after some checkpoints were written
     (``algo.late_fields``, e.g. MI-PPO's held MI gradient) that ``run_dir``'s checkpoint lacks: a
