@@ -319,6 +319,11 @@ class ReparamMIConfig:
     # benchmarks/gpu/call.sh sets to highest for the simulator's sake): 'default' lets a GPU run the
     # predictor's likelihood and scoring in TF32, the MI term's largest cost at the paper's size
     predictor_precision: Optional[str] = None
+    # clip d I / d phi to this global norm before it is scaled by lambda (and held, mi.hold), apart
+    # from PPO's ppo.max_grad_norm on the summed gradient; null = no own clip (the paper). Built after
+    # the k = 20 pusher's collapse, where the MI gradient's norm ran 8.6 -> 7,930 -> 5.9e7 as it
+    # happened (RESULTS.md, session 26); whether that gradient set the collapse off is not known
+    max_grad_norm: Optional[float] = None
     kp: float = 1.0
     ki: float = 0.1
     kd: float = 0.001
@@ -551,6 +556,8 @@ def validate_robotics(cfg) -> None:
     from mipriv.estimators.predictor import matmul_precision  # the predictor's own check (imports jax)
 
     matmul_precision(m.predictor_precision, "mi.predictor_precision")
+    if m.max_grad_norm is not None and not m.max_grad_norm > 0:
+        raise UserError(f"mi.max_grad_norm must be > 0 or null (no clip of its own), got {m.max_grad_norm}")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):

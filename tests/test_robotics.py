@@ -313,6 +313,31 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
+    """mi.max_grad_norm = c: the unroll's d I / d phi (held in the state, mi.every = 2 iterations' steps)
+    is scaled down to global norm c when longer, while ``mi_grad_norm`` still reports the raw norm;
+    without it the held gradient has the raw norm. (Iteration 0's untrained predictor scores 0, so the
+    check reads iteration 2's unroll; the clip changed the policy's steps before it, so its raw norm
+    and MI differ a little from the unclipped run's.)"""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.algorithms.score_pg import global_norm
+
+    runs = {}
+    for clip in (None, 1e-4):
+        cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 4, "mi.every": 8, "mi.hold": True,
+                         "mi.max_grad_norm": clip})  # 4 gradient steps per iteration: unrolls at 0 and 2
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+        members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
+        state = jax.jit(jax.vmap(algo.init))(members)
+        state, m, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
+        held = float(jax.vmap(global_norm)(state.mi_held)[0])
+        runs[clip] = held, float(np.asarray(m["mi_grad_norm"])[0, 2]), float(np.asarray(m["mi_batch"])[0, 2])
+    (held, raw, mi), (held_c, raw_c, mi_c) = runs[None], runs[1e-4]
+    assert raw > 1e-2 and held == pytest.approx(raw, rel=1e-4), runs  # no clip: the held gradient is raw
+    assert raw_c > 1e-2 and mi_c != 0, runs
+    assert held_c == pytest.approx(1e-4, rel=1e-3), runs  # clipped to the bound
+
+
 def test_batch_kl_estimates_the_closed_form_gaussian_kl():
     """MIPPO.batch_kl (the approx_kl metric and ppo.target_kl's measure): the k3 estimate over actions
     drawn from the behaviour policy matches KL(behaviour || new) of the pre-tanh Gaussians in closed form."""

@@ -56,6 +56,7 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     ("mi.k=9", "mi.k=9 must be <= ppo.unroll_length"),
     ("env.backend=spring", "env.backend must be one of"),
     ("mi.grad_norm_ks=[0]", "mi.grad_norm_ks must be > 0"),
+    ("mi.max_grad_norm=0", "mi.max_grad_norm must be > 0 or null"),
     ("env.ball_layout=split", "env.ball_layout must be 'shared' or 'split' (the multi-pusher only)"),
 ])
 def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, message):

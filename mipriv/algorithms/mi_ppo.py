@@ -13,7 +13,8 @@ one start state per env and unroll is kept, not every physics state), and L_psi 
 negative log-likelihood on (a_{t-k:t}, u) windows of the minibatch (with dropout ``mi.dropout``,
 0.1 as in the paper; the MI term scores with the deterministic predictor). One AdamW (weight decay,
 global-norm clipping) steps all three parameter sets, as in the paper (with ``mi.enabled=false``
-only the policy and value: the untrained predictor is left out of the optimizer). After each step
+only the policy and value: the untrained predictor is left out of the optimizer; ``mi.max_grad_norm``
+also clips d I / d phi alone, before lambda scales it, not in the paper). After each step
 the PID controller (mipriv.lagrange.pid_update, Algorithm 4) moves lambda to hold I under eps; arms with
 a fixed multiplier (dual_lr = 0, e.g. the unconstrained one) keep lambda = lam0.
 
@@ -435,6 +436,8 @@ class MIPPO:
                 mi_ok = jnp.isfinite(mi) & jnp.isfinite(mi_gn)
                 mi, mi_gn = jnp.where(mi_ok, mi, 0.0), jnp.where(mi_ok, mi_gn, 0.0)
                 g_mi = jax.tree.map(lambda x: jnp.where(mi_ok, x, 0.0), g_mi)
+                if self.cfg.mi.max_grad_norm is not None:  # its own clip (mi_grad_norm reports the raw norm)
+                    g_mi = clip_global_norm(g_mi, mi_gn, self.cfg.mi.max_grad_norm)
             if g_mi is not None:
                 grads["policy"] = jax.tree.map(lambda a, b: a + lam * b, grads["policy"], g_mi)
             gn = global_norm(grads)
@@ -645,6 +648,13 @@ class MIPPO:
                 "forward": fwd[:keep],  # ant: the forward reward term (velocity along the active axis)
             },
         }
+
+
+def clip_global_norm(tree, norm, max_norm: float):
+    """``tree`` (of global norm ``norm``) scaled down to global norm ``max_norm`` if it is longer
+    (optax.clip_by_global_norm's rule, for a gradient that is not an optimizer's input)."""
+    scale = jnp.where(norm > max_norm, max_norm / jnp.maximum(norm, 1e-30), 1.0)
+    return jax.tree.map(lambda x: x * scale.astype(x.dtype), tree)
 
 
 def sum_loc_scale(dist, zeta):
