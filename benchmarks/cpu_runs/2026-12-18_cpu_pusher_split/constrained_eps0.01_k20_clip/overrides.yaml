@@ -1,0 +1,16 @@
+- ~arms.unconstrained
+- env.ball_layout=split
+- mi.k=20
+- mi.every=64
+- mi.hold=true
+- mi.rollouts=512
+- mi.num_layers=2
+- mi.d_model=64
+- mi.max_grad_norm=10
+- ppo.target_kl=0.1
+- train.epochs=300
+- train.log_every=10
+- checkpoint_every=50
+- eval.episodes=1024
+- train.time_limit_s=6300
+- hydra.run.dir=/tmp/runs/split_eps001_k20_clip
