@@ -1,0 +1,15 @@
+- ~arms.unconstrained
+- env.ball_layout=split
+- mi.k=20
+- mi.every=64
+- mi.hold=true
+- mi.rollouts=512
+- mi.num_layers=2
+- mi.d_model=64
+- mi.max_grad_norm=10
+- train.epochs=300
+- train.log_every=10
+- checkpoint_every=50
+- eval.episodes=512
+- train.time_limit_s=3300
+- hydra.run.dir=/tmp/runs/split_eps001_k20_cliponly
