@@ -1,0 +1,150 @@
+"""One robotics run's training curve: its metrics.csv per iteration as ``curve.json`` (the file kept
+beside each run under ``benchmarks/cpu_runs/``), and a table of what it did over windows of iterations.
+
+    python benchmarks/run_curve.py RUN_DIR [--arm NAME] [--seed S] [--out curve.json] [--windows 0:100,100:200]
+
+The table's columns, per window of iterations [a, b):
+  return        mean training return (``return``)
+  mi_batch      mean truncated k-step MI of the training predictor (what the PID holds under eps)
+  lam_end       lambda at the window's last iteration
+  kl_med/max    median / max ``approx_kl`` (the k3 estimate of KL(behaviour || new), mipriv.algorithms.mi_ppo)
+  kl_stops      iterations in which ``ppo.target_kl`` stopped the gradient steps early
+  mig_med/max   median / max raw norm of d I / d phi (``mi_grad_norm``; 0 on iterations without an unroll
+                are left out)
+  over_clip     iterations whose raw MI-gradient norm exceeded ``mi.max_grad_norm`` (read from the
+                run's config.yaml; '-' when the run had no clip of its own)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+# metrics.csv columns kept in curve.json, in this order (those the run logged)
+CURVE_KEYS = ("iteration", "return", "entropy", "grad_norm", "lam", "mi_batch", "mi_grad_norm", "mi_dropped",
+              "loss_predictor", "approx_kl", "kl_stopped_steps")
+
+
+class CurveError(Exception):
+    """A run whose curve cannot be read (one line for the user)."""
+
+
+def load_curve(run_dir: Path, arm: str | None = None, seed: int | None = None) -> tuple[list[dict], str, int]:
+    """The rows of one (arm, seed) of ``run_dir/metrics.csv`` with :data:`CURVE_KEYS`, by iteration.
+    ``arm`` / ``seed`` may be left out when the run has only one."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from mipriv.loggers import read_metric_rows
+
+    rows = read_metric_rows(Path(run_dir) / "metrics.csv")
+    if not rows:
+        raise CurveError(f"{run_dir}/metrics.csv is missing or empty")
+    members = sorted({(r["arm"], r["seed"]) for r in rows})
+    pick = [m for m in members if (arm is None or m[0] == arm) and (seed is None or m[1] == seed)]
+    if len(pick) != 1:
+        have = ", ".join(f"{a} seed {s}" for a, s in members)
+        what = "no member matches" if not pick else "several members match"
+        raise CurveError(f"{what} --arm {arm} --seed {seed} in {run_dir} (it has: {have})")
+    arm, seed = pick[0]
+    by_it = {}
+    for r in rows:  # a resumed run may repeat iterations: the last row of each wins
+        if (r["arm"], r["seed"]) == (arm, seed):
+            by_it[r["iteration"]] = {k: float(r[k]) for k in CURVE_KEYS if k in r}
+    return [by_it[i] for i in sorted(by_it)], arm, seed
+
+
+def run_mi_clip(run_dir: Path) -> float | None:
+    """``mi.max_grad_norm`` of the run's config.yaml (None: no clip of its own, or no config)."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        return None
+    from omegaconf import OmegaConf
+
+    clip = OmegaConf.select(OmegaConf.load(path), "mi.max_grad_norm", default=None)
+    return None if clip is None else float(clip)
+
+
+def parse_windows(text: str | None, n_iterations: int) -> list[tuple[int, int]]:
+    """'0:100,100:200' -> [(0, 100), (100, 200)]; None -> thirds of the run (at least one iteration each)."""
+    if text is None:
+        edges = sorted({round(n_iterations * f / 3) for f in range(4)})
+        return [(a, b) for a, b in zip(edges, edges[1:]) if b > a] or [(0, n_iterations)]
+    windows = []
+    for part in text.split(","):
+        try:
+            a, b = (int(x) for x in part.split(":"))
+        except ValueError:
+            raise CurveError(f"--windows wants A:B[,A:B...] with integers, got {part!r}") from None
+        if not 0 <= a < b:
+            raise CurveError(f"--windows: {part!r} is not a window of iterations (need 0 <= A < B)")
+        windows.append((a, b))
+    return windows
+
+
+def summarize(curve: list[dict], windows: list[tuple[int, int]], mi_clip: float | None) -> list[dict]:
+    """One row per window of iterations [a, b) (the columns of this module's docstring); None where the
+    run logged nothing for a column (e.g. approx_kl before it existed)."""
+
+    def col(rows, key):
+        return [r[key] for r in rows if key in r]
+
+    out = []
+    for a, b in windows:
+        rows = [r for r in curve if a <= r["iteration"] < b]
+        kl, ret, mi = col(rows, "approx_kl"), col(rows, "return"), col(rows, "mi_batch")
+        mig = [g for g in col(rows, "mi_grad_norm") if g > 0]
+        stops = col(rows, "kl_stopped_steps")
+        out.append({
+            "iterations": f"{a}-{b}", "n": len(rows),
+            "return": statistics.fmean(ret) if ret else None,
+            "mi_batch": statistics.fmean(mi) if mi else None,
+            "lam_end": rows[-1].get("lam") if rows else None,
+            "kl_med": statistics.median(kl) if kl else None, "kl_max": max(kl) if kl else None,
+            "kl_stops": sum(s > 0 for s in stops) if stops else None,
+            "mig_med": statistics.median(mig) if mig else None, "mig_max": max(mig) if mig else None,
+            "over_clip": None if mi_clip is None else sum(g > mi_clip for g in mig),
+        })
+    return out
+
+
+def format_table(summary: list[dict]) -> str:
+    cols = ["iterations", "n", "return", "mi_batch", "lam_end", "kl_med", "kl_max", "kl_stops", "mig_med",
+            "mig_max", "over_clip"]
+
+    def cell(v):
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(row[c]) for c in cols) + " |" for row in summary]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--arm", default=None, help="the arm to read (default: the run's only one)")
+    ap.add_argument("--seed", type=int, default=None, help="the seed to read (default: the run's only one)")
+    ap.add_argument("--out", type=Path, default=None, help="write the per-iteration curve here (curve.json)")
+    ap.add_argument("--windows", default=None, help="iteration windows A:B,... (default: thirds of the run)")
+    args = ap.parse_args(argv)
+    try:
+        curve, arm, seed = load_curve(args.run, args.arm, args.seed)
+        summary = summarize(curve, parse_windows(args.windows, int(curve[-1]["iteration"]) + 1), run_mi_clip(args.run))
+    except CurveError as e:
+        sys.exit(f"run_curve: {e}")
+    print(f"{args.run}: arm {arm}, seed {seed}, {len(curve)} iterations")
+    print(format_table(summary))
+    if args.out is not None:
+        args.out.write_text(json.dumps(curve))
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""benchmarks/run_curve.py: a run's metrics.csv -> curve.json and its per-window table."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from mipriv.loggers import MetricsCSV
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load_run_curve():
+    spec = importlib.util.spec_from_file_location("run_curve", ROOT / "benchmarks" / "run_curve.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+run_curve = _load_run_curve()
+
+
+def _write_run(run_dir: Path, arms=("constrained",), clip=None, iterations=6):
+    run_dir.mkdir(parents=True, exist_ok=True)
+    log = MetricsCSV(run_dir / "metrics.csv", horizon=0)
+    rows = []
+    for arm in arms:
+        for i in range(iterations):
+            rows.append({"arm": arm, "seed": 0, "iteration": i, "return": float(i), "lam": 0.1 * i,
+                         "mi_batch": 0.01 * i, "approx_kl": [0.01, 0.2, 0.03, 0.04, 0.05, 0.5][i % 6],
+                         "kl_stopped_steps": float(i % 2), "mi_grad_norm": [0.0, 3.0, 12.0][i % 3],
+                         "not_a_curve_key": 7.0})
+    log.write(rows)
+    log.close()
+    (run_dir / "config.yaml").write_text("mi:\n  max_grad_norm: %s\n" % ("null" if clip is None else clip))
+    return run_dir
+
+
+def test_curve_keeps_the_curve_columns_of_one_member_by_iteration(tmp_path):
+    run = _write_run(tmp_path / "run", arms=("constrained", "unconstrained"))
+    curve, arm, seed = run_curve.load_curve(run, arm="unconstrained")
+    assert (arm, seed) == ("unconstrained", 0)
+    assert [r["iteration"] for r in curve] == [0, 1, 2, 3, 4, 5]
+    assert "not_a_curve_key" not in curve[0] and curve[3]["return"] == 3.0
+    with pytest.raises(run_curve.CurveError, match="several members match"):
+        run_curve.load_curve(run)  # two arms, none named
+    with pytest.raises(run_curve.CurveError, match="no member matches"):
+        run_curve.load_curve(run, arm="missing")
+    with pytest.raises(run_curve.CurveError, match="missing or empty"):
+        run_curve.load_curve(tmp_path / "nowhere")
+
+
+def test_window_summary_counts_kl_stops_and_mi_gradients_over_the_clip(tmp_path):
+    run = _write_run(tmp_path / "run", clip=10.0)
+    curve, _, _ = run_curve.load_curve(run)
+    (first, second), = [run_curve.summarize(curve, [(0, 3), (3, 6)], run_curve.run_mi_clip(run))]
+    assert first["n"] == 3 and first["return"] == pytest.approx(1.0) and first["lam_end"] == pytest.approx(0.2)
+    assert first["kl_med"] == pytest.approx(0.03) and first["kl_max"] == pytest.approx(0.2)
+    assert first["kl_stops"] == 1  # iteration 1 only
+    assert first["mig_med"] == pytest.approx(7.5) and first["over_clip"] == 1  # 0.0 (no unroll) left out
+    assert second["kl_max"] == pytest.approx(0.5) and second["kl_stops"] == 2 and second["over_clip"] == 1
+    unclipped = run_curve.summarize(curve, [(0, 6)], run_curve.run_mi_clip(_write_run(tmp_path / "b")))
+    assert unclipped[0]["over_clip"] is None and "| - |" in run_curve.format_table(unclipped)
+
+
+def test_default_windows_are_thirds_and_bad_windows_fail_in_one_line():
+    assert run_curve.parse_windows(None, 300) == [(0, 100), (100, 200), (200, 300)]
+    assert run_curve.parse_windows(None, 2) == [(0, 1), (1, 2)]
+    assert run_curve.parse_windows("0:50,50:300", 300) == [(0, 50), (50, 300)]
+    for bad in ("0-50", "5:5", "a:b"):
+        with pytest.raises(run_curve.CurveError, match="--windows"):
+            run_curve.parse_windows(bad, 300)
+
+
+def test_cli_writes_curve_json_and_a_bad_run_exits_in_one_line(tmp_path, capsys):
+    run = _write_run(tmp_path / "run")
+    out = tmp_path / "curve.json"
+    assert run_curve.main([str(run), "--out", str(out)]) == 0
+    assert len(json.loads(out.read_text())) == 6 and "| 0-2 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match=r"^run_curve: .*missing or empty$"):
+        run_curve.main([str(tmp_path / "nowhere")])
