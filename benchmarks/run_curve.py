@@ -23,6 +23,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from mipriv.loggers import read_metric_rows
+
 # metrics.csv columns kept in curve.json, in this order (those the run logged)
 CURVE_KEYS = ("iteration", "return", "entropy", "grad_norm", "lam", "mi_batch", "mi_grad_norm", "mi_dropped",
               "loss_predictor", "approx_kl", "kl_stopped_steps")
@@ -35,9 +37,6 @@ class CurveError(Exception):
 def load_curve(run_dir: Path, arm: str | None = None, seed: int | None = None) -> tuple[list[dict], str, int]:
     """The rows of one (arm, seed) of ``run_dir/metrics.csv`` with :data:`CURVE_KEYS`, by iteration.
     ``arm`` / ``seed`` may be left out when the run has only one."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from mipriv.loggers import read_metric_rows
-
     rows = read_metric_rows(Path(run_dir) / "metrics.csv")
     if not rows:
         raise CurveError(f"{run_dir}/metrics.csv is missing or empty")
