@@ -66,10 +66,11 @@ def run_mi_clip(run_dir: Path) -> float | None:
 
 
 def parse_windows(text: str | None, n_iterations: int) -> list[tuple[int, int]]:
-    """'0:100,100:200' -> [(0, 100), (100, 200)]; None -> thirds of the run (at least one iteration each)."""
+    """'0:100,100:200' -> [(0, 100), (100, 200)]; None -> thirds of the run (fewer for a run of under
+    three iterations: equal edges are merged, so each window holds at least one iteration)."""
     if text is None:
         edges = sorted({round(n_iterations * f / 3) for f in range(4)})
-        return [(a, b) for a, b in zip(edges, edges[1:]) if b > a] or [(0, n_iterations)]
+        return list(zip(edges, edges[1:]))
     windows = []
     for part in text.split(","):
         try:

@@ -54,7 +54,7 @@ def test_curve_keeps_the_curve_columns_of_one_member_by_iteration(tmp_path):
 def test_window_summary_counts_kl_stops_and_mi_gradients_over_the_clip(tmp_path):
     run = _write_run(tmp_path / "run", clip=10.0)
     curve, _, _ = run_curve.load_curve(run)
-    (first, second), = [run_curve.summarize(curve, [(0, 3), (3, 6)], run_curve.run_mi_clip(run))]
+    first, second = run_curve.summarize(curve, [(0, 3), (3, 6)], run_curve.run_mi_clip(run))
     assert first["n"] == 3 and first["return"] == pytest.approx(1.0) and first["lam_end"] == pytest.approx(0.2)
     assert first["kl_med"] == pytest.approx(0.03) and first["kl_max"] == pytest.approx(0.2)
     assert first["kl_stops"] == 1  # iteration 1 only
