@@ -324,6 +324,12 @@ class ReparamMIConfig:
     # the k = 20 pusher's collapse, where the MI gradient's norm ran 8.6 -> 7,930 -> 5.9e7 as it
     # happened (RESULTS.md, session 26); whether that gradient set the collapse off is not known
     max_grad_norm: Optional[float] = None
+    # the predictor's AdamW step size; null = train.lr (the paper: "the same learning rate could be used
+    # for the policy and the predictor"). Applied as predictor_lr / train.lr times the predictor's AdamW
+    # update, so ppo.lr_final's anneal scales it by the same factor. Built when the split pusher at
+    # eps 0.001 fooled its training predictor (it read 0.023 nats where a fine-tuned one read 0.135,
+    # RESULTS.md session 29): a faster adversary for short runs
+    predictor_lr: Optional[float] = None
     kp: float = 1.0
     ki: float = 0.1
     kd: float = 0.001
@@ -558,6 +564,8 @@ def validate_robotics(cfg) -> None:
     matmul_precision(m.predictor_precision, "mi.predictor_precision")
     if m.max_grad_norm is not None and not m.max_grad_norm > 0:
         raise UserError(f"mi.max_grad_norm must be > 0 or null (no clip of its own), got {m.max_grad_norm}")
+    if m.predictor_lr is not None and not m.predictor_lr > 0:
+        raise UserError(f"mi.predictor_lr must be > 0 or null (train.lr, the paper), got {m.predictor_lr}")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):

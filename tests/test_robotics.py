@@ -338,6 +338,34 @@ def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
     assert held_c == pytest.approx(1e-4, rel=1e-3), runs  # clipped to the bound
 
 
+def test_mi_predictor_lr_scales_the_predictors_step_alone():
+    """mi.predictor_lr: one gradient step per iteration moves the predictor by predictor_lr / train.lr
+    times the default step (AdamW's first update, scaled), leaves the policy's step unchanged, and
+    predictor_lr = train.lr trains exactly as null (the paper's one rate). A value <= 0 is refused."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.config import validate_robotics
+    from mipriv.errors import UserError
+
+    member = _member(lam0=1.0)
+    deltas = {}
+    for lr in (None, 3e-3, 1.2e-2):  # toy_cfg's train.lr is 3e-3
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"ppo.num_minibatches": 1, "ppo.update_epochs": 1,
+                                                            "mi.predictor_lr": lr}))
+        state = jax.jit(algo.init)(member)
+        new, _ = jax.jit(algo.update)(state, member)
+        deltas[lr] = [jax.tree.leaves(jax.tree.map(lambda a, b: np.asarray(a) - np.asarray(b), getattr(new, f),
+                                                   getattr(state, f))) for f in ("predictor_params", "policy_params")]
+    (psi0, pi0), (psi1, pi1), (psi4, pi4) = deltas[None], deltas[3e-3], deltas[1.2e-2]
+    assert max(float(np.abs(d).max()) for d in psi0) > 1e-4  # the predictor does move
+    for a, b, c in zip(psi0, psi1, psi4):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(c, 4 * a, rtol=1e-4, atol=1e-9)
+    for a, b in zip(pi0, pi4):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(UserError, match="mi.predictor_lr must be > 0"):
+        validate_robotics(toy_cfg(**{"mi.predictor_lr": 0.0}))
+
+
 def test_batch_kl_estimates_the_closed_form_gaussian_kl():
     """MIPPO.batch_kl (the approx_kl metric and ppo.target_kl's measure): the k3 estimate over actions
     drawn from the behaviour policy matches KL(behaviour || new) of the pre-tanh Gaussians in closed form."""

@@ -14,7 +14,8 @@ negative log-likelihood on (a_{t-k:t}, u) windows of the minibatch (with dropout
 0.1 as in the paper; the MI term scores with the deterministic predictor). One AdamW (weight decay,
 global-norm clipping) steps all three parameter sets, as in the paper (with ``mi.enabled=false``
 only the policy and value: the untrained predictor is left out of the optimizer; ``mi.max_grad_norm``
-also clips d I / d phi alone, before lambda scales it, not in the paper). After each step
+also clips d I / d phi alone, before lambda scales it, and ``mi.predictor_lr`` scales the predictor's
+AdamW update to its own step size; neither is in the paper). After each step
 the PID controller (mipriv.lagrange.pid_update, Algorithm 4) moves lambda to hold I under eps; arms with
 a fixed multiplier (dual_lr = 0, e.g. the unconstrained one) keep lambda = lam0.
 
@@ -243,6 +244,8 @@ class MIPPO:
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.psi_every = int(m.predictor_every)
+        # mi.predictor_lr: the predictor's AdamW update times this (its step size over train.lr's)
+        self.psi_lr_scale = 1.0 if m.predictor_lr is None else float(m.predictor_lr) / float(cfg.train.lr)
         self.steps_per_iteration = self.epochs_per_batch * self.M
         # mi.every > gradient steps per iteration: one unroll per `mi_cycle` iterations (1 otherwise)
         self.mi_cycle = max(1, self.mi_every // self.steps_per_iteration) if self.mi_on else 1
@@ -443,6 +446,8 @@ class MIPPO:
             gn = global_norm(grads)
             step_ok = jnp.isfinite(gn)  # a non-finite gradient skips the step (counted in steps_skipped)
             updates, new_opt = self.tx.update(self.optimized(grads), opt_state, self.optimized(params))
+            if self.psi_lr_scale != 1.0 and "predictor" in updates:  # mi.predictor_lr
+                updates = {**updates, "predictor": jax.tree.map(lambda u: u * self.psi_lr_scale, updates["predictor"])}
             new_params = {**params, **optax.apply_updates(self.optimized(params), updates)}
             params, opt_state = jax.tree.map(lambda a, b: jnp.where(step_ok & ~stopped, a, b), (new_params, new_opt),
                                              (params, opt_state))
