@@ -3,6 +3,9 @@ beside each run under ``benchmarks/cpu_runs/``), and a table of what it did over
 
     python benchmarks/run_curve.py RUN_DIR [--arm NAME] [--seed S] [--out curve.json] [--windows 0:100,100:200]
 
+RUN_DIR may also be a stored run (``benchmarks/cpu_runs/...``) that keeps only curve.json: its table is
+printed from that.
+
 The table's columns, per window of iterations [a, b):
   return        mean training return (``return``)
   mi_batch      mean truncated k-step MI of the training predictor (what the PID holds under eps)
@@ -34,10 +37,29 @@ class CurveError(Exception):
     """A run whose curve cannot be read (one line for the user)."""
 
 
+def load_stored_curve(run_dir: Path, arm: str | None, seed: int | None) -> tuple[list[dict], str, int]:
+    """A stored run's ``curve.json`` (one member's rows, as :func:`load_curve` writes them; the runs under
+    ``benchmarks/cpu_runs/`` keep it instead of metrics.csv). Its member is not recorded in it, so
+    ``--arm`` / ``--seed`` are refused rather than silently ignored."""
+    if arm is not None or seed is not None:
+        raise CurveError(f"{run_dir} has only a stored curve.json (one member): leave out --arm / --seed")
+    try:
+        curve = json.loads((Path(run_dir) / "curve.json").read_text())
+    except ValueError as e:
+        raise CurveError(f"{run_dir}/curve.json is not valid JSON ({e})") from None
+    if not isinstance(curve, list) or not curve or not all(isinstance(r, dict) and "iteration" in r for r in curve):
+        raise CurveError(f"{run_dir}/curve.json is not a list of rows with an 'iteration'")
+    return sorted(curve, key=lambda r: r["iteration"]), "(stored curve)", -1
+
+
 def load_curve(run_dir: Path, arm: str | None = None, seed: int | None = None) -> tuple[list[dict], str, int]:
-    """The rows of one (arm, seed) of ``run_dir/metrics.csv`` with :data:`CURVE_KEYS`, by iteration.
+    """The rows of one (arm, seed) of ``run_dir/metrics.csv`` with :data:`CURVE_KEYS`, by iteration
+    (a run directory with only a stored ``curve.json``: that one, :func:`load_stored_curve`).
     ``arm`` / ``seed`` may be left out when the run has only one."""
-    rows = read_metric_rows(Path(run_dir) / "metrics.csv")
+    run_dir = Path(run_dir)
+    if not (run_dir / "metrics.csv").exists() and (run_dir / "curve.json").exists():
+        return load_stored_curve(run_dir, arm, seed)
+    rows = read_metric_rows(run_dir / "metrics.csv")
     if not rows:
         raise CurveError(f"{run_dir}/metrics.csv is missing or empty")
     members = sorted({(r["arm"], r["seed"]) for r in rows})
@@ -138,7 +160,8 @@ def main(argv=None) -> int:
         summary = summarize(curve, parse_windows(args.windows, int(curve[-1]["iteration"]) + 1), run_mi_clip(args.run))
     except CurveError as e:
         sys.exit(f"run_curve: {e}")
-    print(f"{args.run}: arm {arm}, seed {seed}, {len(curve)} iterations")
+    member = f"arm {arm}, seed {seed}" if seed >= 0 else "its stored curve.json"
+    print(f"{args.run}: {member}, {len(curve)} iterations")
     print(format_table(summary))
     if args.out is not None:
         args.out.write_text(json.dumps(curve))

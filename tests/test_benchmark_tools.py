@@ -80,3 +80,22 @@ def test_cli_writes_curve_json_and_a_bad_run_exits_in_one_line(tmp_path, capsys)
     assert len(json.loads(out.read_text())) == 6 and "| 0-2 |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match=r"^run_curve: .*missing or empty$"):
         run_curve.main([str(tmp_path / "nowhere")])
+
+
+def test_a_stored_run_with_only_curve_json_prints_its_table(tmp_path, capsys):
+    run = _write_run(tmp_path / "run", clip=10.0)
+    stored = tmp_path / "stored"
+    stored.mkdir()
+    assert run_curve.main([str(run), "--out", str(stored / "curve.json")]) == 0
+    (stored / "config.yaml").write_text((run / "config.yaml").read_text())
+    live = run_curve.summarize(run_curve.load_curve(run)[0], [(0, 6)], 10.0)
+    curve, _, seed = run_curve.load_curve(stored)
+    assert seed == -1 and run_curve.summarize(curve, [(0, 6)], run_curve.run_mi_clip(stored)) == live
+    capsys.readouterr()
+    assert run_curve.main([str(stored), "--windows", "0:6"]) == 0
+    assert "stored curve.json, 6 iterations" in capsys.readouterr().out
+    with pytest.raises(run_curve.CurveError, match="leave out --arm"):
+        run_curve.load_curve(stored, arm="constrained")
+    (stored / "curve.json").write_text("{not json")
+    with pytest.raises(SystemExit, match="not valid JSON"):
+        run_curve.main([str(stored)])
