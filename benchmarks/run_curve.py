@@ -37,10 +37,10 @@ class CurveError(Exception):
     """A run whose curve cannot be read (one line for the user)."""
 
 
-def load_stored_curve(run_dir: Path, arm: str | None, seed: int | None) -> tuple[list[dict], str, int]:
+def load_stored_curve(run_dir: Path, arm: str | None, seed: int | None) -> tuple[list[dict], None, None]:
     """A stored run's ``curve.json`` (one member's rows, as :func:`load_curve` writes them; the runs under
     ``benchmarks/cpu_runs/`` keep it instead of metrics.csv). Its member is not recorded in it, so
-    ``--arm`` / ``--seed`` are refused rather than silently ignored."""
+    ``--arm`` / ``--seed`` are refused rather than silently ignored, and the member comes back as (None, None)."""
     if arm is not None or seed is not None:
         raise CurveError(f"{run_dir} has only a stored curve.json (one member): leave out --arm / --seed")
     try:
@@ -49,10 +49,10 @@ def load_stored_curve(run_dir: Path, arm: str | None, seed: int | None) -> tuple
         raise CurveError(f"{run_dir}/curve.json is not valid JSON ({e})") from None
     if not isinstance(curve, list) or not curve or not all(isinstance(r, dict) and "iteration" in r for r in curve):
         raise CurveError(f"{run_dir}/curve.json is not a list of rows with an 'iteration'")
-    return sorted(curve, key=lambda r: r["iteration"]), "(stored curve)", -1
+    return sorted(curve, key=lambda r: r["iteration"]), None, None
 
 
-def load_curve(run_dir: Path, arm: str | None = None, seed: int | None = None) -> tuple[list[dict], str, int]:
+def load_curve(run_dir: Path, arm: str | None = None, seed: int | None = None) -> tuple[list[dict], str | None, int | None]:
     """The rows of one (arm, seed) of ``run_dir/metrics.csv`` with :data:`CURVE_KEYS`, by iteration
     (a run directory with only a stored ``curve.json``: that one, :func:`load_stored_curve`).
     ``arm`` / ``seed`` may be left out when the run has only one."""
@@ -160,7 +160,7 @@ def main(argv=None) -> int:
         summary = summarize(curve, parse_windows(args.windows, int(curve[-1]["iteration"]) + 1), run_mi_clip(args.run))
     except CurveError as e:
         sys.exit(f"run_curve: {e}")
-    member = f"arm {arm}, seed {seed}" if seed >= 0 else "its stored curve.json"
+    member = "its stored curve.json" if arm is None else f"arm {arm}, seed {seed}"
     print(f"{args.run}: {member}, {len(curve)} iterations")
     print(format_table(summary))
     if args.out is not None:

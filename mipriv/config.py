@@ -326,7 +326,8 @@ class ReparamMIConfig:
     max_grad_norm: Optional[float] = None
     # the predictor's AdamW step size; null = train.lr (the paper: "the same learning rate could be used
     # for the policy and the predictor"). Applied as predictor_lr / train.lr times the predictor's AdamW
-    # update, so ppo.lr_final's anneal scales it by the same factor. Built when the split pusher at
+    # update (as its own AdamW at that rate would step, weight decay included; the optimizer state is
+    # unchanged), so ppo.lr_final's anneal scales it by the same factor. Built when the split pusher at
     # eps 0.001 fooled its training predictor (it read 0.023 nats where a fine-tuned one read 0.135,
     # RESULTS.md session 29): a faster adversary for short runs
     predictor_lr: Optional[float] = None

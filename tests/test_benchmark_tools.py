@@ -89,8 +89,8 @@ def test_a_stored_run_with_only_curve_json_prints_its_table(tmp_path, capsys):
     assert run_curve.main([str(run), "--out", str(stored / "curve.json")]) == 0
     (stored / "config.yaml").write_text((run / "config.yaml").read_text())
     live = run_curve.summarize(run_curve.load_curve(run)[0], [(0, 6)], 10.0)
-    curve, _, seed = run_curve.load_curve(stored)
-    assert seed == -1 and run_curve.summarize(curve, [(0, 6)], run_curve.run_mi_clip(stored)) == live
+    curve, arm, seed = run_curve.load_curve(stored)
+    assert arm is None and seed is None and run_curve.summarize(curve, [(0, 6)], run_curve.run_mi_clip(stored)) == live
     capsys.readouterr()
     assert run_curve.main([str(stored), "--windows", "0:6"]) == 0
     assert "stored curve.json, 6 iterations" in capsys.readouterr().out

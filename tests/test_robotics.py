@@ -360,8 +360,9 @@ def test_mi_predictor_lr_scales_the_predictors_step_alone():
     for a, b, c in zip(psi0, psi1, psi4):
         np.testing.assert_array_equal(a, b)
         np.testing.assert_allclose(c, 4 * a, rtol=1e-4, atol=1e-9)
-    for a, b in zip(pi0, pi4):
+    for a, b, c in zip(pi0, pi1, pi4):
         np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
     with pytest.raises(UserError, match="mi.predictor_lr must be > 0"):
         validate_robotics(toy_cfg(**{"mi.predictor_lr": 0.0}))
 
