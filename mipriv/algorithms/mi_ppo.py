@@ -154,6 +154,20 @@ def learning_rate(lr: float, lr_final: float | None, total_steps: int):
     return optax.linear_schedule(float(lr), float(lr_final), max(1, total_steps - 1))
 
 
+def scale_updates_of(tx: optax.GradientTransformation, name: str, factor: float) -> optax.GradientTransformation:
+    """``tx`` with the updates of the parameter set ``name`` (a key of the update dict) times ``factor``,
+    i.e. that set steps at ``factor`` x the rate, weight decay included (``mi.predictor_lr``). The state
+    is ``tx``'s own, so checkpoints made without it restore; a dict without ``name`` passes unchanged."""
+
+    def update(updates, state, params=None):
+        updates, state = tx.update(updates, state, params)
+        if name in updates:
+            updates = {**updates, name: jax.tree.map(lambda u: u * factor, updates[name])}
+        return updates, state
+
+    return optax.GradientTransformation(tx.init, update)
+
+
 def gae(tr: Transition, last_value, gamma: float, lam: float, scale: float):
     """Generalised advantage estimates and value targets, float [L, N] each."""
     reward = tr.reward * scale + gamma * tr.truncated * tr.value_final  # time limit: bootstrap once
@@ -244,8 +258,6 @@ class MIPPO:
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.psi_every = int(m.predictor_every)
-        # mi.predictor_lr: the predictor's AdamW update times this (its step size over train.lr's)
-        self.psi_lr_scale = 1.0 if m.predictor_lr is None else float(m.predictor_lr) / float(cfg.train.lr)
         self.steps_per_iteration = self.epochs_per_batch * self.M
         # mi.every > gradient steps per iteration: one unroll per `mi_cycle` iterations (1 otherwise)
         self.mi_cycle = max(1, self.mi_every // self.steps_per_iteration) if self.mi_on else 1
@@ -259,6 +271,8 @@ class MIPPO:
         self.tx = optax.chain(optax.clip_by_global_norm(p.max_grad_norm),
                               optax.adamw(learning_rate(cfg.train.lr, p.lr_final, self.epochs * self.steps_per_iteration),
                                           weight_decay=p.weight_decay))
+        if m.predictor_lr is not None:  # the predictor's own step size: its update times predictor_lr / train.lr
+            self.tx = scale_updates_of(self.tx, "predictor", float(m.predictor_lr) / float(cfg.train.lr))
 
     def optimized(self, tree: dict) -> dict:
         """The parameter sets (``{"policy", "value", "predictor"}``) that the AdamW steps: all three,
@@ -446,8 +460,6 @@ class MIPPO:
             gn = global_norm(grads)
             step_ok = jnp.isfinite(gn)  # a non-finite gradient skips the step (counted in steps_skipped)
             updates, new_opt = self.tx.update(self.optimized(grads), opt_state, self.optimized(params))
-            if self.psi_lr_scale != 1.0 and "predictor" in updates:  # mi.predictor_lr
-                updates = {**updates, "predictor": jax.tree.map(lambda u: u * self.psi_lr_scale, updates["predictor"])}
             new_params = {**params, **optax.apply_updates(self.optimized(params), updates)}
             params, opt_state = jax.tree.map(lambda a, b: jnp.where(step_ok & ~stopped, a, b), (new_params, new_opt),
                                              (params, opt_state))
