@@ -227,6 +227,7 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         RunOutput,
         results_table,
         save_member_arrays,
+        final_update_block,
         finish_status,
         summarize_arm,
         train_members,
@@ -261,6 +262,9 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
             "reference": module.reference(cfg),
             "training": training_block(timing),
         }
+        final_update = final_update_block(run_dir / "metrics.csv", ours, cfg.ppo.final_kl_warn)
+        if final_update:  # MI-PPO: did the update that ended training collapse the reported policy?
+            results["final_update"] = final_update
         write_json_atomic(run_dir / RESULTS, results)
         out.close()
         finish_status(out, timing, _timing_text(timing))

@@ -283,6 +283,10 @@ class PPOConfig:
     # early stop of an iteration's gradient steps once a minibatch's approximate KL from the
     # behaviour policy exceeds 1.5 x this (Stable-Baselines3's target_kl); null = off (Brax's PPO)
     target_kl: Optional[float] = None
+    # results.json "final_update" warns when the last iteration's approx_kl exceeds this (nats; null =
+    # never): the update that ends training can collapse the policy that is then evaluated (RESULTS.md,
+    # session 31: approx_kl 24.9, evaluated reward -39.6 against a training return of -23)
+    final_kl_warn: Optional[float] = 1.0
     # learning-rate schedule: null = constant train.lr (Brax's PPO); a number = linear from train.lr at
     # the first gradient step to this at the last of train.epochs iterations (PureJaxRL's anneal_lr
     # with 0); steps that ppo.target_kl or a non-finite gradient leave out do not advance it. On the
@@ -575,6 +579,8 @@ def validate_robotics(cfg) -> None:
         raise UserError("ppo.clip_eps, ppo.max_grad_norm and ppo.reward_scaling must be > 0")
     if p.target_kl is not None and not p.target_kl > 0:
         raise UserError(f"ppo.target_kl must be > 0 or null (off), got {p.target_kl}")
+    if p.final_kl_warn is not None and not p.final_kl_warn > 0:
+        raise UserError(f"ppo.final_kl_warn must be > 0 or null (never warn), got {p.final_kl_warn}")
     if p.lr_final is not None and not p.lr_final >= 0:
         raise UserError(f"ppo.lr_final must be >= 0 or null (constant train.lr), got {p.lr_final}")
     if cfg.eval.episodes < 4:

@@ -45,8 +45,8 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
     from mipriv.audit import load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
-    from mipriv.runner import (RESULTS, MemberSpec, _take, run_state, save_member_arrays, evaluate_members, summarize_arm,
-                               write_json_atomic)
+    from mipriv.runner import (RESULTS, MemberSpec, _take, final_update_block, run_state, save_member_arrays,
+                               evaluate_members, summarize_arm, write_json_atomic)
 
     path = Path(path)
     run_dirs, is_sweep = _run_dirs(path)
@@ -108,6 +108,9 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
         earlier = results.get("reevaluation", {}).get("previous")
         results["reevaluation"] = {"when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "episodes": n,
                                    "previous": earlier or previous}
+        final_update = final_update_block(d / "metrics.csv", results["arms"], cfg.ppo.final_kl_warn)
+        if final_update:  # its warnings quote the new evaluated reward
+            results["final_update"] = final_update
         save_member_arrays(d, specs, arrays)
         write_json_atomic(d / RESULTS, results)
         written.append(d)

@@ -496,6 +496,41 @@ def training_block(timing: dict) -> dict:
             "stopped_by": "train.time_limit_s" if timing["time_limited"] else None}
 
 
+def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, last: int = 10) -> dict | None:
+    """results.json "final_update": how far each trained member's last PPO iteration moved its policy.
+
+    Per (arm, seed) of ``metrics_path`` (a metrics.csv with ``approx_kl``, i.e. MI-PPO; None
+    otherwise): that iteration's approx_kl beside the median over training, and the training
+    return over the last ``last`` iterations. "warnings": the members whose last approx_kl
+    exceeds ``kl_warn`` (``ppo.final_kl_warn``), with their evaluated reward: the update that ends
+    training can collapse the policy that is then evaluated and reported.
+    """
+    by_member: dict = {}
+    for row in read_metric_rows(metrics_path):
+        if "approx_kl" in row:
+            by_member.setdefault((row["arm"], row["seed"]), []).append(row)
+    if not by_member:
+        return None
+    members, warnings = [], []
+    for (label, seed), rows in by_member.items():
+        rows = sorted(rows, key=lambda r: r["iteration"])
+        tail = [r["return"] for r in rows[-last:] if "return" in r]
+        m = {"arm": label, "seed": seed, "iteration": rows[-1]["iteration"], "approx_kl": rows[-1]["approx_kl"],
+             "approx_kl_median": float(np.median([r["approx_kl"] for r in rows])),
+             "return_last": float(np.mean(tail)) if tail else None, "last": len(tail)}
+        members.append(m)
+        if kl_warn is not None and m["approx_kl"] > kl_warn:
+            evaluated = next((r.get("reward_sampled") for r in arms.get(label, {}).get("per_seed", [])
+                              if r.get("seed") == seed), None)
+            reward = "" if evaluated is None else f"; evaluated reward {evaluated:.2f}"
+            ret = "" if m["return_last"] is None else f" against a training return of {m['return_last']:.2f} over its last {len(tail)} iterations"
+            warnings.append(
+                f"{label} seed {seed}: its last update moved the policy far (approx_kl {m['approx_kl']:.3g} at "
+                f"metrics.csv iteration {m['iteration']}, median {m['approx_kl_median']:.3g}){reward}{ret}: the "
+                f"reported policy may have collapsed in that update (ppo.target_kl caps an iteration's change)")
+    return {"members": members, "warnings": warnings, "kl_warn": kl_warn}
+
+
 def finish_status(out: RunOutput, timing: dict, message: str = "") -> None:
     """Mark a run whose results.json is written: ``completed``; a time-limited one also says
     ``time_limited`` (``--resume`` and a rerun of its sweep continue it from its checkpoint)."""
@@ -657,6 +692,8 @@ def results_table(results: dict) -> str:
     if training.get("stopped_by"):
         lines.append(f"PARTIAL: trained {training['iterations']} of {training['epochs']} iterations "
                      f"(stopped by {training['stopped_by']})")
+    for text in (results.get("final_update") or {}).get("warnings", []):
+        lines.append(f"WARNING: {text}")
     if any(a.get("mi_traj") is not None for a in results["arms"].values()):
         lines.append("I(u;tau_a,tau_x): ours = exact-likelihood Monte Carlo, 'sampled' column = held-out fresh-predictor bound")
     return "\n".join(lines)

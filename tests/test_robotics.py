@@ -418,6 +418,46 @@ def test_target_kl_stops_the_iterations_gradient_steps_once_the_policy_moved_too
         validate_robotics(toy_cfg(**{"ppo.target_kl": 0.0}))
 
 
+def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_path):
+    """results.json "final_update" (mipriv.runner.final_update_block, ppo.final_kl_warn): from a
+    metrics.csv, per member, the last iteration's approx_kl beside its median and the mean training
+    return of the last iterations; a warning (in the run's table too) only for a member whose LAST
+    approx_kl exceeds the threshold, quoting its evaluated reward; a mid-run spike, a null threshold
+    and an algorithm without approx_kl (no block) do not warn."""
+    from mipriv.loggers import MetricsCSV
+    from mipriv.runner import final_update_block, results_table
+
+    csv_path = tmp_path / "metrics.csv"
+    log = MetricsCSV(csv_path, horizon=2)
+    kls = {"collapsed": [0.02, 0.04, 0.03, 24.8], "spiked": [0.02, 3.0, 0.04, 0.03]}
+    for label, kl in kls.items():
+        log.write([{"arm": label, "seed": 1, "iteration": i, "approx_kl": k, "return": -20.0 - i}
+                   for i, k in enumerate(kl)])
+    log.close()
+    arms = {label: {"per_seed": [{"seed": 1, "reward_sampled": r}]} for label, r in (("collapsed", -39.6), ("spiked", -21.0))}
+    block = final_update_block(csv_path, arms, kl_warn=1.0, last=2)
+    got = {m["arm"]: m for m in block["members"]}
+    assert got["collapsed"]["approx_kl"] == pytest.approx(24.8) and got["collapsed"]["iteration"] == 3
+    assert got["collapsed"]["approx_kl_median"] == pytest.approx(0.035)
+    assert got["collapsed"]["return_last"] == pytest.approx(-22.5) and got["collapsed"]["last"] == 2
+    assert got["spiked"]["approx_kl"] == pytest.approx(0.03)
+    assert len(block["warnings"]) == 1
+    text = block["warnings"][0]
+    assert text.startswith("collapsed seed 1:") and "approx_kl 24.8" in text and "evaluated reward -39.60" in text
+    assert "-22.50 over its last 2 iterations" in text
+    assert final_update_block(csv_path, arms, kl_warn=None)["warnings"] == []
+    assert final_update_block(csv_path, arms, kl_warn=30.0)["warnings"] == []
+    results = {"arms": {"collapsed": {"reward_mean": -39.6, "reward_std": 0.0, "mi_mean": 0.6, "mi_std": 0.0,
+                                      "source": "sampled", "seeds": [1],
+                                      "sampled": {"reward_mean": -39.6, "mi_mean": 0.6, "estimator": "e"}}},
+               "final_update": block}
+    assert f"WARNING: {text}" in results_table(results).splitlines()
+    tabular = MetricsCSV(tmp_path / "tabular.csv", horizon=2)
+    tabular.write([{"arm": "a", "seed": 0, "iteration": 0, "return": 1.0}])
+    tabular.close()
+    assert final_update_block(tmp_path / "tabular.csv", arms, kl_warn=1.0) is None
+
+
 def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
     """ppo.lr_final: AdamW's step on a constant gradient (Adam's normalised update = the step size)
     falls linearly from train.lr at the first of epochs x steps-per-iteration gradient steps to lr_final

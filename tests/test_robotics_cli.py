@@ -43,6 +43,11 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     rows = _mi_rows(run_dir)
     for row in rows:
         assert np.isfinite(float(row["grad_norm"])) and float(row["steps_skipped"]) == 0, row
+    # "final_update": each member's last approx_kl, as metrics.csv's last row of that member has it
+    last = {(r["arm"], int(r["seed"])): float(r["approx_kl"]) for r in rows}
+    members = results["final_update"]["members"]
+    assert {(m["arm"], m["seed"]): m["approx_kl"] for m in members} == pytest.approx(last)
+    assert all(m["iteration"] == 1 and m["last"] == 2 for m in members), members
     with np.load(run_dir / "evaluation.npz") as ev:
         assert ev["constrained::0::traj::x"].shape == traj_shape
     for name in ("config.yaml", "trajectories.mcap", "recording.rrd", "checkpoint/LATEST.json"):
@@ -57,6 +62,7 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     ("env.backend=spring", "env.backend must be one of"),
     ("mi.grad_norm_ks=[0]", "mi.grad_norm_ks must be > 0"),
     ("mi.max_grad_norm=0", "mi.max_grad_norm must be > 0 or null"),
+    ("ppo.final_kl_warn=0", "ppo.final_kl_warn must be > 0 or null"),
     ("env.ball_layout=split", "env.ball_layout must be 'shared' or 'split' (the multi-pusher only)"),
 ])
 def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, message):
