@@ -262,7 +262,7 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
             "reference": module.reference(cfg),
             "training": training_block(timing),
         }
-        final_update = final_update_block(run_dir / "metrics.csv", ours, cfg.ppo.final_kl_warn)
+        final_update = final_update_block(run_dir / "metrics.csv", results["arms"], cfg.ppo.final_kl_warn)
         if final_update:  # MI-PPO: did the update that ended training collapse the reported policy?
             results["final_update"] = final_update
         write_json_atomic(run_dir / RESULTS, results)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from omegaconf import OmegaConf
 
-from mipriv.errors import UserError
+from mipriv.errors import UserError, warn
 
 PREVIOUS_KEYS = ("reward_mean", "reward_std", "mi_mean", "mi_per_t")
 
@@ -111,6 +111,10 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
         final_update = final_update_block(d / "metrics.csv", results["arms"], cfg.ppo.final_kl_warn)
         if final_update:  # its warnings quote the new evaluated reward
             results["final_update"] = final_update
+            for text in final_update["warnings"]:
+                warn(f"{d.name}: {text}")
+        else:  # no metrics.csv left to read: no stale block quoting the old evaluation
+            results.pop("final_update", None)
         save_member_arrays(d, specs, arrays)
         write_json_atomic(d / RESULTS, results)
         written.append(d)

@@ -500,33 +500,38 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
     """results.json "final_update": how far each trained member's last PPO iteration moved its policy.
 
     Per (arm, seed) of ``metrics_path`` (a metrics.csv with ``approx_kl``, i.e. MI-PPO; None
-    otherwise): that iteration's approx_kl beside the median over training, and the training
-    return over the last ``last`` iterations. "warnings": the members whose last approx_kl
-    exceeds ``kl_warn`` (``ppo.final_kl_warn``), with their evaluated reward: the update that ends
-    training can collapse the policy that is then evaluated and reported.
+    otherwise; one row per iteration, the last written where a resumed run repeats one): that
+    iteration's approx_kl beside the median over training, and the training return over the last
+    ``last`` iterations that logged one. "warnings": the members whose last approx_kl exceeds
+    ``kl_warn`` (``ppo.final_kl_warn``) or is not finite, with their evaluated reward: the update
+    that ends training can collapse the policy that is then evaluated and reported.
     """
     by_member: dict = {}
     for row in read_metric_rows(metrics_path):
         if "approx_kl" in row:
-            by_member.setdefault((row["arm"], row["seed"]), []).append(row)
+            by_member.setdefault((row["arm"], row["seed"]), {})[row["iteration"]] = row
     if not by_member:
         return None
+    finite = lambda x: float(x) if np.isfinite(x) else None  # (JSON has no NaN / inf)
     members, warnings = [], []
-    for (label, seed), rows in by_member.items():
-        rows = sorted(rows, key=lambda r: r["iteration"])
-        tail = [r["return"] for r in rows[-last:] if "return" in r]
-        m = {"arm": label, "seed": seed, "iteration": rows[-1]["iteration"], "approx_kl": rows[-1]["approx_kl"],
-             "approx_kl_median": float(np.median([r["approx_kl"] for r in rows])),
+    for (label, seed), by_it in by_member.items():
+        rows = [by_it[i] for i in sorted(by_it)]
+        kl = rows[-1]["approx_kl"]
+        tail = [r["return"] for r in rows if "return" in r][-last:]
+        kls = [r["approx_kl"] for r in rows if np.isfinite(r["approx_kl"])]
+        m = {"arm": label, "seed": seed, "iteration": rows[-1]["iteration"], "approx_kl": finite(kl),
+             "approx_kl_median": float(np.median(kls)) if kls else None,
              "return_last": float(np.mean(tail)) if tail else None, "last": len(tail)}
         members.append(m)
-        if kl_warn is not None and m["approx_kl"] > kl_warn:
+        if kl_warn is not None and not kl <= kl_warn:  # NaN warns too
             evaluated = next((r.get("reward_sampled") for r in arms.get(label, {}).get("per_seed", [])
                               if r.get("seed") == seed), None)
             reward = "" if evaluated is None else f"; evaluated reward {evaluated:.2f}"
             ret = "" if m["return_last"] is None else f" against a training return of {m['return_last']:.2f} over its last {len(tail)} iterations"
+            median = "nan" if m["approx_kl_median"] is None else f"{m['approx_kl_median']:.3g}"
             warnings.append(
-                f"{label} seed {seed}: its last update moved the policy far (approx_kl {m['approx_kl']:.3g} at "
-                f"metrics.csv iteration {m['iteration']}, median {m['approx_kl_median']:.3g}){reward}{ret}: the "
+                f"{label} seed {seed}: its last update moved the policy far (approx_kl {kl:.3g} at "
+                f"metrics.csv iteration {m['iteration']}, median {median}){reward}{ret}: the "
                 f"reported policy may have collapsed in that update (ppo.target_kl caps an iteration's change)")
     return {"members": members, "warnings": warnings, "kl_warn": kl_warn}
 

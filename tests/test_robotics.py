@@ -429,24 +429,33 @@ def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_pat
 
     csv_path = tmp_path / "metrics.csv"
     log = MetricsCSV(csv_path, horizon=2)
-    kls = {"collapsed": [0.02, 0.04, 0.03, 24.8], "spiked": [0.02, 3.0, 0.04, 0.03]}
+    kls = {"collapsed": [0.02, 0.04, 0.03, 24.8], "spiked": [0.02, 3.0, 0.04, 0.03], "at_threshold": [0.02, 1.0],
+           "nan": [0.02, float("nan")], "no_arm": [0.01, 5.0]}
     for label, kl in kls.items():
-        log.write([{"arm": label, "seed": 1, "iteration": i, "approx_kl": k, "return": -20.0 - i}
-                   for i, k in enumerate(kl)])
+        rows = [{"arm": label, "seed": 1, "iteration": i, "approx_kl": k, "return": -20.0 - i} for i, k in enumerate(kl)]
+        log.write(rows[::-1])  # out of order
+    # a resumed run's repeat of iteration 3: the row written last counts, once
+    log.write([{"arm": "spiked", "seed": 1, "iteration": 3, "approx_kl": 0.03, "return": -23.0}])
     log.close()
-    arms = {label: {"per_seed": [{"seed": 1, "reward_sampled": r}]} for label, r in (("collapsed", -39.6), ("spiked", -21.0))}
+    arms = {label: {"per_seed": [{"seed": 1, "reward_sampled": r}]}
+            for label, r in (("collapsed", -39.6), ("spiked", -21.0), ("at_threshold", -20.0), ("nan", -20.0))}
     block = final_update_block(csv_path, arms, kl_warn=1.0, last=2)
     got = {m["arm"]: m for m in block["members"]}
     assert got["collapsed"]["approx_kl"] == pytest.approx(24.8) and got["collapsed"]["iteration"] == 3
     assert got["collapsed"]["approx_kl_median"] == pytest.approx(0.035)
     assert got["collapsed"]["return_last"] == pytest.approx(-22.5) and got["collapsed"]["last"] == 2
     assert got["spiked"]["approx_kl"] == pytest.approx(0.03)
-    assert len(block["warnings"]) == 1
-    text = block["warnings"][0]
+    assert got["spiked"]["approx_kl_median"] == pytest.approx(0.035)  # 4 iterations, not 5 rows
+    assert got["nan"]["approx_kl"] is None and got["nan"]["approx_kl_median"] == pytest.approx(0.02)
+    warned = {t.split(" seed ")[0]: t for t in block["warnings"]}
+    assert set(warned) == {"collapsed", "nan", "no_arm"}  # not at the threshold itself, nor a mid-run spike
+    text = warned["collapsed"]
     assert text.startswith("collapsed seed 1:") and "approx_kl 24.8" in text and "evaluated reward -39.60" in text
     assert "-22.50 over its last 2 iterations" in text
+    assert "evaluated reward" not in warned["no_arm"] and "approx_kl 5 at" in warned["no_arm"]
     assert final_update_block(csv_path, arms, kl_warn=None)["warnings"] == []
-    assert final_update_block(csv_path, arms, kl_warn=30.0)["warnings"] == []
+    assert set(t.split(" seed ")[0] for t in final_update_block(csv_path, arms, kl_warn=30.0)["warnings"]) == {"nan"}
+    json.dumps(block, allow_nan=False)  # JSON-safe: no NaN written
     results = {"arms": {"collapsed": {"reward_mean": -39.6, "reward_std": 0.0, "mi_mean": 0.6, "mi_std": 0.0,
                                       "source": "sampled", "seeds": [1],
                                       "sampled": {"reward_mean": -39.6, "mi_mean": 0.6, "estimator": "e"}}},

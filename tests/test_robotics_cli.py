@@ -155,6 +155,11 @@ def test_pusher_sweep_with_unconstrained_member(tmp_path):
     root = tmp_path / "sweep"
     proc = mipriv("sweep", "pusher", "--eps", "0.01,inf", *SMOKE, f"hydra.sweep.dir={root}")
     assert proc.returncode == 0, proc.stderr
+    for member in ("eps=0.01_seed=0", "eps=inf_seed=0"):  # each member's own "final_update" (sweep.py)
+        res = json.loads((root / member / "results.json").read_text())
+        rows = list(csv.DictReader((root / member / "metrics.csv").open()))
+        assert [(m["arm"], m["approx_kl"]) for m in res["final_update"]["members"]] == [
+            (rows[-1]["arm"], pytest.approx(float(rows[-1]["approx_kl"])))], member
     free = json.loads((root / "eps=inf_seed=0" / "results.json").read_text())["arms"]["eps=inf"]
     assert free["lam_final"] == 0.0  # eps = inf: lambda stays at lam_init
     motion = free["ball_motion"]  # experiments.pusher.arm_extras over the logged evaluation episodes
