@@ -1,0 +1,16 @@
+- ~arms.unconstrained
+- arms.constrained.eps=[0.001]
+- env.ball_layout=split
+- mi.every=64
+- mi.hold=true
+- mi.rollouts=512
+- mi.num_layers=2
+- mi.d_model=64
+- mi.predictor_lr=1e-3
+- seed=1
+- train.time_limit_s=5400
+- train.log_every=10
+- checkpoint_every=50
+- eval.episodes=1024
+- hydra.run.dir=outputs/s31_plr1e-3_seed1
+- train.epochs=320
