@@ -226,8 +226,8 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         MemberSpec,
         RunOutput,
         results_table,
+        attach_final_update,
         save_member_arrays,
-        final_update_block,
         finish_status,
         summarize_arm,
         train_members,
@@ -262,9 +262,8 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
             "reference": module.reference(cfg),
             "training": training_block(timing),
         }
-        final_update = final_update_block(run_dir / "metrics.csv", results["arms"], cfg.ppo.final_kl_warn)
-        if final_update:  # MI-PPO: did the update that ended training collapse the reported policy?
-            results["final_update"] = final_update
+        # MI-PPO: did the update that ended training collapse the reported policy? (the table says)
+        attach_final_update(results, run_dir / "metrics.csv", cfg.ppo.final_kl_warn)
         write_json_atomic(run_dir / RESULTS, results)
         out.close()
         finish_status(out, timing, _timing_text(timing))

@@ -45,7 +45,7 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
     from mipriv.audit import load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
-    from mipriv.runner import (RESULTS, MemberSpec, _take, final_update_block, run_state, save_member_arrays,
+    from mipriv.runner import (RESULTS, MemberSpec, _take, attach_final_update, run_state, save_member_arrays,
                                evaluate_members, summarize_arm, write_json_atomic)
 
     path = Path(path)
@@ -108,13 +108,9 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
         earlier = results.get("reevaluation", {}).get("previous")
         results["reevaluation"] = {"when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "episodes": n,
                                    "previous": earlier or previous}
-        final_update = final_update_block(d / "metrics.csv", results["arms"], cfg.ppo.final_kl_warn)
-        if final_update:  # its warnings quote the new evaluated reward
-            results["final_update"] = final_update
-            for text in final_update["warnings"]:
-                warn(f"{d.name}: {text}")
-        else:  # no metrics.csv left to read: no stale block quoting the old evaluation
-            results.pop("final_update", None)
+        # its warnings quote the new evaluated reward (a stale block goes where none can be made)
+        for text in attach_final_update(results, d / "metrics.csv", cfg.ppo.final_kl_warn):
+            warn(f"{d.name}: {text}")
         save_member_arrays(d, specs, arrays)
         write_json_atomic(d / RESULTS, results)
         written.append(d)

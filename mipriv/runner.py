@@ -536,6 +536,18 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
     return {"members": members, "warnings": warnings, "kl_warn": kl_warn}
 
 
+def attach_final_update(results: dict, metrics_path: Path, kl_warn: float | None) -> list[str]:
+    """Set ``results["final_update"]`` (:func:`final_update_block`, against ``results["arms"]``) from
+    ``metrics_path``, or drop a stale one where there is none (no approx_kl, no metrics.csv left);
+    returns its warnings."""
+    block = final_update_block(metrics_path, results["arms"], kl_warn)
+    if block is None:
+        results.pop("final_update", None)
+        return []
+    results["final_update"] = block
+    return block["warnings"]
+
+
 def finish_status(out: RunOutput, timing: dict, message: str = "") -> None:
     """Mark a run whose results.json is written: ``completed``; a time-limited one also says
     ``time_limited`` (``--resume`` and a rerun of its sweep continue it from its checkpoint)."""

@@ -28,7 +28,7 @@ from mipriv.runner import (
     run_state,
     time_limited,
     training_block,
-    final_update_block,
+    attach_final_update,
     finish_status,
     save_member_arrays,
     summarize_arm,
@@ -155,11 +155,9 @@ def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, mem
             "sweep": {"eps": s.eps[0], "seed": s.seed, "root": str(root)},
             "training": training_block(timing),
         }
-        final_update = final_update_block(s.out.dir / "metrics.csv", results["arms"], cfg.ppo.final_kl_warn)
-        if final_update:  # MI-PPO: did the update that ended training collapse the reported policy?
-            results["final_update"] = final_update
-            for text in final_update["warnings"]:
-                warn(f"{s.out.dir.name}: {text}")
+        # MI-PPO: did the update that ended training collapse the reported policy?
+        for text in attach_final_update(results, s.out.dir / "metrics.csv", cfg.ppo.final_kl_warn):
+            warn(f"{s.out.dir.name}: {text}")
         write_json_atomic(s.out.dir / RESULTS, results)
         s.out.close()
         finish_status(s.out, timing)

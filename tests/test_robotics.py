@@ -425,7 +425,7 @@ def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_pat
     approx_kl exceeds the threshold, quoting its evaluated reward; a mid-run spike, a null threshold
     and an algorithm without approx_kl (no block) do not warn."""
     from mipriv.loggers import MetricsCSV
-    from mipriv.runner import final_update_block, results_table
+    from mipriv.runner import attach_final_update, final_update_block, results_table
 
     csv_path = tmp_path / "metrics.csv"
     log = MetricsCSV(csv_path, horizon=2)
@@ -465,6 +465,11 @@ def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_pat
     tabular.write([{"arm": "a", "seed": 0, "iteration": 0, "return": 1.0}])
     tabular.close()
     assert final_update_block(tmp_path / "tabular.csv", arms, kl_warn=1.0) is None
+    # attach_final_update (run, sweep, evaluate): sets the block and returns its warnings; where none can
+    # be made, drops a stale one (mipriv evaluate on a run whose metrics.csv lost its approx_kl)
+    fresh, expected = {"arms": arms}, final_update_block(csv_path, arms, kl_warn=1.0)
+    assert attach_final_update(fresh, csv_path, 1.0) == expected["warnings"] and fresh["final_update"] == expected
+    assert attach_final_update(fresh, tmp_path / "tabular.csv", 1.0) == [] and "final_update" not in fresh
 
 
 def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
