@@ -366,6 +366,10 @@ def build_parser() -> _Parser:
     ev = sub.add_parser("evaluate", help="evaluate a completed run's (or sweep's) saved policies again with the current code")
     ev.add_argument("run_dir")
     ev.add_argument("--episodes", type=int, default=None, help="evaluation episodes per policy (default: the run's eval.episodes)")
+    ev.add_argument("--at", type=int, default=None, metavar="ITERATION",
+                    help="evaluate the policy snapshot the run kept at this checkpoint instead (into --out)")
+    ev.add_argument("--out", default=None, metavar="DIR",
+                    help="with --at: where its evaluation goes (default RUN/snapshots/at-ITERATION)")
     ev.set_defaults(func=cmd_evaluate)
     rp = sub.add_parser("report", help="paper results beside ours, with verdicts, into RUNS/report.md")
     rp.add_argument("--runs", default="outputs", help="folder of runs (default: outputs)")

@@ -373,6 +373,10 @@ class Config:
     # false (MI-PPO): checkpoints leave out the environments' states (with MJX, ~12-16 kB per env,
     # twice: hundreds of MB for a GPU sweep); a resumed run restarts its environments from reset
     checkpoint_env: bool = True
+    # at every checkpoint also keep each member's policy / critic parameters and lambda in
+    # RUN/snapshots/params-ITERATION.npz (parameters only: kB to a few MB each, all kept) so that an
+    # earlier policy can be evaluated (`mipriv evaluate RUN --at ITERATION`); false = none
+    snapshot_policies: bool = True
     devices: int = 0  # local devices (GPUs) to use: 0 = all, 1 = the first only
     # how several devices share the work: members (each device trains some members) or data
     # (every member's environments are split across the devices; MI-PPO)

@@ -7,6 +7,12 @@ episodes where the environment code is unchanged), and rewrites ``results.json``
 ``evaluation.npz``. The numbers it replaces are kept in ``results.json["reevaluation"]
 ["previous"]``; training metrics, checkpoints and parameters are untouched. A sweep's
 ``summary.csv`` / ``summary.md`` are rebuilt from its members.
+
+``mipriv evaluate RUN --at ITERATION`` evaluates the policy snapshot the run kept at that checkpoint
+(``snapshot_policies``) instead, into a run directory of its own (default
+``RUN/snapshots/at-ITERATION``; RUN is untouched): for a run whose last updates spoiled the final
+policy (results.json ``"final_update"`` warns of that). Its results.json says so under
+``"snapshot"``, beside the final policy's numbers; plots and reports skip such directories.
 """
 
 from __future__ import annotations
@@ -152,9 +158,114 @@ def _rebuild_sweep_summary(root: Path, members: list[Path], name: str, quantity:
     print(table)
 
 
+def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
+    """Lay out ``out`` as a completed run of the snapshot: the source's config, its metrics.csv rows
+    before ``iteration``, the snapshot's parameters as params.npz, and its results.json with lambda
+    and the training length of the snapshot (the evaluation numbers are then replaced). Returns the
+    "snapshot" block."""
+    import csv
+    import shutil
+
+    from mipriv.runner import RESULTS, SNAPSHOTS, STATUS, write_json_atomic
+
+    source = Path(run_dir) / SNAPSHOTS / f"params-{iteration:09d}.npz"
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("config.yaml", "overrides.yaml"):
+        if (run_dir / name).is_file():
+            shutil.copyfile(run_dir / name, out / name)
+    with open(run_dir / "metrics.csv", newline="") as f_in, open(out / "metrics.csv", "w", newline="") as f_out:
+        reader = csv.reader(f_in)
+        header = next(reader)
+        at = header.index("iteration")
+        writer = csv.writer(f_out)
+        writer.writerow(header)
+        for row in reader:
+            try:
+                if int(row[at]) < iteration:
+                    writer.writerow(row)
+            except (IndexError, ValueError):
+                break  # a torn last line
+    with np.load(source, allow_pickle=False) as data:
+        params = {k: data[k] for k in data.files if k.split("::", 2)[2].startswith(("policy/", "critic/"))}
+        lam = {tuple(k.split("::", 2)[:2]): data[k].tolist() for k in data.files if k.endswith("::lam")}
+    np.savez(out / "params.npz", **params)
+    results = json.loads((run_dir / RESULTS).read_text())
+    final_iteration = results.get("training", {}).get("iterations")
+    for key in ("reevaluation", "final_update", "snapshot"):
+        results.pop(key, None)
+    for label, arm in results["arms"].items():
+        for row in arm.get("per_seed", []):
+            row["lam_final"] = lam.get((label, str(row["seed"])), row.get("lam_final"))
+        if len(arm.get("per_seed", [])) == 1:
+            arm["lam_final"] = arm["per_seed"][0]["lam_final"]
+    if "training" in results:
+        results["training"] = {**results["training"], "iterations": iteration, "stopped_by": "snapshot"}
+    block = {"source": str(run_dir), "iteration": iteration, "final_iteration": final_iteration,
+             "file": str(source)}
+    results["snapshot"] = block
+    write_json_atomic(out / RESULTS, results)
+    status = json.loads((run_dir / STATUS).read_text())
+    write_json_atomic(out / STATUS, {**status, "iteration": iteration, "time_limited": False,
+                                     "message": f"policy snapshot of {run_dir} at iteration {iteration}"})
+    return block
+
+
+def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, episodes: int | None = None) -> Path:
+    """Evaluate the policy snapshot RUN kept at ``iteration`` into ``out`` (see the module docstring)."""
+    from mipriv.runner import RESULTS, SNAPSHOTS, snapshot_iterations, write_json_atomic
+    from mipriv.sweep import SWEEP_MARKER
+
+    run_dir = Path(run_dir)
+    if (run_dir / SWEEP_MARKER).is_file():
+        raise UserError(f"--at evaluates one run: name a member directory of the sweep {run_dir}")
+    if not (run_dir / RESULTS).is_file():
+        raise UserError(f"{run_dir} is not a completed run (no results.json)")
+    if json.loads((run_dir / RESULTS).read_text()).get("snapshot"):
+        raise UserError(f"{run_dir} is itself a snapshot's evaluation; name the run it came from")
+    have = snapshot_iterations(run_dir)
+    if iteration not in have:
+        kept = ", ".join(map(str, have)) if have else (
+            "none (they are written at each checkpoint by runs with snapshot_policies=true)")
+        raise UserError(f"{run_dir} has no policy snapshot at iteration {iteration}; it has: {kept}")
+    out = Path(out) if out is not None else run_dir / SNAPSHOTS / f"at-{iteration}"
+    if (out / RESULTS).is_file() and not json.loads((out / RESULTS).read_text()).get("snapshot"):
+        raise UserError(f"--out {out} holds a run's results; give another directory")
+    block = _snapshot_run_dir(run_dir, iteration, out)
+    reevaluate(out, episodes)
+    results = json.loads((out / RESULTS).read_text())
+    # what reevaluate kept as "previous" is the source run's numbers for its final policy
+    block["final_policy"] = results.pop("reevaluation")["previous"]
+    results["snapshot"] = block
+    write_json_atomic(out / RESULTS, results)
+    return out
+
+
+def snapshot_comparison(results: dict) -> str:
+    """Lines comparing a snapshot's evaluated numbers with the final policy's, per arm."""
+    s = results["snapshot"]
+    lines = [f"policy snapshot at iteration {s['iteration']} of {s['source']} "
+             f"(its final policy: iteration {s['final_iteration']})"]
+    for label, arm in results["arms"].items():
+        final = s.get("final_policy", {}).get(label, {})
+        def pair(key):
+            a, b = arm.get(key), final.get(key)
+            return f"{a:.4g}" if b is None else f"{a:.4g} (final {b:.4g})"
+        lines.append(f"  {label}: reward {pair('reward_mean')}, MI {pair('mi_mean')}")
+    return "\n".join(lines)
+
+
 def evaluate_command(args) -> int:
     from mipriv.runner import results_table
 
+    if args.at is not None:
+        out = evaluate_snapshot(Path(args.run_dir), int(args.at), args.out, args.episodes)
+        results = json.loads((out / "results.json").read_text())
+        print(results_table(results))
+        print(snapshot_comparison(results))
+        print(f"[evaluate] wrote the snapshot's evaluation to {out} ({args.run_dir} untouched)", file=sys.stderr)
+        return 0
+    if args.out is not None:
+        raise UserError("--out goes with --at ITERATION (plain `mipriv evaluate` rewrites the run in place)")
     written = reevaluate(Path(args.run_dir), args.episodes)
     if len(written) == 1:
         print(results_table(json.loads((written[0] / "results.json").read_text())))

@@ -14,6 +14,9 @@ Run directory contents (see README "Outputs"):
   recording.rrd        the same as rerun time series (``rerun recording.rrd``)
   params.npz           final policy / critic parameters (flattened, no pickle)
   evaluation.npz       exact action distributions and evaluation rollouts, for the figures
+  checkpoint/          the newest full-state checkpoint (mipriv.checkpoint)
+  snapshots/           params-ITERATION.npz: policy / critic parameters and lambda at every checkpoint
+                       (snapshot_policies); at-ITERATION/: `mipriv evaluate RUN --at ITERATION`
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ RESULTS = "results.json"
 DEFAULT_METHOD = "ours (model-based MI policy gradient)"
 DEFAULT_MI_QUANTITY = "mean I(a_t;u_t)"
 STATUS = "status.json"
+SNAPSHOTS = "snapshots"
 
 
 # --------------------------------------------------------------------------- files
@@ -454,6 +458,9 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             if done % every == 0 or done >= algo.epochs or stopped:
                 save_checkpoint(out.dir, _gather(checkpointed_part(state, skip), index[id(out)]), done, {"members": [
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
+                if cfg.snapshot_policies:
+                    kept = (state.policy_params, state.critic_params, state.lagrange.lam)  # not the env states
+                    save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
             out.status("running", done)
         progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
         if stopped:
@@ -583,6 +590,36 @@ def save_member_arrays(run_dir: Path, specs: list[MemberSpec], extra_evaluation:
     np.savez(run_dir / "evaluation.npz", **evaluation)
 
 
+def save_policy_snapshot(run_dir: Path, members: list, iteration: int) -> Path:
+    """``RUN/snapshots/params-ITERATION.npz``: each member's policy and critic parameters (params.npz's
+    ``LABEL::SEED::policy/...`` layout) and its multipliers (``LABEL::SEED::lam``) at a checkpoint;
+    ``members`` is [(MemberSpec, policy params, critic params, lam)]. Written atomically; all are kept."""
+    arrays = {}
+    for spec, policy, critic, lam in members:
+        arrays.update(params_arrays(spec.label, spec.seed, {"policy": policy, "critic": critic}))
+        arrays[_flat_key(spec.label, spec.seed, "lam")] = np.asarray(lam)
+    folder = Path(run_dir) / SNAPSHOTS
+    folder.mkdir(exist_ok=True)
+    path = folder / f"params-{int(iteration):09d}.npz"
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def snapshot_iterations(run_dir: Path) -> list[int]:
+    """Iterations at which the run kept a policy snapshot (:func:`save_policy_snapshot`), ascending."""
+    folder = Path(run_dir) / SNAPSHOTS
+    found = []
+    for p in folder.glob("params-*.npz") if folder.is_dir() else []:
+        try:
+            found.append(int(p.stem.split("-", 1)[1]))
+        except ValueError:
+            continue
+    return sorted(found)
+
+
 def load_evaluation(run_dir: Path) -> dict:
     """evaluation.npz as {label: {seed: {name: array}}} (names like 'exact::action_given_u')."""
     out: dict = {}
@@ -706,7 +743,11 @@ def results_table(results: dict) -> str:
     estimator = next(iter(results["arms"].values()))["sampled"]["estimator"]
     lines.append(f"ours = {src} value, mean ± std over {n_seeds} seed(s); sampled = {estimator}")
     training = results.get("training") or {}
-    if training.get("stopped_by"):
+    if results.get("snapshot"):
+        snap = results["snapshot"]
+        lines.append(f"SNAPSHOT: the policy of iteration {snap['iteration']} of {snap['source']}, not its final policy "
+                     f"(iteration {snap['final_iteration']})")
+    elif training.get("stopped_by"):
         lines.append(f"PARTIAL: trained {training['iterations']} of {training['epochs']} iterations "
                      f"(stopped by {training['stopped_by']})")
     for text in (results.get("final_update") or {}).get("warnings", []):

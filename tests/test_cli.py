@@ -251,8 +251,9 @@ def test_evaluate_rewrites_a_sweeps_results_keeping_what_it_replaced(tmp_path):
     keys: with unchanged code the arms come out identical, the old numbers are kept beside them."""
     root = tmp_path / "sweep"
     assert mipriv("sweep", "vpn", "--eps", "0,1.4", "--seeds", "1", "train.epochs=200", "eval.episodes=256",
-                  "progress=false", f"hydra.sweep.dir={root}").returncode == 0
+                  "progress=false", "snapshot_policies=false", f"hydra.sweep.dir={root}").returncode == 0
     member = root / "eps=1.4_seed=0"
+    assert not (member / "snapshots").exists()  # snapshot_policies=false keeps none
     before = json.loads((member / "results.json").read_text())
     summary = (root / "summary.csv").read_text()
     done = mipriv("evaluate", str(root))
@@ -264,6 +265,54 @@ def test_evaluate_rewrites_a_sweeps_results_keeping_what_it_replaced(tmp_path):
     assert (root / "summary.csv").read_text() == summary
     bad = mipriv("evaluate", str(tmp_path / "nothing"))
     assert bad.returncode == 2 and "neither a completed run" in bad.stderr
+
+
+def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the_run(tmp_path):
+    """Every checkpoint keeps the members' parameters and lambda (RUN/snapshots/); `mipriv evaluate
+    RUN --at N` evaluates that policy into RUN/snapshots/at-N with metrics up to N, leaves RUN alone,
+    and plots / reports do not take it for a run. At the last checkpoint it reproduces the run."""
+    from mipriv.plots import completed_runs
+    from mipriv.runner import snapshot_iterations
+
+    root = tmp_path / "sweep"
+    assert mipriv("sweep", "vpn", "--eps", "0.05", "--seeds", "1", "train.epochs=200", "train.log_every=50",
+                  "checkpoint_every=100", "eval.episodes=256", "progress=false",
+                  f"hydra.sweep.dir={root}").returncode == 0
+    run = root / "eps=0.05_seed=0"
+    assert snapshot_iterations(run) == [100, 200]
+    before = (run / "results.json").read_text()
+    source = json.loads(before)
+
+    last = mipriv("evaluate", str(run), "--at", "200", "--out", str(tmp_path / "at200"))
+    assert last.returncode == 0, last.stderr
+    same = json.loads((tmp_path / "at200" / "results.json").read_text())
+    for key in ("reward_mean", "mi_mean", "mi_per_t", "lam_final"):
+        assert same["arms"]["eps=0.05"][key] == source["arms"]["eps=0.05"][key], key
+    with np.load(run / "params.npz") as a, np.load(tmp_path / "at200" / "params.npz") as b:
+        assert sorted(a.files) == sorted(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files)
+
+    early = mipriv("evaluate", str(run), "--at", "100")
+    assert early.returncode == 0, early.stderr
+    out = run / "snapshots" / "at-100"
+    results = json.loads((out / "results.json").read_text())
+    assert results["snapshot"]["iteration"] == 100 and results["snapshot"]["final_iteration"] == 200
+    assert results["snapshot"]["final_policy"]["eps=0.05"]["reward_mean"] == source["arms"]["eps=0.05"]["reward_mean"]
+    assert results["training"]["iterations"] == 100
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert len(metrics) == 100 and metrics["iteration"].max() == 99
+    with np.load(run / "params.npz") as a, np.load(out / "params.npz") as b:
+        assert not all(np.array_equal(a[k], b[k]) for k in a.files)  # an earlier policy
+    assert "SNAPSHOT: the policy of iteration 100" in early.stdout and "(final " in early.stdout
+    assert (run / "results.json").read_text() == before
+    assert run in completed_runs(root) and not any("snapshots" in str(r) for r in completed_runs(root))
+
+    for args, message in [(("--at", "150"), "it has: 100, 200"), (("--out", "x"), "--out goes with --at")]:
+        bad = mipriv("evaluate", str(run), *args)
+        assert bad.returncode == 2 and message in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+    bad = mipriv("evaluate", str(root), "--at", "100")
+    assert bad.returncode == 2 and "name a member directory" in bad.stderr
+    bad = mipriv("evaluate", str(out), "--at", "100")
+    assert bad.returncode == 2 and "itself a snapshot" in bad.stderr
 
 
 def test_mcap_logger_needs_no_compression_library(tmp_path, monkeypatch):

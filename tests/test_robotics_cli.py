@@ -53,6 +53,11 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     for name in ("config.yaml", "trajectories.mcap", "recording.rrd", "checkpoint/LATEST.json"):
         assert (run_dir / name).is_file(), name
     assert json.loads((run_dir / "status.json").read_text())["state"] == "completed"
+    # the last checkpoint's policy snapshot holds the final parameters and lambda (`mipriv evaluate --at 2`)
+    with np.load(run_dir / "snapshots" / "params-000000002.npz") as snap, np.load(run_dir / "params.npz") as final:
+        assert set(final.files) < set(snap.files) and all(np.array_equal(snap[k], final[k]) for k in final.files)
+        for name, arm in results["arms"].items():
+            assert snap[f"{name}::0::lam"].tolist() == pytest.approx(arm["per_seed"][0]["lam_final"]), name
     return results, rows
 
 

@@ -37,7 +37,8 @@ def save_figure(fig, out_dir: Path, stem: str) -> list[Path]:
 
 
 def completed_runs(root: Path, experiment: str | None = None) -> list[Path]:
-    """Completed run directories under ``root`` (or ``root`` itself), newest first."""
+    """Completed run directories under ``root`` (or ``root`` itself), newest first; evaluations of a
+    run's earlier policy snapshot (``mipriv evaluate RUN --at``) are not runs of their own."""
     root = Path(root)
     if not root.exists():
         raise UserError(f"--runs {root} does not exist")
@@ -49,7 +50,7 @@ def completed_runs(root: Path, experiment: str | None = None) -> list[Path]:
             results = json.loads((run / "results.json").read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if status.get("state") != "completed":
+        if status.get("state") != "completed" or results.get("snapshot"):  # an earlier policy's evaluation
             continue
         if experiment is not None and results.get("experiment") != experiment:
             continue
