@@ -212,14 +212,16 @@ def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
 
 def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, episodes: int | None = None) -> Path:
     """Evaluate the policy snapshot RUN kept at ``iteration`` into ``out`` (see the module docstring)."""
-    from mipriv.runner import RESULTS, SNAPSHOTS, snapshot_iterations, write_json_atomic
+    from mipriv.runner import RESULTS, SNAPSHOTS, run_state, snapshot_iterations, write_json_atomic
     from mipriv.sweep import SWEEP_MARKER
 
     run_dir = Path(run_dir)
     if (run_dir / SWEEP_MARKER).is_file():
         raise UserError(f"--at evaluates one run: name a member directory of the sweep {run_dir}")
-    if not (run_dir / RESULTS).is_file():
-        raise UserError(f"{run_dir} is not a completed run (no results.json)")
+    if not (run_dir / RESULTS).is_file() or not (run_dir / "metrics.csv").is_file():
+        raise UserError(f"{run_dir} is not a completed run (no results.json or metrics.csv)")
+    if run_state(run_dir) != "completed":
+        raise UserError(f"{run_dir} is not completed (status {run_state(run_dir)}); finish or resume it first")
     if json.loads((run_dir / RESULTS).read_text()).get("snapshot"):
         raise UserError(f"{run_dir} is itself a snapshot's evaluation; name the run it came from")
     have = snapshot_iterations(run_dir)
