@@ -2,6 +2,7 @@
 beside each run under ``benchmarks/cpu_runs/``), and a table of what it did over windows of iterations.
 
     python benchmarks/run_curve.py RUN_DIR [--arm NAME] [--seed S] [--out curve.json] [--windows 0:100,100:200]
+                                   [--spikes 0.5]
 
 RUN_DIR may also be a stored run (``benchmarks/cpu_runs/...``) that keeps only curve.json: its table is
 printed from that.
@@ -16,6 +17,12 @@ The table's columns, per window of iterations [a, b):
                 are left out)
   over_clip     iterations whose raw MI-gradient norm exceeded ``mi.max_grad_norm`` (read from the
                 run's config.yaml; '-' when the run had no clip of its own)
+
+``--spikes KL`` adds the iterations whose approx_kl exceeded KL, each with its raw MI-gradient norm and
+that norm's percentile among the run's iterations with an unroll, lambda and the total gradient norm;
+and the Spearman rank correlation of approx_kl with the MI-gradient norm and with the total gradient
+norm over those iterations (after the first 20): whether the policy's big moves come with big held MI
+gradients (``mi.hold`` applies one unroll's gradient at every step of an iteration).
 """
 
 from __future__ import annotations
@@ -131,6 +138,64 @@ def summarize(curve: list[dict], windows: list[tuple[int, int]], mi_clip: float 
     return out
 
 
+def _ranks(values: list[float]) -> list[float]:
+    """Ranks 1..n, ties given their mean rank."""
+    order = sorted(range(len(values)), key=lambda i: values[i])
+    ranks = [0.0] * len(values)
+    i = 0
+    while i < len(order):
+        j = i
+        while j + 1 < len(order) and values[order[j + 1]] == values[order[i]]:
+            j += 1
+        for k in range(i, j + 1):
+            ranks[order[k]] = (i + j) / 2 + 1
+        i = j + 1
+    return ranks
+
+
+def spearman(x: list[float], y: list[float]) -> float | None:
+    """Spearman's rank correlation of x and y (None for fewer than 3 pairs or a constant side)."""
+    if len(x) < 3:
+        return None
+    rx, ry = _ranks(x), _ranks(y)
+    mx, my = statistics.fmean(rx), statistics.fmean(ry)
+    sxy = sum((a - mx) * (b - my) for a, b in zip(rx, ry))
+    sxx, syy = sum((a - mx) ** 2 for a in rx), sum((b - my) ** 2 for b in ry)
+    return None if sxx == 0 or syy == 0 else sxy / (sxx * syy) ** 0.5
+
+
+def kl_spikes(curve: list[dict], threshold: float, skip: int = 20) -> dict:
+    """The iterations whose approx_kl exceeded ``threshold`` and how they relate to the MI gradient
+    (see the module docstring): {"spikes": [...], "rho_mi_grad", "rho_grad", "n", "mig_median"}."""
+    rows = [r for r in curve if "approx_kl" in r and r.get("mi_grad_norm", 0) > 0]
+    mig = [r["mi_grad_norm"] for r in rows]
+    spikes = []
+    for r in rows:
+        if r["approx_kl"] > threshold:
+            spikes.append({"iteration": int(r["iteration"]), "approx_kl": r["approx_kl"], "mi_grad_norm": r["mi_grad_norm"],
+                           "mig_pct": 100.0 * sum(g < r["mi_grad_norm"] for g in mig) / len(mig),
+                           "lam": r.get("lam"), "grad_norm": r.get("grad_norm")})
+    late = [r for r in rows if r["iteration"] >= skip]
+    kl = [r["approx_kl"] for r in late]
+    return {"spikes": spikes, "n": len(late), "mig_median": statistics.median(mig) if mig else None,
+            "rho_mi_grad": spearman(kl, [r["mi_grad_norm"] for r in late]),
+            "rho_grad": spearman(kl, [r["grad_norm"] for r in late]) if all("grad_norm" in r for r in late) else None}
+
+
+def format_spikes(report: dict, threshold: float) -> str:
+    def num(v, fmt=".3g"):
+        return "-" if v is None else format(v, fmt)
+
+    lines = [f"approx_kl > {threshold:g}: {len(report['spikes'])} iteration(s); MI-gradient norm median "
+             f"{num(report['mig_median'])}; Spearman rho(approx_kl, MI-gradient norm) {num(report['rho_mi_grad'], '.2f')}, "
+             f"rho(approx_kl, gradient norm) {num(report['rho_grad'], '.2f')} over {report['n']} iterations"]
+    if report["spikes"]:
+        lines += ["| iteration | approx_kl | mi_grad_norm | its percentile | lam | grad_norm |", "|---|---|---|---|---|---|"]
+        lines += [f"| {s['iteration']} | {s['approx_kl']:.3g} | {s['mi_grad_norm']:.3g} | {s['mig_pct']:.0f} | "
+                  f"{num(s['lam'])} | {num(s['grad_norm'])} |" for s in report["spikes"]]
+    return "\n".join(lines)
+
+
 def format_table(summary: list[dict]) -> str:
     cols = ["iterations", "n", "return", "mi_batch", "lam_end", "kl_med", "kl_max", "kl_stops", "mig_med",
             "mig_max", "over_clip"]
@@ -154,8 +219,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=None, help="the seed to read (default: the run's only one)")
     ap.add_argument("--out", type=Path, default=None, help="write the per-iteration curve here (curve.json)")
     ap.add_argument("--windows", default=None, help="iteration windows A:B,... (default: thirds of the run)")
+    ap.add_argument("--spikes", type=float, default=None, metavar="KL",
+                    help="also list the iterations with approx_kl > KL beside their MI-gradient norm")
     args = ap.parse_args(argv)
     try:
+        if args.spikes is not None and not args.spikes > 0:
+            raise CurveError(f"--spikes must be > 0, got {args.spikes}")
         curve, arm, seed = load_curve(args.run, args.arm, args.seed)
         summary = summarize(curve, parse_windows(args.windows, int(curve[-1]["iteration"]) + 1), run_mi_clip(args.run))
     except CurveError as e:
@@ -163,6 +232,8 @@ def main(argv=None) -> int:
     member = "its stored curve.json" if arm is None else f"arm {arm}, seed {seed}"
     print(f"{args.run}: {member}, {len(curve)} iterations")
     print(format_table(summary))
+    if args.spikes is not None:
+        print(format_spikes(kl_spikes(curve, args.spikes), args.spikes))
     if args.out is not None:
         args.out.write_text(json.dumps(curve))
         print(f"wrote {args.out}")

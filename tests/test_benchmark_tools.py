@@ -99,3 +99,24 @@ def test_a_stored_run_with_only_curve_json_prints_its_table(tmp_path, capsys):
     (stored / "curve.json").write_text("{not json")
     with pytest.raises(SystemExit, match="not valid JSON"):
         run_curve.main([str(stored)])
+
+
+def test_spearman_and_kl_spikes_rank_the_big_moves_against_the_mi_gradient(tmp_path, capsys):
+    assert run_curve.spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert run_curve.spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    assert run_curve._ranks([5.0, 1.0, 5.0, 3.0]) == [3.5, 1.0, 3.5, 2.0]  # ties share their mean rank
+    assert run_curve.spearman([1, 2, 3], [7, 7, 7]) is None and run_curve.spearman([1, 2], [1, 2]) is None
+    # approx_kl rises with the MI-gradient norm (rho = 1) and falls with the total gradient norm (rho = -1)
+    curve = [{"iteration": i, "approx_kl": 0.01 * (i % 10), "mi_grad_norm": 1.0 + i % 10, "grad_norm": 9.0 - i % 10}
+             for i in range(40)] + [{"iteration": 40, "approx_kl": 5.0, "mi_grad_norm": 0.0, "grad_norm": 1.0}]
+    curve[25]["approx_kl"] = 0.6  # mi_grad_norm 6: the 50th percentile (20 of the 40 unrolls below it)
+    report = run_curve.kl_spikes(curve, 0.5)
+    assert [s["iteration"] for s in report["spikes"]] == [25]  # iteration 40 had no unroll: left out
+    assert report["spikes"][0]["mig_pct"] == pytest.approx(50.0) and report["n"] == 20
+    assert report["rho_mi_grad"] > 0.9 and report["rho_grad"] < -0.9
+    run = _write_run(tmp_path / "run")
+    assert run_curve.main([str(run), "--spikes", "0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "approx_kl > 0.1: 2 iteration(s)" in out and "| 1 | 0.2 | 3 |" in out and "| 5 | 0.5 | 12 |" in out
+    with pytest.raises(SystemExit, match="--spikes must be > 0"):
+        run_curve.main([str(run), "--spikes", "0"])
