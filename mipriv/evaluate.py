@@ -114,8 +114,10 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
         earlier = results.get("reevaluation", {}).get("previous")
         results["reevaluation"] = {"when": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "episodes": n,
                                    "previous": earlier or previous}
-        # its warnings quote the new evaluated reward (a stale block goes where none can be made)
-        for text in attach_final_update(results, d / "metrics.csv", cfg.ppo.final_kl_warn):
+        # its warnings quote the new evaluated reward (a stale block goes where none can be made); a
+        # single run's come under the table evaluate_command prints, a sweep's (no table) on stderr
+        warnings = attach_final_update(results, d / "metrics.csv", cfg.ppo.final_kl_warn)
+        for text in warnings if is_sweep else []:
             warn(f"{d.name}: {text}")
         save_member_arrays(d, specs, arrays)
         write_json_atomic(d / RESULTS, results)
