@@ -18,6 +18,8 @@ policy (results.json ``"final_update"`` warns of that). Its results.json says so
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -166,11 +168,16 @@ def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
     and the training length of the snapshot (the evaluation numbers are then replaced). Returns the
     "snapshot" block."""
     import csv
-    import shutil
 
-    from mipriv.runner import RESULTS, SNAPSHOTS, STATUS, write_json_atomic
+    from mipriv.runner import RESULTS, STATUS, snapshot_path, write_json_atomic
 
-    source = Path(run_dir) / SNAPSHOTS / f"params-{iteration:09d}.npz"
+    source = snapshot_path(run_dir, iteration)
+    try:
+        with np.load(source, allow_pickle=False) as data:
+            params = {k: data[k] for k in data.files if k.split("::", 2)[2].startswith(("policy/", "critic/"))}
+            lam = {tuple(k.split("::", 2)[:2]): data[k].tolist() for k in data.files if k.endswith("::lam")}
+    except Exception as e:
+        raise UserError(f"policy snapshot {source} cannot be read ({type(e).__name__})") from None
     out.mkdir(parents=True, exist_ok=True)
     for name in ("config.yaml", "overrides.yaml"):
         if (run_dir / name).is_file():
@@ -187,23 +194,25 @@ def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
                     writer.writerow(row)
             except (IndexError, ValueError):
                 break  # a torn last line
-    with np.load(source, allow_pickle=False) as data:
-        params = {k: data[k] for k in data.files if k.split("::", 2)[2].startswith(("policy/", "critic/"))}
-        lam = {tuple(k.split("::", 2)[:2]): data[k].tolist() for k in data.files if k.endswith("::lam")}
     np.savez(out / "params.npz", **params)
     results = json.loads((run_dir / RESULTS).read_text())
     final_iteration = results.get("training", {}).get("iterations")
     for key in ("reevaluation", "final_update", "snapshot"):
         results.pop(key, None)
+    # arms the snapshot holds no policy of (a baseline, a sub-run's arms) are left out, not shown
+    # with the final policy's numbers
+    held = {label for label, _ in lam}
+    left_out = sorted(set(results["arms"]) - held)
+    results["arms"] = {label: arm for label, arm in results["arms"].items() if label in held}
+    if not results["arms"]:
+        raise UserError(f"policy snapshot {source} holds none of the run's arms")
     for label, arm in results["arms"].items():
         for row in arm.get("per_seed", []):
             row["lam_final"] = lam.get((label, str(row["seed"])), row.get("lam_final"))
-        if len(arm.get("per_seed", [])) == 1:
-            arm["lam_final"] = arm["per_seed"][0]["lam_final"]
     if "training" in results:
         results["training"] = {**results["training"], "iterations": iteration, "stopped_by": "snapshot"}
     block = {"source": str(run_dir), "iteration": iteration, "final_iteration": final_iteration,
-             "file": str(source)}
+             "file": str(source), **({"left_out": left_out} if left_out else {})}
     results["snapshot"] = block
     write_json_atomic(out / RESULTS, results)
     status = json.loads((run_dir / STATUS).read_text())
@@ -232,16 +241,54 @@ def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, ep
             "none (they are written at each checkpoint by runs with snapshot_policies=true)")
         raise UserError(f"{run_dir} has no policy snapshot at iteration {iteration}; it has: {kept}")
     out = Path(out) if out is not None else run_dir / SNAPSHOTS / f"at-{iteration}"
-    if (out / RESULTS).is_file() and not json.loads((out / RESULTS).read_text()).get("snapshot"):
-        raise UserError(f"--out {out} holds a run's results; give another directory")
-    block = _snapshot_run_dir(run_dir, iteration, out)
-    reevaluate(out, episodes)
-    results = json.loads((out / RESULTS).read_text())
-    # what reevaluate kept as "previous" is the source run's numbers for its final policy
-    block["final_policy"] = results.pop("reevaluation")["previous"]
-    results["snapshot"] = block
-    write_json_atomic(out / RESULTS, results)
+    _check_snapshot_out(out, run_dir)
+    source = json.loads((run_dir / RESULTS).read_text())
+    # the final policy's numbers it is compared with came from this many episodes
+    episodes = episodes or source.get("reevaluation", {}).get("episodes")
+    # built beside its place and moved there whole: an interrupted evaluation leaves no half-made run
+    tmp = out.with_name(out.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        block = _snapshot_run_dir(run_dir, iteration, tmp)
+        reevaluate(tmp, episodes)
+        results = json.loads((tmp / RESULTS).read_text())
+        # what reevaluate kept as "previous" is the source run's numbers for its final policy
+        done = results.pop("reevaluation")
+        block["final_policy"], block["episodes"] = done["previous"], done["episodes"]
+        results["snapshot"] = block
+        write_json_atomic(tmp / RESULTS, results)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if out.exists():
+        shutil.rmtree(out)  # an earlier evaluation of this run's snapshot (_check_snapshot_out)
+    os.replace(tmp, out)
     return out
+
+
+def _check_snapshot_out(out: Path, run_dir: Path) -> None:
+    """A one-line error unless ``out`` is new, empty, or an earlier evaluation of ``run_dir``'s
+    snapshots, and is not where a sweep (its members) or a run (audit's sub-runs) would take it
+    for one of its own."""
+    from mipriv.runner import RESULTS
+    from mipriv.sweep import SWEEP_MARKER
+
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file; give a new or empty directory")
+    if out.is_dir() and any(out.iterdir()):
+        try:
+            earlier = json.loads((out / RESULTS).read_text()).get("snapshot") or {}
+        except (OSError, ValueError):
+            earlier = {}
+        if not earlier or Path(earlier.get("source", "")).resolve() != run_dir.resolve():
+            raise UserError(f"--out {out} is not empty and is not an earlier evaluation of {run_dir}'s snapshots; "
+                            "give a new or empty directory")
+    parent = out.resolve().parent
+    if (parent / SWEEP_MARKER).is_file():
+        raise UserError(f"--out {out} is inside the sweep directory {parent}, where it would count as a member")
+    if (parent / RESULTS).is_file() or (parent / "config.yaml").is_file():
+        raise UserError(f"--out {out} is inside the run {parent}, where it would count as a sub-run "
+                        f"(the default is {run_dir / 'snapshots'}/at-ITERATION)")
 
 
 def snapshot_comparison(results: dict) -> str:
@@ -260,6 +307,7 @@ def snapshot_comparison(results: dict) -> str:
 
 def evaluate_command(args) -> int:
     from mipriv.runner import results_table
+    from mipriv.sweep import SWEEP_MARKER
 
     if args.at is not None:
         out = evaluate_snapshot(Path(args.run_dir), int(args.at), args.out, args.episodes)
@@ -271,7 +319,7 @@ def evaluate_command(args) -> int:
     if args.out is not None:
         raise UserError("--out goes with --at ITERATION (plain `mipriv evaluate` rewrites the run in place)")
     written = reevaluate(Path(args.run_dir), args.episodes)
-    if len(written) == 1:
+    if not (Path(args.run_dir) / SWEEP_MARKER).is_file():  # a sweep's warnings went to stderr
         print(results_table(json.loads((written[0] / "results.json").read_text())))
     print(f"[evaluate] rewrote results.json and evaluation.npz of {len(written)} run(s) under {args.run_dir}",
           file=sys.stderr)

@@ -459,7 +459,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
                 save_checkpoint(out.dir, _gather(checkpointed_part(state, skip), index[id(out)]), done, {"members": [
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
                 if cfg.snapshot_policies:
-                    kept = (state.policy_params, state.critic_params, state.lagrange.lam)  # not the env states
+                    kept = jax.device_get((state.policy_params, state.critic_params, state.lagrange.lam))  # not the env states
                     save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
             out.status("running", done)
         progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
@@ -598,14 +598,20 @@ def save_policy_snapshot(run_dir: Path, members: list, iteration: int) -> Path:
     for spec, policy, critic, lam in members:
         arrays.update(params_arrays(spec.label, spec.seed, {"policy": policy, "critic": critic}))
         arrays[_flat_key(spec.label, spec.seed, "lam")] = np.asarray(lam)
-    folder = Path(run_dir) / SNAPSHOTS
-    folder.mkdir(exist_ok=True)
-    path = folder / f"params-{int(iteration):09d}.npz"
+    path = snapshot_path(run_dir, iteration)
+    path.parent.mkdir(exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
     return path
+
+
+def snapshot_path(run_dir: Path, iteration: int) -> Path:
+    """Where :func:`save_policy_snapshot` keeps the run's snapshot of ``iteration``."""
+    return Path(run_dir) / SNAPSHOTS / f"params-{int(iteration):09d}.npz"
 
 
 def snapshot_iterations(run_dir: Path) -> list[int]:

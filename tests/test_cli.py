@@ -313,6 +313,32 @@ def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the
     assert bad.returncode == 2 and "name a member directory" in bad.stderr
     bad = mipriv("evaluate", str(out), "--at", "100")
     assert bad.returncode == 2 and "itself a snapshot" in bad.stderr
+    # --out: never another run's directory, nor where a sweep or run would take it for its own
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "status.json").write_text("{}")
+    for where, message in [(tmp_path / "busy", "is not empty and is not an earlier evaluation"),
+                           (root / "x", "inside the sweep directory"), (run / "x", "inside the run")]:
+        bad = mipriv("evaluate", str(run), "--at", "100", "--out", str(where))
+        assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+    assert (tmp_path / "busy" / "status.json").read_text() == "{}" and not (root / "x").exists()
+    # an unreadable snapshot: one line, nothing half-made left behind
+    snap = run / "snapshots" / "params-000000200.npz"
+    good = snap.read_bytes()
+    snap.write_bytes(b"junk")
+    bad = mipriv("evaluate", str(run), "--at", "200")
+    assert bad.returncode == 2 and "cannot be read" in bad.stderr and "Traceback" not in bad.stderr
+    assert sorted(p.name for p in (run / "snapshots").iterdir() if p.is_dir()) == ["at-100"]
+    snap.write_bytes(good)
+    # an arm the snapshot holds no policy of (a baseline) is left out, not shown with final numbers;
+    # the same --out again replaces the earlier evaluation
+    source["arms"]["baseline"] = dict(source["arms"]["eps=0.05"])
+    (run / "results.json").write_text(json.dumps(source))
+    for _ in range(2):
+        again = mipriv("evaluate", str(run), "--at", "100", "--out", str(tmp_path / "at100"))
+        assert again.returncode == 0, again.stderr
+    redo = json.loads((tmp_path / "at100" / "results.json").read_text())
+    assert list(redo["arms"]) == ["eps=0.05"] and redo["snapshot"]["left_out"] == ["baseline"]
+    assert redo["snapshot"]["episodes"] == 256 and redo["arms"]["eps=0.05"] == results["arms"]["eps=0.05"]
 
 
 def test_mcap_logger_needs_no_compression_library(tmp_path, monkeypatch):

@@ -110,10 +110,11 @@ run_job() {
     *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax|predbatch|descent)"; return 2 ;;
   esac
 }
-pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints unless CKPT=1
+pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints unless CKPT=1 and without
+          # policy snapshots unless SNAP=1 (1.1 MB per pusher member per checkpoint: hundreds of MB for a sweep)
   local job=$1 f=$OUT/$1.tgz
   [ -d "$OUT/runs/$job" ] || [ -f "$OUT/$job.log" ] || return 0
-  tar czf "$f" $( [ "${CKPT:-0}" = 1 ] || echo --exclude=checkpoint) -C "$OUT" $( [ -d "$OUT/runs/$job" ] && echo "runs/$job") \
+  tar czf "$f" $( [ "${CKPT:-0}" = 1 ] || echo --exclude=checkpoint) $( [ "${SNAP:-0}" = 1 ] || echo --exclude=snapshots) -C "$OUT" $( [ -d "$OUT/runs/$job" ] && echo "runs/$job") \
     $( [ -f "$OUT/$job.log" ] && echo "$job.log") && rm -rf "$OUT/runs/$job" "$OUT/$job.log"
   if [ "$(stat -c %s "$f")" -gt 15000000 ]; then split -b 15000000 -d "$f" "$f."; rm "$f"; fi
   ls -l "$OUT" | grep " $job.tgz" || true
