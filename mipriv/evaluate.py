@@ -21,6 +21,7 @@ import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -204,6 +205,8 @@ def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
     held = {label for label, _ in lam}
     left_out = sorted(set(results["arms"]) - held)
     results["arms"] = {label: arm for label, arm in results["arms"].items() if label in held}
+    left_out += [f"{label} seed {row['seed']}" for label, arm in results["arms"].items()
+                 for row in arm.get("per_seed", []) if (label, str(row["seed"])) not in lam]
     if not results["arms"]:
         raise UserError(f"policy snapshot {source} holds none of the run's arms")
     for label, arm in results["arms"].items():
@@ -211,8 +214,8 @@ def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
             row["lam_final"] = lam.get((label, str(row["seed"])), row.get("lam_final"))
     if "training" in results:
         results["training"] = {**results["training"], "iterations": iteration, "stopped_by": "snapshot"}
-    block = {"source": str(run_dir), "iteration": iteration, "final_iteration": final_iteration,
-             "file": str(source), **({"left_out": left_out} if left_out else {})}
+    block = {"source": str(run_dir.resolve()), "iteration": iteration, "final_iteration": final_iteration,
+             "file": str(source.resolve()), **({"left_out": left_out} if left_out else {})}
     results["snapshot"] = block
     write_json_atomic(out / RESULTS, results)
     status = json.loads((run_dir / STATUS).read_text())
@@ -240,14 +243,17 @@ def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, ep
         kept = ", ".join(map(str, have)) if have else (
             "none (they are written at each checkpoint by runs with snapshot_policies=true)")
         raise UserError(f"{run_dir} has no policy snapshot at iteration {iteration}; it has: {kept}")
-    out = Path(out) if out is not None else run_dir / SNAPSHOTS / f"at-{iteration}"
+    out = (Path(out) if out is not None else run_dir / SNAPSHOTS / f"at-{iteration}").resolve()
     _check_snapshot_out(out, run_dir)
     source = json.loads((run_dir / RESULTS).read_text())
-    # the final policy's numbers it is compared with came from this many episodes
-    episodes = episodes or source.get("reevaluation", {}).get("episodes")
+    # the final policy's numbers it is compared with came from this many episodes (by default the same)
+    final_episodes = source.get("reevaluation", {}).get("episodes") or OmegaConf.load(run_dir / "config.yaml").eval.episodes
+    episodes = episodes or final_episodes
+    if int(episodes) != int(final_episodes):
+        warn(f"the snapshot is evaluated on {episodes} episodes, the final policy's numbers came from {final_episodes}")
     # built beside its place and moved there whole: an interrupted evaluation leaves no half-made run
-    tmp = out.with_name(out.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     try:
         block = _snapshot_run_dir(run_dir, iteration, tmp)
         reevaluate(tmp, episodes)
@@ -255,6 +261,7 @@ def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, ep
         # what reevaluate kept as "previous" is the source run's numbers for its final policy
         done = results.pop("reevaluation")
         block["final_policy"], block["episodes"] = done["previous"], done["episodes"]
+        block["final_episodes"] = int(final_episodes)
         results["snapshot"] = block
         write_json_atomic(tmp / RESULTS, results)
     except BaseException:
@@ -280,10 +287,11 @@ def _check_snapshot_out(out: Path, run_dir: Path) -> None:
             earlier = json.loads((out / RESULTS).read_text()).get("snapshot") or {}
         except (OSError, ValueError):
             earlier = {}
-        if not earlier or Path(earlier.get("source", "")).resolve() != run_dir.resolve():
+        ours = Path(earlier.get("source", "")).resolve() == run_dir.resolve() or out.parent == (run_dir / "snapshots").resolve()
+        if not earlier or not ours:  # (a run moved since, or named by another relative path: its own snapshots/)
             raise UserError(f"--out {out} is not empty and is not an earlier evaluation of {run_dir}'s snapshots; "
                             "give a new or empty directory")
-    parent = out.resolve().parent
+    parent = out.parent
     if (parent / SWEEP_MARKER).is_file():
         raise UserError(f"--out {out} is inside the sweep directory {parent}, where it would count as a member")
     if (parent / RESULTS).is_file() or (parent / "config.yaml").is_file():

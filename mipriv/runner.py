@@ -39,7 +39,7 @@ from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError, warn
-from mipriv.checkpoint import checkpoint_leaf_paths, load_checkpoint, save_checkpoint
+from mipriv.checkpoint import _fsync_dir, checkpoint_leaf_paths, load_checkpoint, save_checkpoint
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
@@ -453,13 +453,15 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             spec.out.log_rows(rows)
         iterations = np.asarray(state.iteration)
         stopped = bool(limit) and c < n_chunks - 1 and time.time() - t0 >= limit  # compile included
+        kept = None  # the members' parameters and lambda for the policy snapshots, fetched once a chunk
         for out in outs:
             done = int(iterations[index[id(out)]].max())
             if done % every == 0 or done >= algo.epochs or stopped:
                 save_checkpoint(out.dir, _gather(checkpointed_part(state, skip), index[id(out)]), done, {"members": [
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
                 if cfg.snapshot_policies:
-                    kept = jax.device_get((state.policy_params, state.critic_params, state.lagrange.lam))  # not the env states
+                    if kept is None:  # not the env states
+                        kept = jax.device_get((state.policy_params, state.critic_params, state.lagrange.lam))
                     save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
             out.status("running", done)
         progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
@@ -606,6 +608,7 @@ def save_policy_snapshot(run_dir: Path, members: list, iteration: int) -> Path:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    _fsync_dir(path.parent)
     return path
 
 

@@ -36,6 +36,7 @@
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
 # need a call of their own; gradnorm fits beside nothing else either.
 # A sweep stopped by its time limit checkpoints and is marked partial; the same command resumes it.
+# SNAP=1 also packs the runs' policy snapshots (snapshots/, for `mipriv evaluate RUN --at ITER`; left out by default).
 # PAR=1 runs the listed jobs at once (one GPU, memory not preallocated; their compiles overlap the
 # others' training; never for bench/brax, whose timings that would pollute), each logging to its file.
 # At the end each job's outputs are packed into $OUT/JOB.tgz (checkpoints left out: they hold every
