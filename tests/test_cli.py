@@ -339,6 +339,11 @@ def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the
     redo = json.loads((tmp_path / "at100" / "results.json").read_text())
     assert list(redo["arms"]) == ["eps=0.05"] and redo["snapshot"]["left_out"] == ["baseline"]
     assert redo["snapshot"]["episodes"] == 256 and redo["arms"]["eps=0.05"] == results["arms"]["eps=0.05"]
+    assert redo["snapshot"]["final_episodes"] == 256 and redo["snapshot"]["source"] == str(run.resolve())
+    # named by another relative path (from elsewhere), the run's own snapshots/at-100 is still its own
+    other = mipriv("evaluate", os.path.relpath(run, root), "--at", "100", cwd=root)
+    assert other.returncode == 0, other.stderr
+    assert not [p for p in (run / "snapshots").iterdir() if p.name.startswith(".")]  # no temp dir left
 
 
 def test_mcap_logger_needs_no_compression_library(tmp_path, monkeypatch):
