@@ -42,6 +42,19 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def write_npz_atomic(path: Path, arrays: dict) -> None:
+    """``np.savez`` to ``path`` through a fsynced ``.tmp`` file renamed into place (then the folder
+    fsynced): a reader sees the old file or the whole new one."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
 def save_checkpoint(run_dir: Path, state, iteration: int, meta: dict | None = None) -> Path:
     """Write ``state`` (a pytree of arrays) as the run's newest checkpoint; drop older ones."""
     ckpt = Path(run_dir) / CHECKPOINT_DIR
@@ -49,12 +62,7 @@ def save_checkpoint(run_dir: Path, state, iteration: int, meta: dict | None = No
     leaves_with_paths = jax.tree_util.tree_flatten_with_path(state)[0]
     arrays = {f"leaf_{i:05d}": np.asarray(leaf) for i, (_, leaf) in enumerate(leaves_with_paths)}
     name = f"state-{iteration:09d}.npz"
-    tmp = ckpt / (name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, ckpt / name)
+    write_npz_atomic(ckpt / name, arrays)
     marker = {
         "iteration": int(iteration),
         "file": name,

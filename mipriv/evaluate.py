@@ -236,7 +236,8 @@ def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, ep
         raise UserError(f"{run_dir} is not a completed run (no results.json or metrics.csv)")
     if run_state(run_dir) != "completed":
         raise UserError(f"{run_dir} is not completed (status {run_state(run_dir)}); finish or resume it first")
-    if json.loads((run_dir / RESULTS).read_text()).get("snapshot"):
+    source = json.loads((run_dir / RESULTS).read_text())
+    if source.get("snapshot"):
         raise UserError(f"{run_dir} is itself a snapshot's evaluation; name the run it came from")
     have = snapshot_iterations(run_dir)
     if iteration not in have:
@@ -245,7 +246,6 @@ def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, ep
         raise UserError(f"{run_dir} has no policy snapshot at iteration {iteration}; it has: {kept}")
     out = (Path(out) if out is not None else run_dir / SNAPSHOTS / f"at-{iteration}").resolve()
     _check_snapshot_out(out, run_dir)
-    source = json.loads((run_dir / RESULTS).read_text())
     # the final policy's numbers it is compared with came from this many episodes (by default the same)
     final_episodes = source.get("reevaluation", {}).get("episodes") or OmegaConf.load(run_dir / "config.yaml").eval.episodes
     episodes = episodes or final_episodes
@@ -277,7 +277,7 @@ def _check_snapshot_out(out: Path, run_dir: Path) -> None:
     """A one-line error unless ``out`` is new, empty, or an earlier evaluation of ``run_dir``'s
     snapshots, and is not where a sweep (its members) or a run (audit's sub-runs) would take it
     for one of its own."""
-    from mipriv.runner import RESULTS
+    from mipriv.runner import RESULTS, SNAPSHOTS
     from mipriv.sweep import SWEEP_MARKER
 
     if out.exists() and not out.is_dir():
@@ -287,7 +287,7 @@ def _check_snapshot_out(out: Path, run_dir: Path) -> None:
             earlier = json.loads((out / RESULTS).read_text()).get("snapshot") or {}
         except (OSError, ValueError):
             earlier = {}
-        ours = Path(earlier.get("source", "")).resolve() == run_dir.resolve() or out.parent == (run_dir / "snapshots").resolve()
+        ours = Path(earlier.get("source", "")).resolve() == run_dir.resolve() or out.parent == (run_dir / SNAPSHOTS).resolve()
         if not earlier or not ours:  # (a run moved since, or named by another relative path: its own snapshots/)
             raise UserError(f"--out {out} is not empty and is not an earlier evaluation of {run_dir}'s snapshots; "
                             "give a new or empty directory")
@@ -296,7 +296,7 @@ def _check_snapshot_out(out: Path, run_dir: Path) -> None:
         raise UserError(f"--out {out} is inside the sweep directory {parent}, where it would count as a member")
     if (parent / RESULTS).is_file() or (parent / "config.yaml").is_file():
         raise UserError(f"--out {out} is inside the run {parent}, where it would count as a sub-run "
-                        f"(the default is {run_dir / 'snapshots'}/at-ITERATION)")
+                        f"(the default is {run_dir / SNAPSHOTS}/at-ITERATION)")
 
 
 def snapshot_comparison(results: dict) -> str:

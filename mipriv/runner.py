@@ -39,7 +39,7 @@ from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError, warn
-from mipriv.checkpoint import _fsync_dir, checkpoint_leaf_paths, load_checkpoint, save_checkpoint
+from mipriv.checkpoint import checkpoint_leaf_paths, load_checkpoint, save_checkpoint, write_npz_atomic
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
@@ -602,13 +602,7 @@ def save_policy_snapshot(run_dir: Path, members: list, iteration: int) -> Path:
         arrays[_flat_key(spec.label, spec.seed, "lam")] = np.asarray(lam)
     path = snapshot_path(run_dir, iteration)
     path.parent.mkdir(exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    write_npz_atomic(path, arrays)
     return path
 
 
