@@ -49,8 +49,9 @@ def _run_dirs(path: Path) -> tuple[list[Path], bool]:
     return [path], False
 
 
-def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
-    """Re-evaluate every policy of the run / sweep at PATH (one compiled, vmapped program)."""
+def reevaluate(path: Path, episodes: int | None = None, source: str | None = None) -> list[Path]:
+    """Re-evaluate every policy of the run / sweep at PATH (one compiled, vmapped program); ``source``
+    names where the policies came from in the progress line (default PATH)."""
     from mipriv.audit import load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
@@ -81,7 +82,7 @@ def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
     stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *params)
     keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), 2**31 - 1) for _, _, seed, _ in entries])
     print(f"[{cfg.name}] evaluating {len(entries)} saved polic{'y' if len(entries) == 1 else 'ies'} "
-          f"({n} episodes each) from {path}", file=sys.stderr)
+          f"({n} episodes each) from {source or path}", file=sys.stderr)
     t0 = time.time()
     evaluation = jax.device_get(jax.jit(evaluate_members(lambda p, k: algo.evaluate(p, k, n, keep), getattr(algo, "eval_chunk", 0)))(stacked, keys))
     print(f"[{cfg.name}] evaluated in {time.time() - t0:.1f}s", file=sys.stderr)
@@ -256,7 +257,7 @@ def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, ep
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     try:
         block = _snapshot_run_dir(run_dir, iteration, tmp)
-        reevaluate(tmp, episodes)
+        reevaluate(tmp, episodes, source=f"{run_dir}'s snapshot at iteration {iteration}")
         results = json.loads((tmp / RESULTS).read_text())
         # what reevaluate kept as "previous" is the source run's numbers for its final policy
         done = results.pop("reevaluation")

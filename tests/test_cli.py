@@ -267,7 +267,7 @@ def test_evaluate_rewrites_a_sweeps_results_keeping_what_it_replaced(tmp_path):
     assert bad.returncode == 2 and "neither a completed run" in bad.stderr
 
 
-def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the_run(tmp_path):
+def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the_run(tmp_path, capsys):
     """Every checkpoint keeps the members' parameters and lambda (RUN/snapshots/); `mipriv evaluate
     RUN --at N` evaluates that policy into RUN/snapshots/at-N with metrics up to N, leaves RUN alone,
     and plots / reports do not take it for a run. At the last checkpoint it reproduces the run."""
@@ -293,6 +293,8 @@ def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the
 
     early = mipriv("evaluate", str(run), "--at", "100")
     assert early.returncode == 0, early.stderr
+    # the progress line names the snapshot, not the hidden folder it is built in
+    assert "snapshot at iteration 100" in early.stderr and "/.at-100." not in early.stderr, early.stderr
     out = run / "snapshots" / "at-100"
     results = json.loads((out / "results.json").read_text())
     assert results["snapshot"]["iteration"] == 100 and results["snapshot"]["final_iteration"] == 200
@@ -306,27 +308,30 @@ def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the
     assert (run / "results.json").read_text() == before
     assert run in completed_runs(root) and not any("snapshots" in str(r) for r in completed_runs(root))
 
-    for args, message in [(("--at", "150"), "it has: 100, 200"), (("--out", "x"), "--out goes with --at")]:
-        bad = mipriv("evaluate", str(run), *args)
-        assert bad.returncode == 2 and message in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
-    bad = mipriv("evaluate", str(root), "--at", "100")
-    assert bad.returncode == 2 and "name a member directory" in bad.stderr
-    bad = mipriv("evaluate", str(out), "--at", "100")
-    assert bad.returncode == 2 and "itself a snapshot" in bad.stderr
+    # bad input: exit 2 with one error line (in-process: the same main() the subprocesses run; the
+    # messages come before anything is compiled)
+    def refused(*args, message):
+        capsys.readouterr()
+        code, err = main(["evaluate", *map(str, args)]), capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if ln.startswith("mipriv: error:")]
+        assert code == 2 and len(lines) == 1 and message in lines[0] and "Traceback" not in err, err
+
+    refused(run, "--at", "150", message="it has: 100, 200")
+    refused(run, "--out", "x", message="--out goes with --at")
+    refused(root, "--at", "100", message="name a member directory")
+    refused(out, "--at", "100", message="itself a snapshot")
     # --out: never another run's directory, nor where a sweep or run would take it for its own
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "status.json").write_text("{}")
     for where, message in [(tmp_path / "busy", "is not empty and is not an earlier evaluation"),
                            (root / "x", "inside the sweep directory"), (run / "x", "inside the run")]:
-        bad = mipriv("evaluate", str(run), "--at", "100", "--out", str(where))
-        assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+        refused(run, "--at", "100", "--out", where, message=message)
     assert (tmp_path / "busy" / "status.json").read_text() == "{}" and not (root / "x").exists()
     # an unreadable snapshot: one line, nothing half-made left behind
     snap = run / "snapshots" / "params-000000200.npz"
     good = snap.read_bytes()
     snap.write_bytes(b"junk")
-    bad = mipriv("evaluate", str(run), "--at", "200")
-    assert bad.returncode == 2 and "cannot be read" in bad.stderr and "Traceback" not in bad.stderr
+    refused(run, "--at", "200", message="cannot be read")
     assert sorted(p.name for p in (run / "snapshots").iterdir() if p.is_dir()) == ["at-100"]
     snap.write_bytes(good)
     # an arm the snapshot holds no policy of (a baseline) is left out, not shown with final numbers;
