@@ -335,6 +335,12 @@ class ReparamMIConfig:
     # eps 0.001 fooled its training predictor (it read 0.023 nats where a fine-tuned one read 0.135,
     # RESULTS.md session 29): a faster adversary for short runs
     predictor_lr: Optional[float] = None
+    # what the training predictor reads: 'window' = the k actions a_{t-k:t} (Algorithm 3, the paper);
+    # 'episode' = the episode's whole action prefix a_{1:t}, the k unrolled actions after the start
+    # state's recorded ones (the gradient still flows through the k unrolled steps only). Built because
+    # k = 10 windows of the split pusher told u ~0.09 nats where the whole history told ~0.6 (RESULTS.md,
+    # session 26): the window bound is not the full-trajectory MI the evaluation measures
+    context: str = "window"
     kp: float = 1.0
     ki: float = 0.1
     kd: float = 0.001
@@ -577,6 +583,10 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.predictor_lr must be > 0 or null (train.lr, the paper), got {m.predictor_lr}")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
+    if m.context not in ("window", "episode"):
+        raise UserError(f"mi.context must be 'window' (Algorithm 3) or 'episode', got {m.context!r}")
+    if m.context == "episode" and (m.predictor_every != 1 or m.grad_norm_ks):
+        raise UserError("mi.context=episode does not yet combine with mi.predictor_every > 1 or mi.grad_norm_ks")
     if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):
         raise UserError("ppo.gamma and ppo.gae_lambda must be in [0, 1]")
     if p.clip_eps <= 0 or p.max_grad_norm <= 0 or p.reward_scaling <= 0:

@@ -137,6 +137,70 @@ def test_truncated_mi_gradient_is_pathwise_through_the_dynamics():
     np.testing.assert_allclose(float(g_w[0, 4]), float(fd), rtol=0.05, atol=1e-4)
 
 
+def test_episode_env_with_history_records_the_episodes_actions():
+    """keep_history: row t of the state's history is the action taken at step t of this episode, later
+    rows zero; an auto-reset clears it; history_from is t0 for an episode begun part-way, then 0."""
+    env = EpisodeEnv(ToyTurning(), horizon=3).with_history()
+    es = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2), jnp.asarray([0, 1], jnp.int32))
+    assert es.history.shape == (2, 3, 2) and es.history_from.tolist() == [0, 1]
+    step = jax.jit(jax.vmap(env.step))
+    acts = [jnp.full((2, 2), 0.1 * (i + 1)) for i in range(4)]
+    es, _ = step(es, acts[0])  # env 0 at t 0, env 1 at t 1
+    np.testing.assert_allclose(np.asarray(es.history[0]), [[0.1, 0.1], [0, 0], [0, 0]])
+    np.testing.assert_allclose(np.asarray(es.history[1]), [[0, 0], [0.1, 0.1], [0, 0]])
+    es, _ = step(es, acts[1])  # env 1 reaches T = 3: auto-reset
+    np.testing.assert_allclose(np.asarray(es.history[0]), [[0.1, 0.1], [0.2, 0.2], [0, 0]], rtol=1e-6)
+    assert float(jnp.abs(es.history[1]).max()) == 0 and es.history_from.tolist() == [0, 0]
+    es, _ = step(es, acts[2])
+    np.testing.assert_allclose(np.asarray(es.history[1]), [[0.3, 0.3], [0, 0], [0, 0]], rtol=1e-6)
+    assert EpisodeEnv(ToyTurning(), horizon=3).reset(jax.random.PRNGKey(0)).history is None  # off by default
+
+
+def test_prefix_mi_term_scores_u_from_the_recorded_actions_then_the_unrolled_ones():
+    """mi.context=episode: the MI term's log p(u | .) at the unroll's step t0 + c is the predictor's on
+    the whole prefix (recorded a_0..a_{t0-1}, then the c + 1 unrolled actions), which differs from
+    the window's; d I / d phi is finite, non-zero, and flows through the unrolled actions only."""
+    from mipriv.estimators.predictor import predictor_log_prob, truncated_mi_estimate
+    from mipriv.estimators.reparameterized import prefix_log_prob
+
+    env = ToyTurning()
+    T, k, r = 10, 3, 4
+    pred = CausalTransformerPredictor(num_u=2, horizon=T, d_model=8, num_heads=2, num_layers=1)
+    psi = with_random_predictor_head(pred.init(jax.random.PRNGKey(0), jnp.zeros((1, k, 2)), jnp.zeros((1, k), jnp.int32)),
+                                     jax.random.PRNGKey(1))
+    starts = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), r))
+    u, t0 = starts.info["u"], jnp.asarray([0, 2, 5, 8], jnp.int32)  # the last unroll runs past T
+    recorded = jax.random.uniform(jax.random.PRNGKey(5), (r, T, 2), minval=-1, maxval=1)
+    history = recorded * (jnp.arange(T)[None, :, None] < t0[:, None, None])
+    w = 0.3 * jax.random.normal(jax.random.PRNGKey(4), (2, 5))
+
+    def mi(w, history, context=True):
+        policy = lambda obs, zeta: jnp.tanh(w @ obs + 0.1 * zeta)
+        extra = {"history": history, "valid": jnp.asarray([1.0, 1.0, 1.0, 0.0])} if context else {}
+        return truncated_mi_term(env, policy, pred.apply, psi, starts, t0, u, k, T, 2, jax.random.PRNGKey(3), **extra)
+
+    value, (actions, t_index, mask) = jax.jit(mi)(w, history)
+    np.testing.assert_array_equal(np.asarray(mask), [[1, 1, 1], [1, 1, 1], [1, 1, 1], [0, 0, 0]])  # valid = 0
+    expect = np.zeros((r, k))
+    for i in range(r):
+        for c in range(k):
+            t = int(t0[i]) + c
+            if t >= T:
+                continue
+            prefix = jnp.concatenate([history[i, :t0[i]], actions[i, :c + 1]])  # a_0 .. a_t
+            expect[i, c] = float(predictor_log_prob(pred.apply, psi, prefix[None], jnp.arange(t + 1)[None], u[i:i + 1])[0, -1])
+    got = np.asarray(prefix_log_prob(pred.apply, psi, history, actions, t_index, u))
+    live = np.asarray(t_index) < T
+    np.testing.assert_allclose(got[live], expect[live], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(float(value), float(truncated_mi_estimate(jnp.asarray(got), -jnp.log(2.0), mask)),
+                               rtol=1e-5, atol=1e-7)
+    window = np.asarray(predictor_log_prob(pred.apply, psi, actions, t_index, u))
+    assert np.abs(got[1:3] - window[1:3]).max() > 1e-3  # the recorded prefix changes the reading
+    g_w, g_h = jax.jit(jax.grad(lambda w, h: mi(w, h)[0], argnums=(0, 1)))(w, history)
+    assert np.all(np.isfinite(np.asarray(g_w))) and float(jnp.linalg.norm(g_w)) > 0
+    assert float(jnp.abs(g_h).max()) == 0.0  # the recorded actions are data
+
+
 def _member(lam0=0.0, eps=0.0, dual_lr=0.0):
     from mipriv.algorithms.score_pg import Member
 
@@ -365,6 +429,46 @@ def test_mi_predictor_lr_scales_the_predictors_step_alone():
         np.testing.assert_array_equal(a, c)
     with pytest.raises(UserError, match="mi.predictor_lr must be > 0"):
         validate_robotics(toy_cfg(**{"mi.predictor_lr": 0.0}))
+
+
+def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix():
+    """mi.context=episode in MI-PPO: the env states record the episode's actions; the predictor's batch
+    (prefix_batch) is each env's episode at the batch start, recorded actions then the batch's, which
+    where the episode runs on past the batch is what the env itself recorded by its end, and masks
+    the batch's steps of that episode only; a few iterations train (finite, the predictor fits, the
+    MI term reads and moves the policy). Refused: another context, or one with predictor_every /
+    grad_norm_ks."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.config import validate_robotics
+    from mipriv.errors import UserError
+
+    cfg = toy_cfg(**{"mi.context": "episode", "train.epochs": 4, "train.log_every": 4, "ppo.num_envs": 16})
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)  # horizon 8, 4 steps per batch
+    member = _member(lam0=1.0)
+    state = jax.jit(algo.init)(member)
+    assert state.env_state.history.shape == (16, 8, 2)
+    state, metrics, _ = jax.jit(algo.run_chunk)(state, member)
+    m = jax.device_get(metrics)
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in m.values())
+    assert np.all(np.asarray(m["loss_predictor"])[2:] > 0.1) and np.all(np.asarray(m["mi_grad_norm"])[2:] > 0), m
+    starts = state.env_state
+    assert np.all(np.asarray(starts.history_from) == 0)  # 4 iterations: every env is in a full episode
+    end, tr = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))(state)
+    seq, mask = (np.asarray(x) for x in jax.jit(algo.prefix_batch)(tr, starts))
+    t0, done = np.asarray(starts.t), np.asarray(tr.done)
+    for n in range(16):
+        steps = int(np.argmax(done[:, n])) + 1 if done[:, n].any() else 4  # the batch's steps in that episode
+        np.testing.assert_array_equal(np.nonzero(mask[n])[0], t0[n] + np.arange(steps))
+        np.testing.assert_array_equal(seq[n, :t0[n]], np.asarray(starts.history[n, :t0[n]]))
+        np.testing.assert_array_equal(seq[n, t0[n]:t0[n] + steps], np.asarray(tr.action[:steps, n]))
+        assert not seq[n, t0[n] + steps:].any()
+        if steps == 4 and not done[:, n].any():  # still running: the env's own record agrees
+            np.testing.assert_array_equal(seq[n], np.asarray(end.history[n]))
+    assert (done.any(0)).any() and (~done.any(0)).any()  # both cases were seen
+    for bad, message in [({"mi.context": "full"}, "mi.context must be 'window'"),
+                         ({"mi.context": "episode", "mi.grad_norm_ks": [1]}, "does not yet combine")]:
+        with pytest.raises(UserError, match=message):
+            validate_robotics(toy_cfg(**bad))
 
 
 def test_batch_kl_estimates_the_closed_form_gaussian_kl():

@@ -235,9 +235,12 @@ class MIPPO:
     MI_QUANTITY = "mean I(a_1:t;u_t)"  # full-trajectory MI from a fresh held-out predictor
 
     def __init__(self, env, cfg):
-        self.env = env  # EpisodeEnv
-        self.cfg = cfg
         p, m = cfg.ppo, cfg.mi
+        # mi.context=episode: the training predictor reads the episode's whole action prefix, which
+        # the env states then record
+        self.context = str(m.context) if m.enabled else "window"
+        self.env = env.with_history() if self.context == "episode" else env  # EpisodeEnv
+        self.cfg = cfg
         self.T = int(env.horizon)
         self.A = int(env.action_size)
         self.O = int(env.obs_size)
@@ -367,8 +370,9 @@ class MIPPO:
         n = starts.t.shape[0]
         idx = jax.random.randint(k_idx, (self.r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
+        prefix = {"history": s.history, "valid": (s.history_from == 0)} if self.context == "episode" else {}
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
-                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat)
+                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, **prefix)
         return mi
 
     def mi_curve(self, net, norm, psi, starts, key):
@@ -379,10 +383,13 @@ class MIPPO:
         return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
                                   s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat)
 
-    def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None):
+    def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, starts=None):
         """L_psi: NLL of u on ``windows`` (default W) windows (a_{t..t+k-1}, t) of the batch ``mb``
         [L, n]; positions after an episode boundary inside a window are masked (their u belongs to
-        another episode)."""
+        another episode). mi.context=episode: on the n envs' whole action prefixes instead
+        (:meth:`prefix_predictor_loss`; ``starts``: their states at the unroll's start)."""
+        if self.context == "episode":
+            return self.prefix_predictor_loss(psi, mb, starts, key)
         k_env, k_off, k_drop = jax.random.split(key, 3)
         n = mb.t.shape[1]
         windows = self.W if windows is None else int(windows)
@@ -397,6 +404,27 @@ class MIPPO:
         mask = (ts == ts[:, :1] + jnp.arange(self.k)[None]).astype(jnp.float32)
         train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": k_drop})
         return predictor_nll(train_apply, psi, acts, ts, us, mask)
+
+    def prefix_batch(self, mb: Transition, starts):
+        """(actions float [n, T, A], mask float [n, T]) of mi.context=episode's predictor: each env's
+        episode at the batch's start (``starts``: the envs' states there), its recorded actions then
+        the batch ``mb`` [L, n]'s up to the episode's end; mask = the steps the batch took in it, or
+        none where that episode began part-way (no full history)."""
+        keep = jnp.concatenate([jnp.ones_like(mb.done[:1]), jnp.cumprod(1.0 - mb.done, axis=0)[:-1]])  # [L, n]
+        rows = jnp.where(keep > 0, mb.t, self.T)  # steps of a later episode: row T, dropped
+        fill = lambda h, a, r: h.at[r].set(a, mode="drop")
+        seq = jax.vmap(fill, in_axes=(0, 1, 1))(starts.history, mb.action, rows)  # [n, T, A]
+        mask = jax.vmap(lambda r: jnp.zeros((self.T,)).at[r].set(1.0, mode="drop"), in_axes=1)(rows)
+        return seq, mask * (starts.history_from == 0).astype(mask.dtype)[:, None]
+
+    def prefix_predictor_loss(self, psi, mb: Transition, starts, key):
+        """L_psi of mi.context=episode: NLL of u at each step t that the batch ``mb`` [L, n] took in the
+        episode each env was in at its start, the predictor reading that episode's actions a_{1:t}
+        (:meth:`prefix_batch`). Each (episode, t) is trained on once, as with windows."""
+        seq, mask = self.prefix_batch(mb, starts)
+        positions = jnp.broadcast_to(jnp.arange(self.T, dtype=jnp.int32), mask.shape)
+        train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": key})
+        return predictor_nll(train_apply, psi, seq, positions, mb.u[0], mask)
 
     # ------------------------------------------------------------------ update
     def update(self, state: TrainState, member, unroll: bool = True):
@@ -437,14 +465,14 @@ class MIPPO:
             grads = {"policy": g[0], "value": g[1], "predictor": jax.tree.map(jnp.zeros_like, params["predictor"])}
             lam = pid.lam
             mi = l_psi = mi_gn = jnp.zeros(())
+            starts = jax.tree.map(lambda x: x[idx], start_states)
             if self.mi_on and with_psi:  # the predictor's likelihood (every step by default), the unrolls on MI steps
                 data, windows = (mb, self.W) if pe == 1 else (tr, self.W * pe)  # predictor_every: the whole batch
                 l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], data, k_psi,
-                                                                                   windows)
+                                                                                   windows, starts)
             g_mi = held
             mi_ok = jnp.asarray(True)
             if with_mi:
-                starts = jax.tree.map(lambda x: x[idx], start_states)
                 mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi)
                 fault = jnp.where(state.iteration == self.cfg.debug.nan_mi_at_iteration, jnp.nan, 1.0)  # tests
                 mi, g_mi = mi * fault, jax.tree.map(lambda x: x * fault, g_mi)

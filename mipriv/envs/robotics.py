@@ -44,6 +44,7 @@ the MI term (Algorithm 3) use the un-wrapped env's ``step`` and mask after ``don
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any, Optional
 
@@ -244,25 +245,43 @@ class EpisodeState:
     first: Any  # the episode's first physics state, restored on auto-reset
     first_obs: jax.Array
     key: jax.Array  # draws the next episode's u
+    # with keep_history (mi.context=episode): the episode's actions so far, float [T, A] (row t = the
+    # action taken at step t, zeros from t on), and the step it began recording at (t0 for an episode
+    # started part-way, whose earlier rows are unknown; 0 after every auto-reset). None otherwise.
+    history: Any = None
+    history_from: Any = None
 
 
 class EpisodeEnv:
-    """Time limit T and auto-reset that redraws u (one env; vmap it for many)."""
+    """Time limit T and auto-reset that redraws u (one env; vmap it for many). ``keep_history``:
+    the state also records the episode's actions (:class:`EpisodeState`.history), which a
+    predictor of u from the whole prefix a_{1:t} reads (``mi.context=episode``)."""
 
-    def __init__(self, env, horizon: int):
+    def __init__(self, env, horizon: int, keep_history: bool = False):
         self.env = env
         self.horizon = int(horizon)
+        self.keep_history = bool(keep_history)
         self.num_u = env.num_u
         # (Brax's observation_size runs an eager reset, slow on MJX; tracing shapes is enough)
         self.obs_size = int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
         self.dt = float(env.dt)
         self.action_size = int(env.action_size)
 
+    def with_history(self) -> "EpisodeEnv":
+        """The same env, its states recording the episode's actions."""
+        other = copy.copy(self)
+        other.keep_history = True
+        return other
+
     def reset(self, key, t0=0) -> EpisodeState:
         """A fresh episode; ``t0`` > 0 starts it part-way (desynchronises parallel envs)."""
         k_env, k_next = jax.random.split(key)
         s = self.env.reset(k_env)
-        return EpisodeState(s, jnp.asarray(t0, jnp.int32), s.pipeline_state, s.obs, k_next)
+        t0 = jnp.asarray(t0, jnp.int32)
+        if not self.keep_history:
+            return EpisodeState(s, t0, s.pipeline_state, s.obs, k_next)
+        return EpisodeState(s, t0, s.pipeline_state, s.obs, k_next,
+                            jnp.zeros((self.horizon, self.action_size), jnp.float32), t0)
 
     def step(self, es: EpisodeState, action):
         """(next state, transition): transition has the pre-reset next obs ``final_obs``, reward,
@@ -279,7 +298,13 @@ class EpisodeEnv:
         nxt = jax.tree.map(lambda a, b: jnp.where(done > 0, a, b), restart, s)
         trans = {"final_obs": s.obs, "reward": s.reward, "terminal": terminal, "truncated": truncated,
                  "done": done, "u": es.env.info["u"], "t": es.t}
-        new = EpisodeState(nxt, jnp.where(done > 0, 0, t), es.first, es.first_obs, jnp.where(done > 0, k_next, es.key))
+        history = history_from = None
+        if self.keep_history:
+            recorded = es.history.at[es.t].set(jnp.asarray(action, jnp.float32), mode="drop")
+            history = jnp.where(done > 0, jnp.zeros_like(recorded), recorded)
+            history_from = jnp.where(done > 0, 0, es.history_from)
+        new = EpisodeState(nxt, jnp.where(done > 0, 0, t), es.first, es.first_obs, jnp.where(done > 0, k_next, es.key),
+                           history, history_from)
         return new, trans
 
 

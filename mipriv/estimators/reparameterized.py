@@ -76,16 +76,43 @@ def unroll_batch(env, policy_action, starts, t0, k: int, horizon: int, key, rema
     return jax.vmap(lambda s, t, kk: unroll_actions(env, policy_action, s, t, k, horizon, kk, remat))(starts, t0, keys)
 
 
+def with_prefix(history, actions, t_index):
+    """The episode's action sequence float [T, A] seen at the unroll's last step: the start state's
+    recorded rows (< t0; later rows are zero) with the k unrolled actions written at rows ``t_index``
+    (those >= T dropped). The recorded rows are data (stop-gradient); d/d phi flows through the
+    unrolled ones only."""
+    return jax.lax.stop_gradient(history).at[t_index].set(actions, mode="drop")
+
+
+def prefix_log_prob(predictor_apply, params, history, actions, t_index, u):
+    """log p_psi(u | a_{1:t}) float [r, k] at the unroll's positions t = t_index [r, k], the predictor
+    reading the whole prefix (:func:`with_prefix` of ``history`` [r, T, A]); its causal mask keeps
+    the zero rows after t out of position t's prediction."""
+    T = history.shape[-2]
+    seq = jax.vmap(with_prefix)(history, actions, t_index)  # [r, T, A]
+    positions = jnp.broadcast_to(jnp.arange(T, dtype=jnp.int32), seq.shape[:-1])
+    log_p = predictor_log_prob(predictor_apply, params, seq, positions, u)  # [r, T]
+    return jnp.take_along_axis(log_p, jnp.clip(t_index, 0, T - 1), axis=-1)
+
+
 def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, starts, t0, u, k: int, horizon: int,
-                      num_u: int, key, remat: bool = False):
+                      num_u: int, key, remat: bool = False, history=None, valid=None):
     """Algorithm 3's approximate MI I over r rollouts (scalar), and the rollouts' (actions, t, mask).
 
     ``starts`` is a batch [r] of un-wrapped env states, ``t0`` int [r] their timesteps and
     ``u`` int [r] their sensitive values; p(u) is the uniform prior 1/num_u (u is drawn fairly
-    at every reset in both robotics envs)."""
+    at every reset in both robotics envs). ``history`` float [r, T, A] (``mi.context=episode``):
+    the episode's actions before each start; the predictor then scores u from the whole prefix
+    a_{1:t} (:func:`prefix_log_prob`) instead of the unroll's actions alone, and ``valid`` float [r]
+    weights out starts whose history is incomplete (an episode begun part-way)."""
     actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, k, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
-    log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, k]
+    if history is None:
+        log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, k]
+    else:
+        log_p = prefix_log_prob(predictor_apply, params, history, actions, t_index, u)
+    if valid is not None:
+        mask = mask * jnp.asarray(valid, mask.dtype)[:, None]
     mi = truncated_mi_estimate(log_p, -jnp.log(float(num_u)), mask)
     return mi, (actions, t_index, mask)
 
