@@ -324,7 +324,9 @@ def bench_mi_parts(label, experiment, overrides, rs, repeats=5):
     row["collect"] = timed(jax.jit(algo.collect), state.policy_params, state.critic_params, state.env_state, key)
     row["ppo_grad"] = timed(jax.jit(jax.grad(lambda a, b: algo.ppo_loss(a, b, norm, mb, adv, adv)[0], argnums=(0, 1))),
                             net, state.critic_params)
-    row["predictor_grad"] = timed(jax.jit(jax.grad(lambda psi: algo.predictor_loss(psi, mb, key))), state.predictor_params)
+    episodes = (starts, starts) if algo.context == "episode" else None  # (the end states' shapes are the same)
+    row["predictor_grad"] = timed(jax.jit(jax.grad(lambda psi: algo.predictor_loss(psi, mb, key, episodes=episodes))),
+                                  state.predictor_params)
     row["mi_grad"] = {}
     for r in rs:
         algo.r = int(r)  # read at trace time: a fresh jit per r

@@ -433,11 +433,12 @@ def test_mi_predictor_lr_scales_the_predictors_step_alone():
 
 def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix():
     """mi.context=episode in MI-PPO: the env states record the episode's actions; the predictor's batch
-    (prefix_batch) is each env's episode at the batch start, recorded actions then the batch's, which
-    where the episode runs on past the batch is what the env itself recorded by its end, and masks
-    the batch's steps of that episode only; a few iterations train (finite, the predictor fits, the
-    MI term reads and moves the policy). Refused: another context, or one with predictor_every /
-    grad_norm_ks."""
+    (prefix_batch) is each env's episode at the batch start, recorded actions then the batch's (which,
+    where the episode runs on past the batch, is what the env itself recorded by its end), masked to
+    the batch's steps in it and not at all where it began part-way; then the episode an env began in
+    the batch, as the env recorded it by the batch's end. A few iterations train (finite, the
+    predictor has data, the MI term moves the policy). Refused: another
+    context, or one with predictor_every / grad_norm_ks."""
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.config import validate_robotics
     from mipriv.errors import UserError
@@ -445,28 +446,44 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
     cfg = toy_cfg(**{"mi.context": "episode", "train.epochs": 4, "train.log_every": 4, "ppo.num_envs": 16})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)  # horizon 8, 4 steps per batch
     member = _member(lam0=1.0)
+    collect = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))
+    batch = jax.jit(algo.prefix_batch)
+
+    def check(starts, end, tr):
+        seq, mask, u = (np.asarray(x) for x in batch(tr, starts, end))
+        t0, done, t_end = np.asarray(starts.t), np.asarray(tr.done), np.asarray(end.t)
+        full = np.asarray(starts.history_from) == 0
+        for n in range(16):
+            steps = int(np.argmax(done[:, n])) + 1 if done[:, n].any() else 4  # the batch's steps in that episode
+            np.testing.assert_array_equal(np.nonzero(mask[n])[0], t0[n] + np.arange(steps) if full[n] else [])
+            np.testing.assert_array_equal(seq[n, :t0[n]], np.asarray(starts.history[n, :t0[n]]))
+            np.testing.assert_array_equal(seq[n, t0[n]:t0[n] + steps], np.asarray(tr.action[:steps, n]))
+            assert not seq[n, t0[n] + steps:].any() and u[n] == int(starts.env.info["u"][n])
+            if not done[:, n].any():  # still running: the env's own record agrees; no second episode
+                np.testing.assert_array_equal(seq[n], np.asarray(end.history[n]))
+                assert not mask[16 + n].any()
+            else:  # the episode begun in the batch: all its rows so far
+                np.testing.assert_array_equal(np.nonzero(mask[16 + n])[0], np.arange(t_end[n]))
+                np.testing.assert_array_equal(seq[16 + n], np.asarray(end.history[n]))
+                assert u[16 + n] == int(end.env.info["u"][n])
+        return full, done
+
     state = jax.jit(algo.init)(member)
     assert state.env_state.history.shape == (16, 8, 2)
+    end, tr = collect(state)
+    full, _ = check(state.env_state, end, tr)
+    assert not full.all()  # the first batch: episodes begun part-way (desynchronised clocks) are left out
     state, metrics, _ = jax.jit(algo.run_chunk)(state, member)
     m = jax.device_get(metrics)
     assert all(np.all(np.isfinite(np.asarray(v))) for v in m.values())
-    assert np.all(np.asarray(m["loss_predictor"])[2:] > 0.1) and np.all(np.asarray(m["mi_grad_norm"])[2:] > 0), m
-    starts = state.env_state
-    assert np.all(np.asarray(starts.history_from) == 0)  # 4 iterations: every env is in a full episode
-    end, tr = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))(state)
-    seq, mask = (np.asarray(x) for x in jax.jit(algo.prefix_batch)(tr, starts))
-    t0, done = np.asarray(starts.t), np.asarray(tr.done)
-    for n in range(16):
-        steps = int(np.argmax(done[:, n])) + 1 if done[:, n].any() else 4  # the batch's steps in that episode
-        np.testing.assert_array_equal(np.nonzero(mask[n])[0], t0[n] + np.arange(steps))
-        np.testing.assert_array_equal(seq[n, :t0[n]], np.asarray(starts.history[n, :t0[n]]))
-        np.testing.assert_array_equal(seq[n, t0[n]:t0[n] + steps], np.asarray(tr.action[:steps, n]))
-        assert not seq[n, t0[n] + steps:].any()
-        if steps == 4 and not done[:, n].any():  # still running: the env's own record agrees
-            np.testing.assert_array_equal(seq[n], np.asarray(end.history[n]))
-    assert (done.any(0)).any() and (~done.any(0)).any()  # both cases were seen
+    # the predictor's batch is not empty (its NLL near log 2 this early) and the MI term moves the policy
+    assert np.all(np.asarray(m["loss_predictor"])[1:] > 0.3) and np.all(np.asarray(m["mi_grad_norm"])[1:] > 0), m
+    end, tr = collect(state)
+    full, done = check(state.env_state, end, tr)
+    assert full.all() and done.any(0).any() and (~done.any(0)).any()  # both cases seen
     for bad, message in [({"mi.context": "full"}, "mi.context must be 'window'"),
-                         ({"mi.context": "episode", "mi.grad_norm_ks": [1]}, "does not yet combine")]:
+                         ({"mi.context": "episode", "mi.grad_norm_ks": [1]}, "does not yet combine"),
+                         ({"mi.context": "episode", "mi.predictor_every": 2, "mi.every": 2}, "does not yet combine")]:
         with pytest.raises(UserError, match=message):
             validate_robotics(toy_cfg(**bad))
 

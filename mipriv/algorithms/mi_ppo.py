@@ -60,7 +60,7 @@ import optax
 
 from mipriv.algorithms.score_pg import global_norm, scan_iterations
 from mipriv.estimators.predictor import CausalTransformerPredictor, fit_predictor, heldout_mi, predictor_nll
-from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term
+from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, with_prefix
 from mipriv.lagrange import PIDState, init_pid, pid_update
 
 LOG_2PI = float(jnp.log(2 * jnp.pi))
@@ -368,9 +368,16 @@ class MIPPO:
         k = self.k
         k_idx, k_roll = jax.random.split(key)
         n = starts.t.shape[0]
-        idx = jax.random.randint(k_idx, (self.r,), 0, n)
+        prefix = {}
+        if self.context == "episode":  # drawn among the starts with a full history (all of them after ~T / L iterations)
+            valid = (starts.history_from == 0).astype(jnp.float32)
+            count = jnp.sum(valid)
+            idx = jax.random.choice(k_idx, n, (self.r,), p=jnp.where(count > 0, valid / jnp.maximum(count, 1.0), 1.0 / n))
+        else:
+            idx = jax.random.randint(k_idx, (self.r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
-        prefix = {"history": s.history, "valid": (s.history_from == 0)} if self.context == "episode" else {}
+        if self.context == "episode":
+            prefix = {"history": s.history, "valid": (s.history_from == 0)}
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
                                   s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, **prefix)
         return mi
@@ -383,13 +390,15 @@ class MIPPO:
         return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
                                   s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat)
 
-    def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, starts=None):
+    def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, episodes=None):
         """L_psi: NLL of u on ``windows`` (default W) windows (a_{t..t+k-1}, t) of the batch ``mb``
         [L, n]; positions after an episode boundary inside a window are masked (their u belongs to
         another episode). mi.context=episode: on the n envs' whole action prefixes instead
-        (:meth:`prefix_predictor_loss`; ``starts``: their states at the unroll's start)."""
+        (:meth:`prefix_predictor_loss`; ``episodes`` = (the envs' states at the batch's start, after it))."""
         if self.context == "episode":
-            return self.prefix_predictor_loss(psi, mb, starts, key)
+            if episodes is None:
+                raise ValueError("mi.context=episode: predictor_loss needs episodes=(start states, end states)")
+            return self.prefix_predictor_loss(psi, mb, *episodes, key)
         k_env, k_off, k_drop = jax.random.split(key, 3)
         n = mb.t.shape[1]
         windows = self.W if windows is None else int(windows)
@@ -405,26 +414,31 @@ class MIPPO:
         train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": k_drop})
         return predictor_nll(train_apply, psi, acts, ts, us, mask)
 
-    def prefix_batch(self, mb: Transition, starts):
-        """(actions float [n, T, A], mask float [n, T]) of mi.context=episode's predictor: each env's
-        episode at the batch's start (``starts``: the envs' states there), its recorded actions then
-        the batch ``mb`` [L, n]'s up to the episode's end; mask = the steps the batch took in it, or
-        none where that episode began part-way (no full history)."""
+    def prefix_batch(self, mb: Transition, starts, ends):
+        """(actions float [2n, T, A], mask float [2n, T], u int [2n]) of mi.context=episode's predictor:
+        first each env's episode at the batch's start (``starts``: the envs' states there), its
+        recorded actions then the batch ``mb`` [L, n]'s up to that episode's end, masked to the
+        batch's steps in it (none where it began part-way: no full history); then, for envs whose
+        episode ended in the batch, the one running at its end (``ends``: the states after it), all
+        of whose rows the batch took. So every step is trained on once, as with windows, except those
+        of an episode that began and ended inside one batch (episodes shorter than ppo.unroll_length)."""
         keep = jnp.concatenate([jnp.ones_like(mb.done[:1]), jnp.cumprod(1.0 - mb.done, axis=0)[:-1]])  # [L, n]
         rows = jnp.where(keep > 0, mb.t, self.T)  # steps of a later episode: row T, dropped
-        fill = lambda h, a, r: h.at[r].set(a, mode="drop")
-        seq = jax.vmap(fill, in_axes=(0, 1, 1))(starts.history, mb.action, rows)  # [n, T, A]
+        seq = jax.vmap(with_prefix, in_axes=(0, 1, 1))(starts.history, mb.action, rows)  # [n, T, A]
         mask = jax.vmap(lambda r: jnp.zeros((self.T,)).at[r].set(1.0, mode="drop"), in_axes=1)(rows)
-        return seq, mask * (starts.history_from == 0).astype(mask.dtype)[:, None]
+        mask = mask * (starts.history_from == 0).astype(mask.dtype)[:, None]
+        new_episode = (jnp.max(mb.done, axis=0) > 0) & (ends.history_from == 0)  # [n]
+        mask_end = (jnp.arange(self.T)[None] < ends.t[:, None]) & new_episode[:, None]
+        return (jnp.concatenate([seq, ends.history]), jnp.concatenate([mask, mask_end.astype(mask.dtype)]),
+                jnp.concatenate([mb.u[0], ends.env.info["u"]]))
 
-    def prefix_predictor_loss(self, psi, mb: Transition, starts, key):
-        """L_psi of mi.context=episode: NLL of u at each step t that the batch ``mb`` [L, n] took in the
-        episode each env was in at its start, the predictor reading that episode's actions a_{1:t}
-        (:meth:`prefix_batch`). Each (episode, t) is trained on once, as with windows."""
-        seq, mask = self.prefix_batch(mb, starts)
+    def prefix_predictor_loss(self, psi, mb: Transition, starts, ends, key):
+        """L_psi of mi.context=episode: NLL of u at each step t of the batch ``mb`` [L, n], the predictor
+        reading the episode's actions a_{1:t} (:meth:`prefix_batch`; ``mi.windows`` is not used)."""
+        seq, mask, u = self.prefix_batch(mb, starts, ends)
         positions = jnp.broadcast_to(jnp.arange(self.T, dtype=jnp.int32), mask.shape)
         train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": key})
-        return predictor_nll(train_apply, psi, seq, positions, mb.u[0], mask)
+        return predictor_nll(train_apply, psi, seq, positions, u, mask)
 
     # ------------------------------------------------------------------ update
     def update(self, state: TrainState, member, unroll: bool = True):
@@ -468,8 +482,9 @@ class MIPPO:
             starts = jax.tree.map(lambda x: x[idx], start_states)
             if self.mi_on and with_psi:  # the predictor's likelihood (every step by default), the unrolls on MI steps
                 data, windows = (mb, self.W) if pe == 1 else (tr, self.W * pe)  # predictor_every: the whole batch
+                episodes = (starts, jax.tree.map(lambda x: x[idx], env_state)) if self.context == "episode" else None
                 l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], data, k_psi,
-                                                                                   windows, starts)
+                                                                                   windows, episodes)
             g_mi = held
             mi_ok = jnp.asarray(True)
             if with_mi:
