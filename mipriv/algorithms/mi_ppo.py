@@ -368,7 +368,6 @@ class MIPPO:
         k = self.k
         k_idx, k_roll = jax.random.split(key)
         n = starts.t.shape[0]
-        prefix = {}
         if self.context == "episode":  # drawn among the starts with a full history (all of them after ~T / L iterations)
             valid = (starts.history_from == 0).astype(jnp.float32)
             count = jnp.sum(valid)
@@ -376,8 +375,7 @@ class MIPPO:
         else:
             idx = jax.random.randint(k_idx, (self.r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
-        if self.context == "episode":
-            prefix = {"history": s.history, "valid": (s.history_from == 0)}
+        prefix = {"history": s.history, "valid": (s.history_from == 0)} if self.context == "episode" else {}
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
                                   s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, **prefix)
         return mi
