@@ -1,0 +1,17 @@
+- ~arms.unconstrained
+- arms.constrained.eps=[0.001]
+- env.ball_layout=split
+- mi.every=64
+- mi.hold=true
+- mi.rollouts=512
+- mi.num_layers=2
+- mi.d_model=64
+- mi.predictor_lr=1e-3
+- ppo.target_kl=0.1
+- seed=0
+- train.epochs=300
+- train.time_limit_s=6600
+- train.log_every=10
+- checkpoint_every=25
+- eval.episodes=1024
+- hydra.run.dir=outputs/s33_plr1e-3_tkl0.1_seed0
