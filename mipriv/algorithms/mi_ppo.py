@@ -375,7 +375,7 @@ class MIPPO:
         else:
             idx = jax.random.randint(k_idx, (self.r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
-        prefix = {"history": s.history, "valid": (s.history_from == 0)} if self.context == "episode" else {}
+        prefix = {"history": s.history, "valid": valid[idx]} if self.context == "episode" else {}
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
                                   s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, **prefix)
         return mi
@@ -425,7 +425,7 @@ class MIPPO:
         seq = jax.vmap(with_prefix, in_axes=(0, 1, 1))(starts.history, mb.action, rows)  # [n, T, A]
         mask = jax.vmap(lambda r: jnp.zeros((self.T,)).at[r].set(1.0, mode="drop"), in_axes=1)(rows)
         mask = mask * (starts.history_from == 0).astype(mask.dtype)[:, None]
-        new_episode = (jnp.max(mb.done, axis=0) > 0) & (ends.history_from == 0)  # [n]
+        new_episode = jnp.max(mb.done, axis=0) > 0  # [n] (an auto-reset's episode always has its full history)
         mask_end = (jnp.arange(self.T)[None] < ends.t[:, None]) & new_episode[:, None]
         return (jnp.concatenate([seq, ends.history]), jnp.concatenate([mask, mask_end.astype(mask.dtype)]),
                 jnp.concatenate([mb.u[0], ends.env.info["u"]]))
