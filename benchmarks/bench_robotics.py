@@ -71,6 +71,8 @@ def parse(argv=None):
                    "small_predictor:mi.k={k};mi.every=32;mi.hold=true;mi.rollouts=512;mi.num_layers=2;mi.d_model=64",
                    help="LABEL:override;...|... for the mi_parts part (our PPO's size as in the ours part; an item "
                         "r=R1,R2 sets that variant's own r list)")
+    p.add_argument("--parts-experiment", default="ant",
+                   help="the mi_parts part's experiment (e.g. pusher, with --ours-size '' for its own PPO sizes)")
     p.add_argument("--parts-r", default="128,512,4096", help="rollouts r of the MI unrolls timed by the mi_parts part")
     p.add_argument("--parts-repeats", type=int, default=5, help="timed runs per piece (0: compile and cost analysis only)")
     p.add_argument("--out", default="", help="write all numbers as JSON here")
@@ -318,7 +320,7 @@ def bench_mi_parts(label, experiment, overrides, rs, repeats=5):
             out["median_ms"] = 1e3 * float(np.median(ts))
         return out
 
-    row = {"part": "mi_parts", "label": label, "overrides": overrides, "envs": algo.N, "unroll": algo.L,
+    row = {"part": "mi_parts", "label": label, "experiment": experiment, "overrides": overrides, "envs": algo.N, "unroll": algo.L,
            "minibatch_envs": n_mb, "steps_per_iteration": algo.epochs_per_batch * algo.M, "k": algo.k,
            "windows": algo.W, "every": algo.mi_every}
     row["collect"] = timed(jax.jit(algo.collect), state.policy_params, state.critic_params, state.env_state, key)
@@ -434,7 +436,7 @@ def main(argv=None):
                 label, _, extra = variant.partition(":")
                 over = [o for o in extra.format(k=args.ours_mi_k).split(";") if o]
                 own = [o for o in over if o.startswith("r=")]  # "r=512,1024": this variant's own r list
-                attempt(bench_mi_parts, label, "ant", base + [o for o in over if not o.startswith("r=")],
+                attempt(bench_mi_parts, label, args.parts_experiment, base + [o for o in over if not o.startswith("r=")],
                         [int(x) for x in own[-1][2:].split(",")] if own else rs, args.parts_repeats)
         elif part == "compile":
             base = [o for o in args.compile_base.split(";") if o]
@@ -459,7 +461,7 @@ def main(argv=None):
         elif r["part"] == "mi_parts":
             ms = lambda d: (f"{d['median_ms']:.1f}" if "median_ms" in d else "-") + f" ({d['gflops']:.3g} GF)"
             mi = ", ".join(f"r={r_}: {ms(d)}" for r_, d in r["mi_grad"].items())
-            print(f"| MI pieces {r['label']} | ant x{r['envs']} | | | ms: collect {ms(r['collect'])}, ppo grad {ms(r['ppo_grad'])}, "
+            print(f"| MI pieces {r['label']} | {r['experiment']} x{r['envs']} | | | ms: collect {ms(r['collect'])}, ppo grad {ms(r['ppo_grad'])}, "
                   f"predictor grad {ms(r['predictor_grad'])} (x{r['steps_per_iteration']}), MI unroll grad {mi} |")
         elif r["part"] == "grad":
             print(f"| grad k={r['k']} | {r['env']} x{r['envs']} | {r['backend']} | | finite {r['finite']}, "

@@ -341,6 +341,11 @@ class ReparamMIConfig:
     # k = 10 windows of the split pusher told u ~0.09 nats where the whole history told ~0.6 (RESULTS.md,
     # session 26): the window bound is not the full-trajectory MI the evaluation measures
     context: str = "window"
+    # mi.context=episode: episode prefixes per gradient step for the predictor's likelihood, drawn
+    # among the minibatch's 2n (n envs' current and new episodes) that hold a trained-on step; null:
+    # all 2n. 32 prefixes x T = 100 positions hold about as many trained-on steps as mi.windows'
+    # 256 x k = 10 (all 2n cost ~3.4x a pusher iteration on a 2-core CPU, RESULTS.md session 33)
+    sequences: Optional[int] = 32
     kp: float = 1.0
     ki: float = 0.1
     kd: float = 0.001
@@ -585,6 +590,8 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if m.context not in ("window", "episode"):
         raise UserError(f"mi.context must be 'window' (Algorithm 3) or 'episode', got {m.context!r}")
+    if m.sequences is not None and not m.sequences >= 1:
+        raise UserError(f"mi.sequences must be >= 1 or null (all of the minibatch's episode prefixes), got {m.sequences}")
     if m.context == "episode" and (m.predictor_every != 1 or m.grad_norm_ks):
         raise UserError("mi.context=episode does not yet combine with mi.predictor_every > 1 or mi.grad_norm_ks")
     if not (0.0 <= p.gamma <= 1.0 and 0.0 <= p.gae_lambda <= 1.0):

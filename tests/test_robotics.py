@@ -488,6 +488,48 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
             validate_robotics(toy_cfg(**bad))
 
 
+def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
+    """mi.context=episode with mi.sequences = S: the predictor's loss is the per-step NLL over S of
+    prefix_batch's 2n prefixes, drawn without replacement among those with a step to train on (the
+    first batch leaves many empty); null, or S = how many have one, gives the whole batch's loss."""
+    from itertools import combinations
+
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.config import validate_robotics
+    from mipriv.errors import UserError
+    from mipriv.estimators.predictor import predictor_log_prob
+
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"mi.context": "episode", "mi.sequences": None,
+                                                         "mi.dropout": 0.0, "ppo.num_envs": 16}))
+    state = jax.jit(algo.init)(_member())
+    end, tr = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))(state)
+    leaves, tree = jax.tree_util.tree_flatten(state.predictor_params)  # a predictor that tells the prefixes apart
+    psi = tree.unflatten([x + 0.5 * jax.random.normal(jax.random.PRNGKey(i), x.shape) for i, x in enumerate(leaves)])
+    starts = state.env_state
+    seq, mask, u = algo.prefix_batch(tr, starts, end)
+    pos = jnp.broadcast_to(jnp.arange(8), mask.shape)
+    logp = predictor_log_prob(lambda p, a, t: algo.predictor.apply(p, a, t, deterministic=True), psi, seq, pos, u)
+    nll, count = np.asarray(-jnp.sum(logp * mask, 1)), np.asarray(jnp.sum(mask, 1))
+    valid = np.nonzero(count > 0)[0]
+    assert 3 < len(valid) < 32, len(valid)
+
+    def loss(S, seed):
+        algo.S = S  # read at trace time
+        return float(jax.jit(lambda k: algo.prefix_predictor_loss(psi, tr, starts, end, k))(jax.random.PRNGKey(seed)))
+
+    whole = nll.sum() / count.sum()
+    for S in (None, len(valid)):
+        np.testing.assert_allclose([loss(S, 0), loss(S, 1)], whole, rtol=1e-5)
+    assert np.ptp(nll[valid] / count[valid]) > 0.05  # the prefixes' losses differ, so the draw shows
+    subsets = np.array([nll[list(c)].sum() / count[list(c)].sum() for c in combinations(valid, 3)])
+    drawn = [loss(3, seed) for seed in range(6)]
+    for v in drawn:  # each is the loss of 3 prefixes with steps (an empty one drawn would leave 2 or fewer)
+        assert np.min(np.abs(subsets - v) / abs(v)) < 1e-5, v
+    assert len({round(v, 6) for v in drawn}) > 1  # drawn afresh per key
+    with pytest.raises(UserError, match="mi.sequences must be >= 1"):
+        validate_robotics(toy_cfg(**{"mi.context": "episode", "mi.sequences": 0}))
+
+
 def test_batch_kl_estimates_the_closed_form_gaussian_kl():
     """MIPPO.batch_kl (the approx_kl metric and ppo.target_kl's measure): the k3 estimate over actions
     drawn from the behaviour policy matches KL(behaviour || new) of the pre-tanh Gaussians in closed form."""

@@ -258,6 +258,7 @@ class MIPPO:
         self.k = int(m.k)
         self.r = int(m.rollouts)
         self.W = int(m.windows)
+        self.S = None if m.sequences is None else int(m.sequences)  # mi.context=episode's prefixes per step
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.psi_every = int(m.predictor_every)
@@ -432,10 +433,17 @@ class MIPPO:
 
     def prefix_predictor_loss(self, psi, mb: Transition, starts, ends, key):
         """L_psi of mi.context=episode: NLL of u at each step t of the batch ``mb`` [L, n], the predictor
-        reading the episode's actions a_{1:t} (:meth:`prefix_batch`; ``mi.windows`` is not used)."""
+        reading the episode's actions a_{1:t} (:meth:`prefix_batch`; ``mi.windows`` is not used), on
+        ``mi.sequences`` of its 2n prefixes drawn without replacement among those with a step to train on."""
         seq, mask, u = self.prefix_batch(mb, starts, ends)
+        k_pick, k_drop = jax.random.split(key)
+        if self.S is not None and self.S < seq.shape[0]:
+            has = (jnp.sum(mask, axis=1) > 0).astype(jnp.float32)
+            pick = jax.random.choice(k_pick, seq.shape[0], (self.S,), replace=False,
+                                     p=has / jnp.maximum(jnp.sum(has), 1.0))  # empty ones only once these run out
+            seq, mask, u = seq[pick], mask[pick], u[pick]
         positions = jnp.broadcast_to(jnp.arange(self.T, dtype=jnp.int32), mask.shape)
-        train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": key})
+        train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": k_drop})
         return predictor_nll(train_apply, psi, seq, positions, u, mask)
 
     # ------------------------------------------------------------------ update
