@@ -342,9 +342,10 @@ class ReparamMIConfig:
     # session 26): the window bound is not the full-trajectory MI the evaluation measures
     context: str = "window"
     # mi.context=episode: episode prefixes per gradient step for the predictor's likelihood, drawn
-    # among the minibatch's 2n (n envs' current and new episodes) that hold a trained-on step; null:
-    # all 2n. 32 prefixes x T = 100 positions hold about as many trained-on steps as mi.windows'
-    # 256 x k = 10 (all 2n cost ~3.4x a pusher iteration on a 2-core CPU, RESULTS.md session 33)
+    # among the minibatch's 2n (n envs' current and new episodes) that hold a step to train on; null:
+    # all 2n. Each is trained on at all its recorded steps; on the split pusher 32 x T = 100 positions
+    # (~1.5x the flops of mi.windows' 256 x k = 10) hold ~1,600 of them, the windows 2,560 (all 2n:
+    # ~12x the flops, ~3.4x a pusher iteration on a 2-core CPU; benchmarks/RESULTS.md, session 34)
     sequences: Optional[int] = 32
     kp: float = 1.0
     ki: float = 0.1

@@ -435,7 +435,7 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
     """mi.context=episode in MI-PPO: the env states record the episode's actions; the predictor's batch
     (prefix_batch) is each env's episode at the batch start, recorded actions then the batch's (which,
     where the episode runs on past the batch, is what the env itself recorded by its end), masked to
-    the batch's steps in it and not at all where it began part-way; then the episode an env began in
+    its whole prefix up to the batch's last step in it and not at all where it began part-way; then the episode an env began in
     the batch, as the env recorded it by the batch's end. A few iterations train (finite, the
     predictor has data, the MI term moves the policy). Refused: another
     context, or one with predictor_every / grad_norm_ks."""
@@ -455,7 +455,7 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
         full = np.asarray(starts.history_from) == 0
         for n in range(16):
             steps = int(np.argmax(done[:, n])) + 1 if done[:, n].any() else 4  # the batch's steps in that episode
-            np.testing.assert_array_equal(np.nonzero(mask[n])[0], t0[n] + np.arange(steps) if full[n] else [])
+            np.testing.assert_array_equal(np.nonzero(mask[n])[0], np.arange(t0[n] + steps) if full[n] else [])
             np.testing.assert_array_equal(seq[n, :t0[n]], np.asarray(starts.history[n, :t0[n]]))
             np.testing.assert_array_equal(seq[n, t0[n]:t0[n] + steps], np.asarray(tr.action[:steps, n]))
             assert not seq[n, t0[n] + steps:].any() and u[n] == int(starts.env.info["u"][n])
@@ -511,14 +511,15 @@ def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
     logp = predictor_log_prob(lambda p, a, t: algo.predictor.apply(p, a, t, deterministic=True), psi, seq, pos, u)
     nll, count = np.asarray(-jnp.sum(logp * mask, 1)), np.asarray(jnp.sum(mask, 1))
     valid = np.nonzero(count > 0)[0]
-    assert 3 < len(valid) < 32, len(valid)
+    assert 3 < len(valid) < 30, len(valid)
 
     def loss(S, seed):
         algo.S = S  # read at trace time
         return float(jax.jit(lambda k: algo.prefix_predictor_loss(psi, tr, starts, end, k))(jax.random.PRNGKey(seed)))
 
     whole = nll.sum() / count.sum()
-    for S in (None, len(valid)):
+    assert MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"mi.context": "episode", "mi.sequences": 3})).S == 3
+    for S in (None, len(valid), len(valid) + 2, 32, 40):  # all with steps (then empty ones, which add nothing)
         np.testing.assert_allclose([loss(S, 0), loss(S, 1)], whole, rtol=1e-5)
     assert np.ptp(nll[valid] / count[valid]) > 0.05  # the prefixes' losses differ, so the draw shows
     subsets = np.array([nll[list(c)].sum() / count[list(c)].sum() for c in combinations(valid, 3)])

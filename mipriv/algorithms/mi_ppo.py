@@ -392,7 +392,7 @@ class MIPPO:
     def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, episodes=None):
         """L_psi: NLL of u on ``windows`` (default W) windows (a_{t..t+k-1}, t) of the batch ``mb``
         [L, n]; positions after an episode boundary inside a window are masked (their u belongs to
-        another episode). mi.context=episode: on the n envs' whole action prefixes instead
+        another episode). mi.context=episode: on ``mi.sequences`` of the envs' episode prefixes instead
         (:meth:`prefix_predictor_loss`; ``episodes`` = (the envs' states at the batch's start, after it))."""
         if self.context == "episode":
             if episodes is None:
@@ -416,27 +416,31 @@ class MIPPO:
     def prefix_batch(self, mb: Transition, starts, ends):
         """(actions float [2n, T, A], mask float [2n, T], u int [2n]) of mi.context=episode's predictor:
         first each env's episode at the batch's start (``starts``: the envs' states there), its
-        recorded actions then the batch ``mb`` [L, n]'s up to that episode's end, masked to the
-        batch's steps in it (none where it began part-way: no full history); then, for envs whose
-        episode ended in the batch, the one running at its end (``ends``: the states after it), all
-        of whose rows the batch took. So every step is trained on once, as with windows, except those
-        of an episode that began and ended inside one batch (episodes shorter than ppo.unroll_length)."""
+        recorded actions then the batch ``mb`` [L, n]'s up to that episode's end, masked to its whole
+        prefix so far (every step the causal predictor reads; none where it began part-way: no full
+        history); then, for envs whose episode ended in the batch, the one running at its end
+        (``ends``: the states after it), all of whose rows the batch took. So each step t is trained
+        on at every batch from the one that took it until its episode ends (its earlier rows were
+        acted by the policies of up to ceil(T / L) - 1 iterations before), except those of an episode
+        that began and ended inside one batch (episodes shorter than ppo.unroll_length)."""
         keep = jnp.concatenate([jnp.ones_like(mb.done[:1]), jnp.cumprod(1.0 - mb.done, axis=0)[:-1]])  # [L, n]
         rows = jnp.where(keep > 0, mb.t, self.T)  # steps of a later episode: row T, dropped
         seq = jax.vmap(with_prefix, in_axes=(0, 1, 1))(starts.history, mb.action, rows)  # [n, T, A]
-        mask = jax.vmap(lambda r: jnp.zeros((self.T,)).at[r].set(1.0, mode="drop"), in_axes=1)(rows)
-        mask = mask * (starts.history_from == 0).astype(mask.dtype)[:, None]
+        upto = starts.t + jnp.sum(keep, axis=0).astype(starts.t.dtype)  # [n] rows recorded by the episode's last batch step
+        mask = (jnp.arange(self.T)[None] < upto[:, None]) & (starts.history_from == 0)[:, None]
+        mask = mask.astype(jnp.float32)
         new_episode = jnp.max(mb.done, axis=0) > 0  # [n] (an auto-reset's episode always has its full history)
         mask_end = (jnp.arange(self.T)[None] < ends.t[:, None]) & new_episode[:, None]
         return (jnp.concatenate([seq, ends.history]), jnp.concatenate([mask, mask_end.astype(mask.dtype)]),
                 jnp.concatenate([mb.u[0], ends.env.info["u"]]))
 
     def prefix_predictor_loss(self, psi, mb: Transition, starts, ends, key):
-        """L_psi of mi.context=episode: NLL of u at each step t of the batch ``mb`` [L, n], the predictor
-        reading the episode's actions a_{1:t} (:meth:`prefix_batch`; ``mi.windows`` is not used), on
-        ``mi.sequences`` of its 2n prefixes drawn without replacement among those with a step to train on."""
+        """L_psi of mi.context=episode: NLL of u at each step t of the episodes' recorded prefixes, the
+        predictor reading the episode's actions a_{1:t} (:meth:`prefix_batch`; ``mi.windows`` is not
+        used), on ``mi.sequences`` of its 2n prefixes drawn without replacement among those with a
+        step to train on (a ratio estimate of the whole batch's per-step mean)."""
         seq, mask, u = self.prefix_batch(mb, starts, ends)
-        k_pick, k_drop = jax.random.split(key)
+        k_pick, k_drop = jax.random.fold_in(key, 1), key
         if self.S is not None and self.S < seq.shape[0]:
             has = (jnp.sum(mask, axis=1) > 0).astype(jnp.float32)
             pick = jax.random.choice(k_pick, seq.shape[0], (self.S,), replace=False,
