@@ -142,7 +142,7 @@ def _resume(args) -> int:
     from omegaconf import OmegaConf
 
     from mipriv.checkpoint import checkpoint_iteration
-    from mipriv.config import typed_config, validate
+    from mipriv.config import settings_added, typed_config, validate
     from mipriv.errors import UserError, warn
     from mipriv.experiments import load_experiment
     from mipriv.runner import RESULTS, results_table, run_state, time_limited
@@ -160,6 +160,10 @@ def _resume(args) -> int:
     cfg = typed_config(plain)
     if args.experiment and args.experiment != cfg.name:
         raise UserError(f"--resume {run_dir} is a {cfg.name!r} run, not {args.experiment!r}")
+    added = settings_added(plain, cfg)
+    if added:
+        warn(f"{run_dir}/config.yaml predates {len(added)} setting(s), which take this version's defaults: "
+             + ", ".join(added[:6]) + (f" (+{len(added) - 6} more)" if len(added) > 6 else ""))
     state = run_state(run_dir)
     if state == "completed" and time_limited(run_dir):
         state = "time_limited"  # stopped at train.time_limit_s: continue from its checkpoint

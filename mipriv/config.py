@@ -419,6 +419,34 @@ def typed_config(plain):
         raise UserError(f"saved config does not match this version's schema: {str(e).splitlines()[0]}") from None
 
 
+def settings_added(plain, typed) -> list:
+    """``key=value`` for each setting of ``typed`` (:func:`typed_config` of ``plain``) that the saved
+    ``plain`` lacks: options added since the run was written, which take this version's defaults."""
+    from omegaconf import OmegaConf
+
+    def leaves(node, prefix=""):
+        for key, value in node.items():
+            path = f"{prefix}{key}"
+            if isinstance(value, dict):
+                yield from leaves(value, path + ".")
+            else:
+                yield path, value
+
+    saved = OmegaConf.to_container(plain, resolve=False)
+    missing = object()
+
+    def lookup(path):
+        node = saved
+        for part in path.split("."):
+            if not isinstance(node, dict) or part not in node:
+                return missing
+            node = node[part]
+        return node
+
+    return [f"{path}={value}" for path, value in leaves(OmegaConf.to_container(typed, resolve=False))
+            if lookup(path) is missing]
+
+
 def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)

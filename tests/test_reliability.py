@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from omegaconf import OmegaConf
 
 from mipriv.checkpoint import CHECKPOINT_DIR, MARKER, checkpoint_iteration
 from mipriv.cli import main
@@ -240,6 +241,14 @@ def test_time_limited_run_resumes_and_extends_to_the_uninterrupted_result(tmp_pa
     assert (run_dir / "metrics.csv").read_text() == (ref / "metrics.csv").read_text()
     assert "train.epochs=300" in (run_dir / "overrides.yaml").read_text()
     assert "already completed" in mipriv("run", "--resume", str(run_dir)).stderr  # its config says 300 now
+    # a run written before a setting existed resumes with this version's default for it, and says so
+    saved = OmegaConf.load(run_dir / "config.yaml")
+    del saved.train["time_limit_s"], saved["checkpoint_every"]
+    OmegaConf.save(saved, run_dir / "config.yaml")
+    assert main(["run", "--resume", str(run_dir)]) == 0
+    err = capsys.readouterr().err
+    assert "mipriv: warning: " in err and "predates 2 setting(s)" in err, err
+    assert "checkpoint_every=" in err and "train.time_limit_s=0.0" in err and "already completed" in err
 
 
 def test_structure_mismatch_names_the_differing_leaves(tmp_path):
