@@ -279,7 +279,8 @@ def bench_mi_parts(label, experiment, overrides, rs, repeats=5):
     """Where an MI-on iteration's time goes: each piece of ``MIPPO.update`` jitted and timed alone
     (median of ``repeats`` runs after a compile) on the experiment's own state, one member:
     the L-step collection, one minibatch's PPO-loss gradient, one minibatch's predictor-likelihood
-    gradient (``mi.windows`` windows) and one k-step MI unroll's gradient for each r in ``rs``.
+    gradient (``mi.windows`` windows; ``mi.sequences`` episode prefixes with mi.context=episode)
+    and one k-step MI unroll's gradient for each r in ``rs``.
     Per-iteration cost ~ collect + steps x (ppo + predictor) + unrolls x mi(r), to set beside the
     ``ours`` part's measured iteration (the pieces also pay the optimizer and the minibatch gathers)."""
     import jax
