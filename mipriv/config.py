@@ -432,19 +432,9 @@ def settings_added(plain, typed) -> list:
             else:
                 yield path, value
 
-    saved = OmegaConf.to_container(plain, resolve=False)
     missing = object()
-
-    def lookup(path):
-        node = saved
-        for part in path.split("."):
-            if not isinstance(node, dict) or part not in node:
-                return missing
-            node = node[part]
-        return node
-
     return [f"{path}={value}" for path, value in leaves(OmegaConf.to_container(typed, resolve=False))
-            if lookup(path) is missing]
+            if OmegaConf.select(plain, path, default=missing) is missing]
 
 
 def register_configs() -> None:

@@ -435,8 +435,8 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
     """mi.context=episode in MI-PPO: the env states record the episode's actions; the predictor's batch
     (prefix_batch) is each env's episode at the batch start, recorded actions then the batch's (which,
     where the episode runs on past the batch, is what the env itself recorded by its end), masked to
-    its whole prefix up to the batch's last step in it and not at all where it began part-way; then the episode an env began in
-    the batch, as the env recorded it by the batch's end. A few iterations train (finite, the
+    its whole prefix up to the batch's last step in it and not at all where it began part-way; then
+    the episode an env began in the batch, as the env recorded it by the batch's end. A few iterations train (finite, the
     predictor has data, the MI term moves the policy). Refused: another
     context, or one with predictor_every / grad_norm_ks."""
     from mipriv.algorithms.mi_ppo import MIPPO

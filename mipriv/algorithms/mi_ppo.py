@@ -427,8 +427,7 @@ class MIPPO:
         rows = jnp.where(keep > 0, mb.t, self.T)  # steps of a later episode: row T, dropped
         seq = jax.vmap(with_prefix, in_axes=(0, 1, 1))(starts.history, mb.action, rows)  # [n, T, A]
         upto = starts.t + jnp.sum(keep, axis=0).astype(starts.t.dtype)  # [n] rows recorded by the episode's last batch step
-        mask = (jnp.arange(self.T)[None] < upto[:, None]) & (starts.history_from == 0)[:, None]
-        mask = mask.astype(jnp.float32)
+        mask = ((jnp.arange(self.T)[None] < upto[:, None]) & (starts.history_from == 0)[:, None]).astype(jnp.float32)
         new_episode = jnp.max(mb.done, axis=0) > 0  # [n] (an auto-reset's episode always has its full history)
         mask_end = (jnp.arange(self.T)[None] < ends.t[:, None]) & new_episode[:, None]
         return (jnp.concatenate([seq, ends.history]), jnp.concatenate([mask, mask_end.astype(mask.dtype)]),
