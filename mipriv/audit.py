@@ -123,8 +123,9 @@ def _views(threat: str, traj: dict):
     return [("tau", np.hstack([a.reshape(len(a), -1), xs]), seq_u)]
 
 
-def load_policies(run_dir: Path, algo) -> dict:
-    """{(label, seed): policy params} from params.npz, shaped like a fresh policy."""
+def load_params_group(run_dir: Path, group: str) -> dict:
+    """{(label, seed): params} of one group of params.npz (``policy``, ``critic``, ``predictor``;
+    params.npz's ``LABEL::SEED::GROUP/...`` layout); {} for a group it lacks."""
     path = Path(run_dir) / "params.npz"
     if not path.exists():
         raise UserError(f"{run_dir} has no params.npz (not a completed run?)")
@@ -132,9 +133,14 @@ def load_policies(run_dir: Path, algo) -> dict:
     with np.load(path, allow_pickle=False) as data:
         for key in data.files:
             label, seed, name = key.split("::", 2)
-            if name.startswith("policy/"):
+            if name.startswith(group + "/"):
                 groups.setdefault((label, int(seed)), {})[tuple(name.split("/")[1:])] = data[key]
     return {k: unflatten_dict(v) for k, v in groups.items()}
+
+
+def load_policies(run_dir: Path, algo) -> dict:
+    """{(label, seed): policy params} from params.npz, shaped like a fresh policy."""
+    return load_params_group(run_dir, "policy")
 
 
 def audit_run(run_dir: Path, threat: str = "a_t", n: int = 20000, seed: int = 12345, n_boot: int = 200) -> dict:

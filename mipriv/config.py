@@ -347,6 +347,14 @@ class ReparamMIConfig:
     # (~1.5x the flops of mi.windows' 256 x k = 10) hold ~1,600 of them, the windows 2,560 (all 2n:
     # ~12x the flops, ~3.4x a pusher iteration on a 2-core CPU; benchmarks/RESULTS.md, session 34)
     sequences: Optional[int] = 32
+    # the MI term's per-step score (the policy's gradient and the constraint's reading): 'likelihood' =
+    # log p_psi(u | a) - log p(u) at the true u (Algorithm 3, the paper); 'posterior_kl' = KL(p_psi(. | a)
+    # || p(u)), the predictor's divergence from the prior whatever u is. Both have mean I(a; u) when
+    # p_psi is the posterior; against a lagging predictor the likelihood score goes below 0 for a policy
+    # that flips what psi learnt (still revealing u), the KL score cannot. Built when the split pusher's
+    # training predictor read -0.32 nats of evaluation episodes a fresh predictor read 0.39 from
+    # (RESULTS.md, session 35)
+    term: str = "likelihood"
     kp: float = 1.0
     ki: float = 0.1
     kd: float = 0.001
@@ -607,6 +615,8 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.predictor_lr must be > 0 or null (train.lr, the paper), got {m.predictor_lr}")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
+    if m.term not in ("likelihood", "posterior_kl"):
+        raise UserError(f"mi.term must be 'likelihood' (Algorithm 3) or 'posterior_kl', got {m.term!r}")
     if m.context not in ("window", "episode"):
         raise UserError(f"mi.context must be 'window' (Algorithm 3) or 'episode', got {m.context!r}")
     if m.sequences is not None and not m.sequences >= 1:

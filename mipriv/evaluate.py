@@ -52,7 +52,7 @@ def _run_dirs(path: Path) -> tuple[list[Path], bool]:
 def reevaluate(path: Path, episodes: int | None = None, source: str | None = None) -> list[Path]:
     """Re-evaluate every policy of the run / sweep at PATH (one compiled, vmapped program); ``source``
     names where the policies came from in the progress line (default PATH)."""
-    from mipriv.audit import load_policies
+    from mipriv.audit import load_params_group, load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
     from mipriv.runner import (RESULTS, MemberSpec, _take, attach_final_update, run_state, save_member_arrays,
@@ -72,14 +72,19 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
     if n < 2:
         raise UserError(f"--episodes must be >= 2, got {n}")
     # (run dir, label, seed) of every policy, and its parameters
-    entries, params = [], []
+    entries, params, predictors = [], [], []
     for d in run_dirs:
         policies = load_policies(d, algo)
-        critics = _load_critics(d)
+        critics = load_params_group(d, "critic")
+        trained = load_params_group(d, "predictor")  # the training predictor (runs since session 35)
         for (label, seed), p in sorted(policies.items()):
             entries.append((d, label, seed, critics.get((label, seed), {})))
             params.append(p)
-    stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *params)
+            predictors.append(trained.get((label, seed)))
+    inputs = params
+    if all(q is not None for q in predictors):  # then also the training predictor's reading (one program: all or none)
+        inputs = [{**p, "predictor": q} for p, q in zip(params, predictors)]
+    stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *inputs)
     keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), 2**31 - 1) for _, _, seed, _ in entries])
     print(f"[{cfg.name}] evaluating {len(entries)} saved polic{'y' if len(entries) == 1 else 'ies'} "
           f"({n} episodes each) from {source or path}", file=sys.stderr)
@@ -101,7 +106,8 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
             lam_final = next((r["lam_final"] for r in old.get("per_seed", []) if r["seed"] == seed), old.get("lam_final"))
             spec = MemberSpec(label=label, seed=seed, lam=old.get("lam"), eps=old.get("eps"), out=None)
             spec.result = {"evaluation": ev, "method": old.get("method"), "mi_quantity": old.get("mi_quantity"),
-                           "lam_final": lam_final, "params": {"policy": params[i], "critic": critic}}
+                           "lam_final": lam_final, "params": {"policy": params[i], "critic": critic,
+                                                     **({"predictor": predictors[i]} if predictors[i] is not None else {})}}
             specs.append(spec)
         more, arrays = module.arm_extras(cfg, env, algo, specs) if hasattr(module, "arm_extras") else ({}, {})
         previous = {}
@@ -129,18 +135,6 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
     if is_sweep:
         _rebuild_sweep_summary(path, run_dirs, cfg.name, getattr(algo, "MI_QUANTITY", "mean I(a_t;u_t)"))
     return written
-
-
-def _load_critics(run_dir: Path) -> dict:
-    from flax.traverse_util import unflatten_dict
-
-    groups: dict = {}
-    with np.load(Path(run_dir) / "params.npz", allow_pickle=False) as data:
-        for key in data.files:
-            label, seed, name = key.split("::", 2)
-            if name.startswith("critic/"):
-                groups.setdefault((label, int(seed)), {})[tuple(name.split("/")[1:])] = data[key]
-    return {k: unflatten_dict(v) for k, v in groups.items()}
 
 
 def _rebuild_sweep_summary(root: Path, members: list[Path], name: str, quantity: str) -> None:
@@ -176,7 +170,7 @@ def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
     source = snapshot_path(run_dir, iteration)
     try:
         with np.load(source, allow_pickle=False) as data:
-            params = {k: data[k] for k in data.files if k.split("::", 2)[2].startswith(("policy/", "critic/"))}
+            params = {k: data[k] for k in data.files if k.split("::", 2)[2].startswith(("policy/", "critic/", "predictor/"))}
             lam = {tuple(k.split("::", 2)[:2]): data[k].tolist() for k in data.files if k.endswith("::lam")}
     except Exception as e:
         raise UserError(f"policy snapshot {source} cannot be read ({type(e).__name__})") from None

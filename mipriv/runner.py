@@ -437,7 +437,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     evaluate = jax.jit(evaluate_members(lambda p, k: algo.evaluate(p, k, episodes, keep), getattr(algo, "eval_chunk", 0)))
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(members.key)
     pool = ThreadPoolExecutor(max_workers=1)
-    eval_compiled = pool.submit(lambda p0=state.policy_params: evaluate.lower(p0, eval_keys).compile())
+    eval_params = getattr(algo, "eval_params", lambda st: st.policy_params)  # e.g. MI-PPO's, with its predictor
+    eval_compiled = pool.submit(lambda p0=eval_params(state): evaluate.lower(p0, eval_keys).compile())
     pool.shutdown(wait=False)
     t1 = progress.t0 = time.time()
     n_chunks = -(-(algo.epochs - start) // algo.chunk)
@@ -461,7 +462,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
                 if cfg.snapshot_policies:
                     if kept is None:  # not the env states
-                        kept = jax.device_get((state.policy_params, state.critic_params, state.lagrange.lam))
+                        kept = jax.device_get((state.policy_params, state.critic_params, state.lagrange.lam,
+                                               trained_predictor(eval_params(state))))
                     save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
             out.status("running", done)
         progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
@@ -476,9 +478,10 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         warn(f"{note} (all members; per iteration in metrics.csv)")
 
     t2 = time.time()
-    evaluation = jax.device_get(eval_compiled.result()(state.policy_params, eval_keys))
+    evaluation = jax.device_get(eval_compiled.result()(eval_params(state), eval_keys))
     eval_s = time.time() - t2
     final_lam = np.asarray(state.lagrange.lam)
+    predictor = trained_predictor(eval_params(state))
     for i, spec in enumerate(specs):
         ev = _take(evaluation, i)
         if hasattr(algo, "finish_evaluation"):  # host-side (NumPy) estimators, outside jit
@@ -491,6 +494,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             "params": {
                 "policy": _take(state.policy_params, i),
                 "critic": _take(state.critic_params, i),
+                **({"predictor": _take(predictor, i)} if predictor is not None else {}),
             },
         }
         spec.out.mcap.log_trajectories(spec.label, spec.seed, ev["trajectories"], algo.epochs)
@@ -592,13 +596,21 @@ def save_member_arrays(run_dir: Path, specs: list[MemberSpec], extra_evaluation:
     np.savez(run_dir / "evaluation.npz", **evaluation)
 
 
+def trained_predictor(eval_params):
+    """The training predictor's parameters among an algorithm's evaluation inputs (its
+    ``eval_params``: MI-PPO's with the MI term on), or None."""
+    return eval_params.get("predictor") if isinstance(eval_params, dict) else None
+
+
 def save_policy_snapshot(run_dir: Path, members: list, iteration: int) -> Path:
     """``RUN/snapshots/params-ITERATION.npz``: each member's policy and critic parameters (params.npz's
-    ``LABEL::SEED::policy/...`` layout) and its multipliers (``LABEL::SEED::lam``) at a checkpoint;
-    ``members`` is [(MemberSpec, policy params, critic params, lam)]. Written atomically; all are kept."""
+    ``LABEL::SEED::policy/...`` layout), its training predictor's where it has one (``predictor/...``)
+    and its multipliers (``LABEL::SEED::lam``) at a checkpoint; ``members`` is [(MemberSpec, policy
+    params, critic params, lam, predictor params or None)]. Written atomically; all are kept."""
     arrays = {}
-    for spec, policy, critic, lam in members:
-        arrays.update(params_arrays(spec.label, spec.seed, {"policy": policy, "critic": critic}))
+    for spec, policy, critic, lam, predictor in members:
+        groups = {"policy": policy, "critic": critic, **({"predictor": predictor} if predictor is not None else {})}
+        arrays.update(params_arrays(spec.label, spec.seed, groups))
         arrays[_flat_key(spec.label, spec.seed, "lam")] = np.asarray(lam)
     path = snapshot_path(run_dir, iteration)
     path.parent.mkdir(exist_ok=True)
@@ -638,8 +650,9 @@ def _std(values) -> float:
     return float(values.std(ddof=1)) if values.size > 1 else 0.0
 
 
-# per-timestep evaluation figures some algorithms add (continuous u): kNN MI, variances of u and x
-PER_T_EXTRAS = ("mi_per_t_knn", "u_var_per_t", "x_var_per_t")
+# per-timestep evaluation figures some algorithms add: kNN MI, variances of u and x (continuous u); the
+# MI as the training predictor reads the evaluation episodes (MI-PPO)
+PER_T_EXTRAS = ("mi_per_t_knn", "u_var_per_t", "x_var_per_t", "mi_per_t_training_predictor")
 
 
 def member_seed_row(spec: MemberSpec) -> dict:
@@ -738,6 +751,10 @@ def results_table(results: dict) -> str:
                          f" {arm['mi_traj']:>15.4f} {('-' if pt is None else f'{pt:.2f}'):>14}")
         if "mi_per_t_knn" in arm:  # continuous u: the nonparametric estimate beside the Gaussian one
             lines.append(f"{'':<{w}} {'mean I, kNN':<18} {sum(arm['mi_per_t_knn']) / len(arm['mi_per_t_knn']):>9.4f}")
+        if "mi_per_t_training_predictor" in arm:  # what the constraint saw: the training predictor's reading
+            seen = arm["mi_per_t_training_predictor"]
+            lines.append(f"{'':<{w}} {'mean I, training':<18} {sum(seen) / len(seen):>9.4f}{'':9}"
+                         f" {'':>15} {'-':>14}")
         if "mi_state_mean" in arm:  # baselines that regularise I(a_t; s_t) over the whole state
             ps = p.get("mi_state_mean")
             lines.append(f"{'':<{w}} {'mean I(a_t;s_t)':<18} {arm['mi_state_mean']:>9.5f}{'':9}"
@@ -755,6 +772,9 @@ def results_table(results: dict) -> str:
                      f"(stopped by {training['stopped_by']})")
     for text in (results.get("final_update") or {}).get("warnings", []):
         lines.append(f"WARNING: {text}")
+    if any("mi_per_t_training_predictor" in a for a in results["arms"].values()):
+        lines.append("mean I, training = the training predictor's reading of the same held-out episodes (what the "
+                     "constraint saw; far below 'ours': it lags the policy)")
     if any(a.get("mi_traj") is not None for a in results["arms"].values()):
         lines.append("I(u;tau_a,tau_x): ours = exact-likelihood Monte Carlo, 'sampled' column = held-out fresh-predictor bound")
     return "\n".join(lines)

@@ -9,11 +9,14 @@ import pytest
 from mipriv.errors import UserError
 from mipriv.estimators.predictor import (
     CausalTransformerPredictor,
+    FittedPredictor,
     episode_windows,
     fit_predictor,
     heldout_mi,
+    mi_scores,
     predictor_log_prob,
     predictor_nll,
+    reading_mi_per_t,
     truncated_mi_estimate,
 )
 from tests.helpers import with_random_predictor_head
@@ -180,6 +183,77 @@ def test_episode_windows_cut_each_episodes_actions_at_their_starts_with_absolute
             np.testing.assert_array_equal(mask[w], alive[i, t0:t0 + k])
             assert us[w] == u[i]
     np.testing.assert_array_equal(mask[3], [1.0, 0.0, 0.0])  # episode 1 from t0 = 4: only step 4 alive
+
+
+def test_reading_mi_per_t_scores_each_step_from_its_prefix_or_the_window_ending_there():
+    """The training predictor's reading of whole episodes (MI-PPO's ``mi_per_t_training_predictor``):
+    window=None is heldout_mi's prefix reading; window=k reads at each t the k actions ending there
+    (the first k for t < k) at their absolute times, so actions before the window do not move it."""
+    n, T, k = 5, 8, 3
+    model = CausalTransformerPredictor(num_u=2, horizon=T, d_model=16, num_heads=2, num_layers=1)
+    actions = jax.random.normal(jax.random.PRNGKey(0), (n, T, A))
+    params = with_random_predictor_head(model.init(jax.random.PRNGKey(1), actions, jnp.arange(T)[None]), jax.random.PRNGKey(2))
+    fitted = FittedPredictor(model, params, None)
+    u = jnp.array([0, 1, 1, 0, 1])
+    alive = jnp.ones((n, T)).at[1, 5:].set(0.0)  # episode 1 ends after step 4
+    log_p_u = jnp.log(0.5)
+    prefix = reading_mi_per_t(fitted, actions, u, log_p_u, mask=alive)
+    np.testing.assert_allclose(prefix, heldout_mi(fitted, actions, jnp.arange(T), u, log_p_u, mask=alive)[0], atol=1e-6)
+    windowed = np.asarray(reading_mi_per_t(fitted, actions, u, log_p_u, window=k, mask=alive))
+    for t in range(T):
+        s0 = max(0, min(t - k + 1, T - k))
+        pos = jnp.broadcast_to(jnp.arange(s0, s0 + k), (n, k))
+        lp = np.asarray(predictor_log_prob(model.apply, params, actions[:, s0:s0 + k], pos, u))[:, t - s0] - np.log(0.5)
+        np.testing.assert_allclose(windowed[t], (lp * alive[:, t]).sum() / alive[:, t].sum(), atol=1e-5, err_msg=str(t))
+    np.testing.assert_allclose(windowed[:k], prefix[:k], atol=1e-5)  # the first window is the prefix
+    moved = np.asarray(reading_mi_per_t(fitted, actions.at[:, 2].add(3.0), u, log_p_u, window=k, mask=alive))
+    np.testing.assert_allclose(moved[k + 2:], windowed[k + 2:], atol=1e-6)  # a_2 is outside the windows ending at t >= 5
+    assert np.all(np.abs(moved[2:k + 2] - windowed[2:k + 2]) > 1e-5)  # and inside those ending at t = 2..4
+    assert np.abs(np.asarray(prefix)[k + 2:] - windowed[k + 2:]).max() > 1e-4  # the prefix reads it there
+
+
+def test_both_mi_scores_average_to_the_exact_mi_under_the_posterior_and_only_kl_stays_positive_when_flipped():
+    """mi_scores on a tabular joint: u uniform on {0, 1}, a in {0, 1, 2} with p(a | u) below. With the
+    exact posterior as predictor, E_{a,u}[likelihood score] = E_a[posterior KL score] = I(a; u) exactly;
+    with the posterior's columns swapped (a predictor confidently wrong, the policy still revealing u)
+    the likelihood score averages below 0 while the KL score still reads I."""
+    p_a_u = np.array([[0.7, 0.2, 0.1], [0.1, 0.3, 0.6]])  # [u, a]
+    joint = 0.5 * p_a_u
+    p_a = joint.sum(0)
+    exact = float(np.sum(joint * np.log(joint / (0.5 * p_a[None]))))
+    post = (joint / p_a[None]).T  # [a, u]
+    log_p_u = np.log(0.5)
+    # one "sequence" per (a, u) cell, K = 1 position; weights = the joint
+    log_probs = jnp.asarray(np.log(np.repeat(post, 2, axis=0))[:, None, :])  # [(a, u), 1, 2]
+    u = jnp.tile(jnp.arange(2), 3)
+    t_index = jnp.zeros((6, 1), jnp.int32)
+    w = joint.T.reshape(-1)  # cell (a, u) in the same order
+    mean = lambda x: float(np.sum(np.asarray(x)[:, 0] * w))
+    assert exact > 0.1
+    np.testing.assert_allclose(mean(mi_scores(log_probs, u, t_index, log_p_u)), exact, rtol=1e-6)
+    np.testing.assert_allclose(mean(mi_scores(log_probs, u, t_index, log_p_u, "posterior_kl")), exact, rtol=1e-6)
+    flipped = log_probs[..., ::-1]
+    assert mean(mi_scores(flipped, u, t_index, log_p_u)) < -0.1
+    np.testing.assert_allclose(mean(mi_scores(flipped, u, t_index, log_p_u, "posterior_kl")), exact, rtol=1e-6)
+    with pytest.raises(ValueError, match="term must be"):
+        mi_scores(log_probs, u, t_index, log_p_u, "entropy")
+
+
+def test_against_a_flipped_predictor_the_likelihood_gradient_reveals_u_and_the_kl_gradient_hides_it():
+    """The policy a = theta (2u - 1) + zeta against a fixed predictor that learnt the opposite sign
+    (logit of u = 1: -2 a): descending the likelihood score pushes theta up (u told ever more
+    clearly, the predictor ever more wrong); descending the KL score pushes theta to 0."""
+    zeta = jax.random.normal(jax.random.PRNGKey(0), (4096,))
+    u = jnp.tile(jnp.arange(2), 2048)
+
+    def score(theta, term):
+        a = theta * (2.0 * u - 1.0) + zeta
+        logits = jnp.stack([jnp.zeros_like(a), -2.0 * a], -1)[:, None, :]  # [n, 1, 2]
+        return jnp.mean(mi_scores(jax.nn.log_softmax(logits), u, jnp.zeros((4096, 1), jnp.int32), jnp.log(0.5), term))
+
+    for theta in (0.3, 1.0):
+        assert float(jax.grad(score)(theta, "likelihood")) < -0.05  # a descent step raises theta
+        assert float(jax.grad(score)(theta, "posterior_kl")) > 0.05  # a descent step lowers it
 
 
 def test_fit_predictor_from_init_params_fine_tunes_those_params_instead_of_a_fresh_start():

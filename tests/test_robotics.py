@@ -160,8 +160,8 @@ def test_prefix_mi_term_scores_u_from_the_recorded_actions_then_the_unrolled_one
     """mi.context=episode: the MI term's log p(u | .) at the unroll's step t0 + c is the predictor's on
     the whole prefix (recorded a_0..a_{t0-1}, then the c + 1 unrolled actions), which differs from
     the window's; d I / d phi is finite, non-zero, and flows through the unrolled actions only."""
-    from mipriv.estimators.predictor import predictor_log_prob, truncated_mi_estimate
-    from mipriv.estimators.reparameterized import prefix_log_prob
+    from mipriv.estimators.predictor import log_prob_of, predictor_log_prob, truncated_mi_estimate
+    from mipriv.estimators.reparameterized import prefix_log_probs
 
     env = ToyTurning()
     T, k, r = 10, 3, 4
@@ -189,7 +189,7 @@ def test_prefix_mi_term_scores_u_from_the_recorded_actions_then_the_unrolled_one
                 continue
             prefix = jnp.concatenate([history[i, :t0[i]], actions[i, :c + 1]])  # a_0 .. a_t
             expect[i, c] = float(predictor_log_prob(pred.apply, psi, prefix[None], jnp.arange(t + 1)[None], u[i:i + 1])[0, -1])
-    got = np.asarray(prefix_log_prob(pred.apply, psi, history, actions, t_index, u))
+    got = np.asarray(log_prob_of(prefix_log_probs(pred.apply, psi, history, actions, t_index), u, t_index))
     live = np.asarray(t_index) < T
     np.testing.assert_allclose(got[live], expect[live], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(float(value), float(truncated_mi_estimate(jnp.asarray(got), -jnp.log(2.0), mask)),

@@ -39,6 +39,9 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     for name, arm in results["arms"].items():
         assert np.isfinite(arm["reward_mean"]) and np.isfinite(arm["mi_mean"]), name
         assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"])), name
+        # the training predictor's reading of the evaluation episodes (what the constraint saw), finite
+        seen = arm["mi_per_t_training_predictor"]
+        assert len(seen) == 10 and np.all(np.isfinite(seen)) and seen != arm["mi_per_t"], name
     assert results["training"]["iterations"] == 2 and results["training"]["stopped_by"] is None
     rows = _mi_rows(run_dir)
     for row in rows:
@@ -56,6 +59,7 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     # the last checkpoint's policy snapshot holds the final parameters and lambda (`mipriv evaluate --at 2`)
     with np.load(run_dir / "snapshots" / "params-000000002.npz") as snap, np.load(run_dir / "params.npz") as final:
         assert set(final.files) < set(snap.files) and all(np.array_equal(snap[k], final[k]) for k in final.files)
+        assert any(k.startswith("constrained::0::predictor/") for k in final.files)  # the training predictor too
         for name, arm in results["arms"].items():
             assert snap[f"{name}::0::lam"].tolist() == pytest.approx(arm["per_seed"][0]["lam_final"]), name
     return results, rows
@@ -69,6 +73,7 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     ("mi.max_grad_norm=0", "mi.max_grad_norm must be > 0 or null"),
     ("ppo.final_kl_warn=0", "ppo.final_kl_warn must be > 0 or null"),
     ("env.ball_layout=split", "env.ball_layout must be 'shared' or 'split' (the multi-pusher only)"),
+    ("mi.term=entropy", "mi.term must be 'likelihood' (Algorithm 3) or 'posterior_kl'"),
 ])
 def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, message):
     from mipriv.cli import main
@@ -153,6 +158,14 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
     assert set(json.loads((run_dir / "audit.json").read_text())["arms"]) == {"unconstrained", "constrained"}
     report = mipriv("report", "--runs", str(tmp_path))
     assert report.returncode == 0 and "turning-ant" in report.stdout
+    # `mipriv evaluate` reloads the training predictor (params.npz) and reads the same episodes again
+    before = json.loads((run_dir / "results.json").read_text())
+    again = mipriv("evaluate", str(run_dir))
+    assert again.returncode == 0, again.stderr[-3000:]
+    after = json.loads((run_dir / "results.json").read_text())
+    for name in before["arms"]:
+        np.testing.assert_allclose(after["arms"][name]["mi_per_t_training_predictor"],
+                                   before["arms"][name]["mi_per_t_training_predictor"], atol=1e-5)
 
 
 @pytest.mark.slow

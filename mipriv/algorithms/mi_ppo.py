@@ -59,7 +59,8 @@ import jaxlib
 import optax
 
 from mipriv.algorithms.score_pg import global_norm, scan_iterations
-from mipriv.estimators.predictor import CausalTransformerPredictor, fit_predictor, heldout_mi, predictor_nll
+from mipriv.estimators.predictor import (CausalTransformerPredictor, FittedPredictor, fit_predictor, heldout_mi,
+                                        predictor_nll, reading_mi_per_t)
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, with_prefix
 from mipriv.lagrange import PIDState, init_pid, pid_update
 
@@ -259,6 +260,7 @@ class MIPPO:
         self.r = int(m.rollouts)
         self.W = int(m.windows)
         self.S = None if m.sequences is None else int(m.sequences)  # mi.context=episode's prefixes per step
+        self.term = str(m.term)  # the MI term's per-step score (mi_scores)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.psi_every = int(m.predictor_every)
@@ -378,7 +380,7 @@ class MIPPO:
         s = jax.tree.map(lambda x: x[idx], starts)
         prefix = {"history": s.history, "valid": valid[idx]} if self.context == "episode" else {}
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
-                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, **prefix)
+                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, term=self.term, **prefix)
         return mi
 
     def mi_curve(self, net, norm, psi, starts, key):
@@ -387,7 +389,8 @@ class MIPPO:
         idx = jax.random.randint(k_idx, (self.r,), 0, starts.t.shape[0])
         s = jax.tree.map(lambda x: x[idx], starts)
         return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
-                                  s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat)
+                                  s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat,
+                                  term=self.term)
 
     def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, episodes=None):
         """L_psi: NLL of u on ``windows`` (default W) windows (a_{t..t+k-1}, t) of the batch ``mb``
@@ -688,10 +691,28 @@ class MIPPO:
         a, u, _, _, pos, _ = self.episodes(params, key, n)
         return EvalBatch(a, jnp.broadcast_to(u[:, None], (n, self.T)), pos)
 
+    def eval_params(self, state: TrainState) -> dict:
+        """What :meth:`evaluate` is given: the policy's parameters, with the training predictor's
+        (``"predictor"``) where the MI term is on, for :meth:`training_predictor_mi`."""
+        if not self.mi_on:
+            return state.policy_params
+        return {**state.policy_params, "predictor": state.predictor_params}
+
+    def training_predictor_mi(self, psi, a, u, alive):
+        """I(a; u_t) per t as the TRAINING predictor psi reads evaluation episodes a [n, T, A]: what the
+        constraint sees (Algorithm 3's term scores u with it; :func:`reading_mi_per_t`: the prefix
+        a_{1:t} for mi.context=episode, else the k-action windows it was trained on). Beside the fresh
+        predictor's lower bound (:meth:`evaluate`) it shows how far psi lags the policy."""
+        window = None if self.context == "episode" else self.k
+        return reading_mi_per_t(FittedPredictor(self.predictor, psi, None), a, u, -jnp.log(float(self.num_u)),
+                                window=window, mask=alive)
+
     def evaluate(self, params, key, episodes: int, keep: int):
         """Episode return and the full-trajectory MI I(a_{1:t}; u_t) per t, from a FRESH predictor
         (``fit_predictor``) trained on one half of the evaluation episodes (early-stopped on
-        ``mi.eval_validation`` of that half) and scored on the other."""
+        ``mi.eval_validation`` of that half) and scored on the other. Given the training predictor
+        (``params["predictor"]``, :meth:`eval_params`), also its reading of that other half
+        (``mi_per_t_training_predictor``, :meth:`training_predictor_mi`)."""
         m = self.cfg.mi
         k_ep, k_fit = jax.random.split(key)
         a, u, r, alive, pos, fwd = self.episodes(params, k_ep, episodes)
@@ -703,7 +724,11 @@ class MIPPO:
                                num_layers=int(m.eval_layers), mask=alive[:h], validation=float(m.eval_validation))
         mi_per_t, _ = heldout_mi(fitted, a[h:], ts, u[h:], -jnp.log(float(self.num_u)), mask=alive[h:])
         keep = min(keep, episodes)
+        extra = {}
+        if "predictor" in params:
+            extra["mi_per_t_training_predictor"] = self.training_predictor_mi(params["predictor"], a[h:], u[h:], alive[h:])
         return {
+            **extra,
             "return_mean": jnp.mean(ret),
             "return_std": jnp.std(ret),
             "mi_per_t": mi_per_t,

@@ -114,8 +114,27 @@ def predictor_log_prob(apply_fn, params, actions, t_index, u):
     (e.g. ``model.apply`` with params = {'params': ...}); u int [...] or [..., K]."""
     t_index = jnp.asarray(t_index)
     log_probs = jax.nn.log_softmax(apply_fn(params, actions, t_index), axis=-1)
+    return log_prob_of(log_probs, u, t_index)
+
+
+def log_prob_of(log_probs, u, t_index):
+    """log_probs float [..., K, num_u] at u (int [...] or [..., K]): float [..., K]."""
     u = _per_position_u(u, t_index)
     return jnp.take_along_axis(log_probs, u[..., None], axis=-1)[..., 0]
+
+
+def mi_scores(log_probs, u, t_index, log_p_u, term: str = "likelihood"):
+    """Per-position MI scores float [..., K] from a predictor's log-probabilities [..., K, num_u]
+    (p(u) = exp(log_p_u), uniform): 'likelihood' = log p_psi(u | a_{<=j}) - log p(u) at the true u
+    (Algorithm 3's term; its mean is truncated_mi_estimate's); 'posterior_kl' = KL(p_psi(. | a_{<=j})
+    || p(u)), which does not read u. For p_psi the true posterior both have mean I(a_{<=j}; u)
+    (I = E_a KL(p(u | a) || p(u))); the KL score is >= 0 for any p_psi, so a policy cannot lower it by
+    making the predictor confidently wrong, which still tells u."""
+    if term == "likelihood":
+        return log_prob_of(log_probs, u, t_index) - log_p_u
+    if term == "posterior_kl":
+        return jnp.sum(jnp.exp(log_probs) * (log_probs - log_p_u), axis=-1)
+    raise ValueError(f"mi_scores: term must be 'likelihood' or 'posterior_kl', got {term!r}")
 
 
 def _masked_mean(x, mask):
@@ -229,6 +248,30 @@ def episode_windows(actions, alive, u, k: int, starts):
     us = jnp.broadcast_to(jnp.asarray(u, jnp.int32)[:, None], (n, s))
     flat = lambda x: x.reshape(n * s, *x.shape[2:])
     return flat(acts), flat(t_index), flat(us), flat(mask)
+
+
+def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int | None = None, mask=None):
+    """I(a; u_t) per t float [T] as ``fitted`` reads whole episodes actions [N, T, A] (u int [N]):
+    mean over episodes (those with ``mask`` [N, T] true at t) of log p_psi(u | read_t) - log p(u),
+    where read_t is the prefix a_{1:t} (``window=None``: :func:`heldout_mi`'s positions) or the
+    ``window`` = k actions ending at t (a_{1:k} for t < k), at their own time indices: what a
+    predictor trained on Algorithm 3's k-step windows sees of a full episode."""
+    actions = jnp.asarray(actions, jnp.float32)
+    n, T = actions.shape[:2]
+    ts = jnp.arange(T)
+    if window is None:
+        return heldout_mi(fitted, actions, ts, u, log_p_u, mask=mask)[0]
+    k = int(window)
+    starts = jnp.clip(ts - k + 1, 0, T - k)  # [T] the window read at each t
+
+    def at(t, s):  # log p_psi(u | the window ending at t) [N]
+        win = jax.lax.dynamic_slice_in_dim(actions, s, k, 1)
+        pos = jnp.broadcast_to(s + jnp.arange(k), win.shape[:2])
+        return predictor_log_prob(fitted.model.apply, fitted.params, win, pos, u)[:, t - s]
+
+    terms = jax.vmap(at, out_axes=1)(ts, starts) - log_p_u  # [N, T]
+    m = jnp.ones((n, T)) if mask is None else jnp.asarray(mask, jnp.float32)
+    return jnp.sum(terms * m, 0) / jnp.maximum(jnp.sum(m, 0), 1.0)
 
 
 def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None):

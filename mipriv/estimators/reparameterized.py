@@ -7,6 +7,9 @@ action prefixes with the predictor:
 
     I = mean_{l, c <= k} [ log p_psi(u_l | a'_{l,1:c}) - log p(u_l) ]          (Algorithm 3)
 
+(or, ``mi.term=posterior_kl``, mean_{l, c} KL(p_psi(. | a'_{l,1:c}) || p(u)): the same I for the
+posterior predictor, never below 0 for a wrong one; :func:`mipriv.estimators.predictor.mi_scores`)
+
 with psi stop-gradiented, so d I / d phi flows through the actions *and* through the
 simulated states they lead to (the path-wise estimator of section 4.3). Steps after the
 env reports ``done`` or past the episode end T are masked out. Truncating the unroll at k
@@ -19,7 +22,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mipriv.estimators.predictor import predictor_log_prob, truncated_mi_estimate
+from mipriv.estimators.predictor import mi_scores, truncated_mi_estimate
 
 
 @jax.custom_vjp
@@ -84,47 +87,54 @@ def with_prefix(history, actions, t_index):
     return jax.lax.stop_gradient(history).at[t_index].set(actions, mode="drop")
 
 
-def prefix_log_prob(predictor_apply, params, history, actions, t_index, u):
-    """log p_psi(u | a_{1:t}) float [r, k] at the unroll's positions t = t_index [r, k], the predictor
-    reading the whole prefix (:func:`with_prefix` of ``history`` [r, T, A]); its causal mask keeps
-    the zero rows after t out of position t's prediction."""
+def prefix_log_probs(predictor_apply, params, history, actions, t_index):
+    """log p_psi(. | a_{1:t}) float [r, k, num_u] at the unroll's positions t = t_index [r, k], the
+    predictor reading the whole prefix (:func:`with_prefix` of ``history`` [r, T, A]); its causal
+    mask keeps the zero rows after t out of position t's prediction."""
     T = history.shape[-2]
     seq = jax.vmap(with_prefix)(history, actions, t_index)  # [r, T, A]
     positions = jnp.broadcast_to(jnp.arange(T, dtype=jnp.int32), seq.shape[:-1])
-    log_p = predictor_log_prob(predictor_apply, params, seq, positions, u)  # [r, T]
-    return jnp.take_along_axis(log_p, jnp.clip(t_index, 0, T - 1), axis=-1)
+    log_p = jax.nn.log_softmax(predictor_apply(params, seq, positions), axis=-1)  # [r, T, num_u]
+    return jnp.take_along_axis(log_p, jnp.clip(t_index, 0, T - 1)[..., None], axis=1)
+
+
+def window_log_probs(predictor_apply, params, actions, t_index):
+    """log p_psi(. | a_{t0:t}) float [r, k, num_u]: the predictor reading the unroll's actions alone."""
+    return jax.nn.log_softmax(predictor_apply(params, actions, t_index), axis=-1)
 
 
 def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, starts, t0, u, k: int, horizon: int,
-                      num_u: int, key, remat: bool = False, history=None, valid=None):
+                      num_u: int, key, remat: bool = False, history=None, valid=None, term: str = "likelihood"):
     """Algorithm 3's approximate MI I over r rollouts (scalar), and the rollouts' (actions, t, mask).
 
     ``starts`` is a batch [r] of un-wrapped env states, ``t0`` int [r] their timesteps and
     ``u`` int [r] their sensitive values; p(u) is the uniform prior 1/num_u (u is drawn fairly
     at every reset in both robotics envs). ``history`` float [r, T, A] (``mi.context=episode``):
     the episode's actions before each start; the predictor then scores u from the whole prefix
-    a_{1:t} (:func:`prefix_log_prob`) instead of the unroll's actions alone, and ``valid`` float [r]
-    weights out starts whose history is incomplete (an episode begun part-way)."""
+    a_{1:t} (:func:`prefix_log_probs`) instead of the unroll's actions alone, and ``valid`` float [r]
+    weights out starts whose history is incomplete (an episode begun part-way). ``term``: each
+    position's score (``mi.term``, :func:`mi_scores`): Algorithm 3's 'likelihood' or 'posterior_kl'."""
     actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, k, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
     if history is None:
-        log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, k]
+        log_p = window_log_probs(predictor_apply, params, actions, t_index)  # [r, k, num_u]
     else:
-        log_p = prefix_log_prob(predictor_apply, params, history, actions, t_index, u)
+        log_p = prefix_log_probs(predictor_apply, params, history, actions, t_index)
     if valid is not None:
         mask = mask * jnp.asarray(valid, mask.dtype)[:, None]
-    mi = truncated_mi_estimate(log_p, -jnp.log(float(num_u)), mask)
+    mi = truncated_mi_estimate(mi_scores(log_p, u, t_index, -jnp.log(float(num_u)), term), 0.0, mask)
     return mi, (actions, t_index, mask)
 
 
 def truncated_mi_curve(env, policy_action, predictor_apply, predictor_params, starts, t0, u, ks, horizon: int,
-                       num_u: int, key, remat: bool = False):
+                       num_u: int, key, remat: bool = False, term: str = "likelihood"):
     """I of Algorithm 3 for every horizon k in ``ks`` (float [len(ks)]) from ONE unroll of max(ks) steps:
     I_k averages the first k positions. Differentiating this vector (``jax.jacrev``) gives the MI
     gradient for every k with one reverse-mode program (the appendix's gradient-norm-vs-k figure)."""
     kmax = max(ks)
     actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, kmax, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
-    log_p = predictor_log_prob(predictor_apply, params, actions, t_index, u)  # [r, kmax]
+    scores = mi_scores(window_log_probs(predictor_apply, params, actions, t_index), u, t_index,
+                       -jnp.log(float(num_u)), term)  # [r, kmax]
     positions = jnp.arange(kmax)
-    return jnp.stack([truncated_mi_estimate(log_p, -jnp.log(float(num_u)), mask * (positions < k)) for k in ks])
+    return jnp.stack([truncated_mi_estimate(scores, 0.0, mask * (positions < k)) for k in ks])

@@ -1,0 +1,80 @@
+"""How much of the MI a robotics run's TRAINING predictor sees, beside the fresh predictor's bound.
+
+Runs since session 35 report this at the end of training (results.json's
+``mi_per_t_training_predictor``, the run table's "mean I, training"). For an earlier run this
+script restores the training predictor from the run's last checkpoint (the final one, for a run
+that finished) and evaluates that checkpoint's policy as the run's own evaluation did (its
+evaluation key, ``eval.episodes``): the fresh predictor's full-trajectory MI per t (the reported
+``mi_per_t``) and the training predictor's reading of the same held-out episodes
+(``MIPPO.training_predictor_mi``: the prefix a_1:t for mi.context=episode, the k-action windows
+otherwise). A training reading far below the fresh one means the constraint was blind to what the
+policy revealed: the predictor lagged the policy.
+
+    python benchmarks/training_predictor_reading.py RUN_DIR [--episodes N] [--out reading.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def blocks(per_t, size: int = 10) -> list[float]:
+    """Means of per_t over consecutive blocks of ``size`` steps."""
+    per_t = np.asarray(per_t, float)
+    return [float(per_t[i:i + size].mean()) for i in range(0, per_t.size, size)]
+
+
+def reading(run_dir: Path, episodes: int | None) -> dict:
+    import jax
+    from omegaconf import OmegaConf
+
+    from mipriv.config import typed_config, validate
+    from mipriv.experiments import load_experiment
+    from mipriv.runner import restore_first_member
+
+    cfg = typed_config(OmegaConf.load(run_dir / "config.yaml"))
+    validate(cfg)
+    _, algo = load_experiment(cfg.name).build(cfg)
+    if not hasattr(algo, "training_predictor_mi") or not algo.mi_on:
+        sys.exit(f"training_predictor_reading: {run_dir} is not a robotics run with the MI term on")
+    state, _, label, iteration = restore_first_member(run_dir, cfg, algo, keep_env=bool(cfg.checkpoint_env))
+    n = int(episodes or cfg.eval.episodes)
+    key = jax.random.fold_in(jax.random.PRNGKey(int(cfg.seed)), 2**31 - 1)  # the run's evaluation key
+    t0 = time.time()
+    ev = jax.device_get(jax.jit(lambda p, k: algo.evaluate(p, k, n, 2))(algo.eval_params(state), key))
+    fresh, seen = np.asarray(ev["mi_per_t"]), np.asarray(ev["mi_per_t_training_predictor"])
+    return {"run": str(run_dir), "arm": label, "seed": int(cfg.seed), "checkpoint_iteration": iteration,
+            "context": algo.context, "episodes": n, "seconds": time.time() - t0,
+            "reward_mean": float(ev["return_mean"]),
+            "mi_fresh_mean": float(fresh.mean()), "mi_training_mean": float(seen.mean()),
+            "mi_fresh_per_t": fresh.tolist(), "mi_training_per_t": seen.tolist()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--episodes", type=int, default=None, help="default: the run's eval.episodes")
+    ap.add_argument("--out", type=Path, default=None, help="write the numbers as JSON here")
+    args = ap.parse_args(argv)
+    if not (args.run_dir / "checkpoint").is_dir():
+        sys.exit(f"training_predictor_reading: {args.run_dir} has no checkpoint/")
+    r = reading(args.run_dir, args.episodes)
+    print(f"{r['run']} ({r['arm']}, seed {r['seed']}), checkpoint of iteration {r['checkpoint_iteration']}, "
+          f"mi.context={r['context']}, {r['episodes']} episodes, reward {r['reward_mean']:.2f}")
+    print(f"{'t':>9} {'fresh predictor':>16} {'training predictor':>19}")
+    for i, (f, s) in enumerate(zip(blocks(r["mi_fresh_per_t"]), blocks(r["mi_training_per_t"]))):
+        print(f"{f'{10 * i}-{10 * i + 9}':>9} {f:>16.4f} {s:>19.4f}")
+    print(f"{'mean':>9} {r['mi_fresh_mean']:>16.4f} {r['mi_training_mean']:>19.4f}")
+    if args.out:
+        args.out.write_text(json.dumps(r, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
