@@ -10,7 +10,11 @@ evaluation key, ``eval.episodes``): the fresh predictor's full-trajectory MI per
 otherwise). A training reading far below the fresh one means the constraint was blind to what the
 policy revealed: the predictor lagged the policy.
 
-    python benchmarks/training_predictor_reading.py RUN_DIR [--episodes N] [--out reading.json]
+    python benchmarks/training_predictor_reading.py RUN_DIR [--episodes N] [--training-layouts] [--out reading.json]
+
+``--training-layouts`` (pusher): the same from the ball layouts training ran from (its auto-reset
+restores each env's first physics state and redraws u only; benchmarks/pusher_start_states.py),
+to tell a predictor that lags the policy from one that never saw the evaluation's layouts.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ def blocks(per_t, size: int = 10) -> list[float]:
     return [float(per_t[i:i + size].mean()) for i in range(0, per_t.size, size)]
 
 
-def reading(run_dir: Path, episodes: int | None) -> dict:
+def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False) -> dict:
     import jax
     from omegaconf import OmegaConf
 
@@ -46,14 +50,23 @@ def reading(run_dir: Path, episodes: int | None) -> dict:
     state, _, label, iteration = restore_first_member(run_dir, cfg, algo, keep_env=bool(cfg.checkpoint_env))
     n = int(episodes or cfg.eval.episodes)
     key = jax.random.fold_in(jax.random.PRNGKey(int(cfg.seed)), 2**31 - 1)  # the run's evaluation key
-    t0 = time.time()
-    ev = jax.device_get(jax.jit(lambda p, k: algo.evaluate(p, k, n, 2))(algo.eval_params(state), key))
-    fresh, seen = np.asarray(ev["mi_per_t"]), np.asarray(ev["mi_per_t_training_predictor"])
-    return {"run": str(run_dir), "arm": label, "seed": int(cfg.seed), "checkpoint_iteration": iteration,
-            "context": algo.context, "episodes": n, "seconds": time.time() - t0,
-            "reward_mean": float(ev["return_mean"]),
-            "mi_fresh_mean": float(fresh.mean()), "mi_training_mean": float(seen.mean()),
-            "mi_fresh_per_t": fresh.tolist(), "mi_training_per_t": seen.tolist()}
+    out = {"run": str(run_dir), "arm": label, "seed": int(cfg.seed), "checkpoint_iteration": iteration,
+           "context": algo.context, "episodes": n, "starts": {}}
+    starts = {"fresh": None}  # the evaluation's start states; then the pusher's training ball layouts
+    if training_layouts and cfg.name == "pusher":
+        es = state.env_state if hasattr(state.env_state, "first") else state.env_state.env  # (mi.context=episode's)
+        layouts = np.asarray(es.first.qpos)[:, 7:11]  # [num_envs, 4] slide offsets (pusher_start_states.py)
+        pick = np.random.default_rng(7).choice(layouts.shape[0], n, replace=n > layouts.shape[0])
+        starts["training_layouts"] = {"balls": jax.numpy.asarray(layouts[pick])}
+    for name, kwargs in starts.items():
+        t0 = time.time()
+        ev = jax.device_get(jax.jit(lambda p, k, kw: algo.evaluate(p, k, n, 2, reset_kwargs=kw))(
+            algo.eval_params(state), key, kwargs))
+        fresh, seen = np.asarray(ev["mi_per_t"]), np.asarray(ev["mi_per_t_training_predictor"])
+        out["starts"][name] = {"seconds": time.time() - t0, "reward_mean": float(ev["return_mean"]),
+                               "mi_fresh_mean": float(fresh.mean()), "mi_training_mean": float(seen.mean()),
+                               "mi_fresh_per_t": fresh.tolist(), "mi_training_per_t": seen.tolist()}
+    return out
 
 
 def main(argv=None) -> int:
@@ -61,16 +74,21 @@ def main(argv=None) -> int:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--episodes", type=int, default=None, help="default: the run's eval.episodes")
     ap.add_argument("--out", type=Path, default=None, help="write the numbers as JSON here")
+    ap.add_argument("--training-layouts", action="store_true",
+                    help="pusher: also from the ball layouts training ran from (the checkpoint's env states; "
+                         "training's auto-reset restores them), beside the evaluation's fresh ones")
     args = ap.parse_args(argv)
     if not (args.run_dir / "checkpoint").is_dir():
         sys.exit(f"training_predictor_reading: {args.run_dir} has no checkpoint/")
-    r = reading(args.run_dir, args.episodes)
+    r = reading(args.run_dir, args.episodes, args.training_layouts)
     print(f"{r['run']} ({r['arm']}, seed {r['seed']}), checkpoint of iteration {r['checkpoint_iteration']}, "
-          f"mi.context={r['context']}, {r['episodes']} episodes, reward {r['reward_mean']:.2f}")
-    print(f"{'t':>9} {'fresh predictor':>16} {'training predictor':>19}")
-    for i, (f, s) in enumerate(zip(blocks(r["mi_fresh_per_t"]), blocks(r["mi_training_per_t"]))):
-        print(f"{f'{10 * i}-{10 * i + 9}':>9} {f:>16.4f} {s:>19.4f}")
-    print(f"{'mean':>9} {r['mi_fresh_mean']:>16.4f} {r['mi_training_mean']:>19.4f}")
+          f"mi.context={r['context']}, {r['episodes']} episodes per start-state set")
+    for name, e in r["starts"].items():
+        print(f"\nstarts: {name}, reward {e['reward_mean']:.2f}")
+        print(f"{'t':>9} {'fresh predictor':>16} {'training predictor':>19}")
+        for i, (f, s) in enumerate(zip(blocks(e["mi_fresh_per_t"]), blocks(e["mi_training_per_t"]))):
+            print(f"{f'{10 * i}-{10 * i + 9}':>9} {f:>16.4f} {s:>19.4f}")
+        print(f"{'mean':>9} {e['mi_fresh_mean']:>16.4f} {e['mi_training_mean']:>19.4f}")
     if args.out:
         args.out.write_text(json.dumps(r, indent=1))
     return 0

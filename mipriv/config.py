@@ -351,9 +351,11 @@ class ReparamMIConfig:
     # log p_psi(u | a) - log p(u) at the true u (Algorithm 3, the paper); 'posterior_kl' = KL(p_psi(. | a)
     # || p(u)), the predictor's divergence from the prior whatever u is. Both have mean I(a; u) when
     # p_psi is the posterior; against a lagging predictor the likelihood score goes below 0 for a policy
-    # that flips what psi learnt (still revealing u), the KL score cannot. Built when the split pusher's
-    # training predictor read -0.32 nats of evaluation episodes a fresh predictor read 0.39 from
-    # (RESULTS.md, session 35)
+    # that flips what psi learnt (still revealing u), the KL score cannot. The price: with psi held at
+    # the posterior only the likelihood score's gradient is dI/dphi; the KL score's points the same way
+    # but is far weaker near I = 0 (13x on a Gaussian toy, tests/test_predictor.py), so lambda has to
+    # grow. Built when the split pusher's training predictor read -0.32 nats of evaluation episodes a
+    # fresh predictor read 0.39 from (RESULTS.md, session 35)
     term: str = "likelihood"
     kp: float = 1.0
     ki: float = 0.1

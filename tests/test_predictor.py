@@ -256,6 +256,35 @@ def test_against_a_flipped_predictor_the_likelihood_gradient_reveals_u_and_the_k
         assert float(jax.grad(score)(theta, "posterior_kl")) > 0.05  # a descent step lowers it
 
 
+def test_at_the_posterior_predictor_the_likelihood_gradient_is_the_mi_gradient_and_the_kl_one_is_weaker():
+    """What mi.term=posterior_kl gives up (exact, by quadrature): a = theta (2u - 1) + zeta, whose
+    posterior predictor has logit 2 theta a. With psi held at the posterior (as Algorithm 3 holds it),
+    both scores average to I(theta), but only the likelihood score's gradient is dI/dtheta (the
+    envelope theorem: psi is the likelihood's maximiser); the KL score's is the same sign and
+    much smaller near I = 0 (quadratic in the predictor's logit there), so lambda must grow to press
+    as hard."""
+    z = jnp.linspace(-10.0, 10.0, 4001)
+    wz = jnp.exp(-0.5 * z ** 2) / jnp.sqrt(2 * jnp.pi) * (z[1] - z[0])
+
+    def average(theta, theta_psi, term):
+        total = 0.0
+        for u in (0, 1):
+            a = theta * (2.0 * u - 1.0) + z
+            logits = jnp.stack([jnp.zeros_like(a), 2.0 * theta_psi * a], -1)[:, None, :]
+            sc = mi_scores(jax.nn.log_softmax(logits), jnp.full(z.shape, u), jnp.zeros((z.size, 1), jnp.int32),
+                           jnp.log(0.5), term)[:, 0]
+            total = total + 0.5 * jnp.sum(wz * sc)
+        return total
+
+    mi = lambda theta: average(theta, theta, "likelihood")  # the posterior moves with theta: I(theta)
+    for theta0 in (0.3, 1.0):
+        exact = float(jax.grad(mi)(theta0))
+        held = lambda term: float(jax.grad(average)(theta0, jax.lax.stop_gradient(theta0), term))
+        np.testing.assert_allclose(float(average(theta0, theta0, "posterior_kl")), float(mi(theta0)), rtol=1e-5)
+        np.testing.assert_allclose(held("likelihood"), exact, rtol=1e-4)
+        assert 0 < held("posterior_kl") < 0.5 * exact, (theta0, held("posterior_kl"), exact)
+
+
 def test_fit_predictor_from_init_params_fine_tunes_those_params_instead_of_a_fresh_start():
     # a predictor fit where u is revealed at position 2, then "fine-tuned" at lr 0: exactly the same
     # parameters (no re-initialisation); at a real lr on data where u is revealed at position 4

@@ -707,15 +707,16 @@ class MIPPO:
         return reading_mi_per_t(FittedPredictor(self.predictor, psi, None), a, u, -jnp.log(float(self.num_u)),
                                 window=window, mask=alive)
 
-    def evaluate(self, params, key, episodes: int, keep: int):
+    def evaluate(self, params, key, episodes: int, keep: int, reset_kwargs: dict | None = None):
         """Episode return and the full-trajectory MI I(a_{1:t}; u_t) per t, from a FRESH predictor
         (``fit_predictor``) trained on one half of the evaluation episodes (early-stopped on
         ``mi.eval_validation`` of that half) and scored on the other. Given the training predictor
         (``params["predictor"]``, :meth:`eval_params`), also its reading of that other half
-        (``mi_per_t_training_predictor``, :meth:`training_predictor_mi`)."""
+        (``mi_per_t_training_predictor``, :meth:`training_predictor_mi`). ``reset_kwargs``: as
+        :meth:`episodes` (e.g. the pusher's ``balls``, to evaluate from given start states)."""
         m = self.cfg.mi
         k_ep, k_fit = jax.random.split(key)
-        a, u, r, alive, pos, fwd = self.episodes(params, k_ep, episodes)
+        a, u, r, alive, pos, fwd = self.episodes(params, k_ep, episodes, reset_kwargs=reset_kwargs)
         ret = jnp.sum(r, 1)
         h = episodes // 2
         ts = jnp.arange(self.T)

@@ -129,7 +129,9 @@ def mi_scores(log_probs, u, t_index, log_p_u, term: str = "likelihood"):
     (Algorithm 3's term; its mean is truncated_mi_estimate's); 'posterior_kl' = KL(p_psi(. | a_{<=j})
     || p(u)), which does not read u. For p_psi the true posterior both have mean I(a_{<=j}; u)
     (I = E_a KL(p(u | a) || p(u))); the KL score is >= 0 for any p_psi, so a policy cannot lower it by
-    making the predictor confidently wrong, which still tells u."""
+    making the predictor confidently wrong, which still tells u. Held fixed at the posterior, only the
+    likelihood score's gradient through a is dI/dphi (the predictor maximises it: envelope theorem);
+    the KL score's is weaker near I = 0."""
     if term == "likelihood":
         return log_prob_of(log_probs, u, t_index) - log_p_u
     if term == "posterior_kl":
