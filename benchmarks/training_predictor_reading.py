@@ -14,7 +14,10 @@ policy revealed: the predictor lagged the policy.
 
 ``--training-layouts`` (pusher): the same from the ball layouts training ran from (its auto-reset
 restores each env's first physics state and redraws u only; benchmarks/pusher_start_states.py),
-to tell a predictor that lags the policy from one that never saw the evaluation's layouts.
+to tell a predictor that lags the policy from one that never saw the evaluation's layouts. For an
+mi.context=episode run with checkpoint_env=true it also reads the training envs' own recorded
+episode prefixes at the checkpoint (acted by the policies of the last ~T / ppo.unroll_length
+iterations, not the final one).
 """
 
 from __future__ import annotations
@@ -53,7 +56,10 @@ def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False)
     out = {"run": str(run_dir), "arm": label, "seed": int(cfg.seed), "checkpoint_iteration": iteration,
            "context": algo.context, "episodes": n, "starts": {}}
     starts = {"fresh": None}  # the evaluation's start states; then the pusher's training ball layouts
-    if training_layouts and cfg.name == "pusher":
+    if training_layouts and (cfg.name != "pusher" or not cfg.checkpoint_env):
+        sys.exit(f"training_predictor_reading: --training-layouts needs a pusher run with checkpoint_env=true "
+                 f"({run_dir} is {cfg.name!r}, checkpoint_env={cfg.checkpoint_env})")
+    if training_layouts:
         es = state.env_state if hasattr(state.env_state, "first") else state.env_state.env  # (mi.context=episode's)
         layouts = np.asarray(es.first.qpos)[:, 7:11]  # [num_envs, 4] slide offsets (pusher_start_states.py)
         pick = np.random.default_rng(7).choice(layouts.shape[0], n, replace=n > layouts.shape[0])
@@ -66,6 +72,15 @@ def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False)
         out["starts"][name] = {"seconds": time.time() - t0, "reward_mean": float(ev["return_mean"]),
                                "mi_fresh_mean": float(fresh.mean()), "mi_training_mean": float(seen.mean()),
                                "mi_fresh_per_t": fresh.tolist(), "mi_training_per_t": seen.tolist()}
+    if algo.context == "episode" and cfg.checkpoint_env:  # the training envs' own recorded prefixes
+        es = state.env_state
+        t = np.asarray(es.t)
+        recorded = (np.arange(algo.T)[None] < t[:, None]) & (np.asarray(es.history_from) == 0)[:, None]
+        seen = np.asarray(jax.jit(algo.training_predictor_mi)(state.predictor_params, es.history, es.env.info["u"],
+                                                               jax.numpy.asarray(recorded, jax.numpy.float32)))
+        out["recorded_prefixes"] = {"envs": int(t.size), "steps": int(recorded.sum()),
+                                    "mi_training_mean": float((seen * recorded.sum(0)).sum() / max(recorded.sum(), 1)),
+                                    "mi_training_per_t": seen.tolist()}
     return out
 
 
@@ -89,6 +104,11 @@ def main(argv=None) -> int:
         for i, (f, s) in enumerate(zip(blocks(e["mi_fresh_per_t"]), blocks(e["mi_training_per_t"]))):
             print(f"{f'{10 * i}-{10 * i + 9}':>9} {f:>16.4f} {s:>19.4f}")
         print(f"{'mean':>9} {e['mi_fresh_mean']:>16.4f} {e['mi_training_mean']:>19.4f}")
+    if "recorded_prefixes" in r:
+        e = r["recorded_prefixes"]
+        print(f"\nthe training envs' recorded prefixes at the checkpoint ({e['envs']} envs, {e['steps']} steps, acted by "
+              f"the last ~T / ppo.unroll_length iterations' policies): training predictor {e['mi_training_mean']:.4f} "
+              f"(per 10 steps: {', '.join(f'{x:.3f}' for x in blocks(e['mi_training_per_t']))})")
     if args.out:
         args.out.write_text(json.dumps(r, indent=1))
     return 0

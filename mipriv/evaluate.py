@@ -32,7 +32,8 @@ from omegaconf import OmegaConf
 
 from mipriv.errors import UserError, warn
 
-PREVIOUS_KEYS = ("reward_mean", "reward_std", "mi_mean", "mi_per_t")
+PREVIOUS_KEYS = ("reward_mean", "reward_std", "mi_mean", "mi_per_t", "mi_per_t_training_predictor")
+NOT_KEPT = {"per_seed", "mi_per_t_training_predictor"}  # read afresh or not at all, never kept from before
 
 
 def _run_dirs(path: Path) -> tuple[list[Path], bool]:
@@ -84,6 +85,9 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
     inputs = params
     if all(q is not None for q in predictors):  # then also the training predictor's reading (one program: all or none)
         inputs = [{**p, "predictor": q} for p, q in zip(params, predictors)]
+    elif any(q is not None for q in predictors):
+        warn("some of these runs saved no training predictor (params.npz from before session 35): "
+             "none gets the training predictor's reading this time")
     stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *inputs)
     keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), 2**31 - 1) for _, _, seed, _ in entries])
     print(f"[{cfg.name}] evaluating {len(entries)} saved polic{'y' if len(entries) == 1 else 'ies'} "
@@ -117,7 +121,7 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
             previous[label]["estimator"] = old.get("sampled", {}).get("estimator")
             new = summarize_arm([s for s in specs if s.label == label])
             new.update(more.get(label, {}))  # what the experiment measures afresh on its trained policies
-            stale = sorted(set(old) - set(new) - {"per_seed"})
+            stale = sorted(set(old) - set(new) - NOT_KEPT)
             results["arms"][label] = {**{k: old[k] for k in stale}, **new}
             if stale:
                 previous[label]["kept_from_training_evaluation"] = stale

@@ -12,10 +12,10 @@ Run directory contents (see README "Outputs"):
   metrics.csv          one row per (arm, seed, iteration)
   trajectories.mcap    /train/metrics and /eval/step (JSON schemas; opens in Foxglove)
   recording.rrd        the same as rerun time series (``rerun recording.rrd``)
-  params.npz           final policy / critic parameters (flattened, no pickle)
+  params.npz           final policy / critic (/ training predictor) parameters (flattened, no pickle)
   evaluation.npz       exact action distributions and evaluation rollouts, for the figures
   checkpoint/          the newest full-state checkpoint (mipriv.checkpoint)
-  snapshots/           params-ITERATION.npz: policy / critic parameters and lambda at every checkpoint
+  snapshots/           params-ITERATION.npz: policy / critic (/ predictor) parameters and lambda at every checkpoint
                        (snapshot_policies); at-ITERATION/: `mipriv evaluate RUN --at ITERATION`
 """
 
@@ -577,7 +577,8 @@ def _flat_key(*parts) -> str:
 
 
 def params_arrays(label: str, seed: int, params: dict) -> dict:
-    """params.npz's entries for one member: ``LABEL::SEED::policy/...`` (and ``critic/...``) arrays."""
+    """params.npz's entries for one member: ``LABEL::SEED::policy/...`` (and ``critic/...``,
+    ``predictor/...``) arrays."""
     return {_flat_key(label, seed, k): np.asarray(v) for k, v in flatten_dict(params, sep="/").items()}
 
 
@@ -773,8 +774,8 @@ def results_table(results: dict) -> str:
     for text in (results.get("final_update") or {}).get("warnings", []):
         lines.append(f"WARNING: {text}")
     if any("mi_per_t_training_predictor" in a for a in results["arms"].values()):
-        lines.append("mean I, training = the training predictor's reading of the same held-out episodes (what the "
-                     "constraint saw; far below 'ours': it lags the policy)")
+        lines.append("mean I, training = the MI term's score (mi.term) from the training predictor on the same held-out "
+                     "episodes (beside 'ours', the fresh predictor's bound)")
     if any(a.get("mi_traj") is not None for a in results["arms"].values()):
         lines.append("I(u;tau_a,tau_x): ours = exact-likelihood Monte Carlo, 'sampled' column = held-out fresh-predictor bound")
     return "\n".join(lines)

@@ -188,7 +188,8 @@ def test_episode_windows_cut_each_episodes_actions_at_their_starts_with_absolute
 def test_reading_mi_per_t_scores_each_step_from_its_prefix_or_the_window_ending_there():
     """The training predictor's reading of whole episodes (MI-PPO's ``mi_per_t_training_predictor``):
     window=None is heldout_mi's prefix reading; window=k reads at each t the k actions ending there
-    (the first k for t < k) at their absolute times, so actions before the window do not move it."""
+    (for t < k the first window, whose position t reads a_{1:t}) at their absolute times, so actions
+    before the window do not move it; term= scores with mi_scores' other score."""
     n, T, k = 5, 8, 3
     model = CausalTransformerPredictor(num_u=2, horizon=T, d_model=16, num_heads=2, num_layers=1)
     actions = jax.random.normal(jax.random.PRNGKey(0), (n, T, A))
@@ -206,6 +207,8 @@ def test_reading_mi_per_t_scores_each_step_from_its_prefix_or_the_window_ending_
         lp = np.asarray(predictor_log_prob(model.apply, params, actions[:, s0:s0 + k], pos, u))[:, t - s0] - np.log(0.5)
         np.testing.assert_allclose(windowed[t], (lp * alive[:, t]).sum() / alive[:, t].sum(), atol=1e-5, err_msg=str(t))
     np.testing.assert_allclose(windowed[:k], prefix[:k], atol=1e-5)  # the first window is the prefix
+    kl = np.asarray(reading_mi_per_t(fitted, actions, u, log_p_u, window=k, mask=alive, term="posterior_kl"))
+    assert np.all(kl >= -1e-6) and np.abs(kl - windowed).max() > 1e-4  # the constraint's own score, when it is the KL
     moved = np.asarray(reading_mi_per_t(fitted, actions.at[:, 2].add(3.0), u, log_p_u, window=k, mask=alive))
     np.testing.assert_allclose(moved[k + 2:], windowed[k + 2:], atol=1e-6)  # a_2 is outside the windows ending at t >= 5
     assert np.all(np.abs(moved[2:k + 2] - windowed[2:k + 2]) > 1e-5)  # and inside those ending at t = 2..4
@@ -283,6 +286,8 @@ def test_at_the_posterior_predictor_the_likelihood_gradient_is_the_mi_gradient_a
         np.testing.assert_allclose(float(average(theta0, theta0, "posterior_kl")), float(mi(theta0)), rtol=1e-5)
         np.testing.assert_allclose(held("likelihood"), exact, rtol=1e-4)
         assert 0 < held("posterior_kl") < 0.5 * exact, (theta0, held("posterior_kl"), exact)
+        if theta0 == 0.3:  # I = 0.043 nats: 13x weaker
+            assert exact / held("posterior_kl") > 10, (held("posterior_kl"), exact)
 
 
 def test_fit_predictor_from_init_params_fine_tunes_those_params_instead_of_a_fresh_start():

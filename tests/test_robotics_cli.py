@@ -41,7 +41,7 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
         assert len(arm["mi_per_t"]) == 10 and np.all(np.isfinite(arm["mi_per_t"])), name
         # the training predictor's reading of the evaluation episodes (what the constraint saw), finite
         seen = arm["mi_per_t_training_predictor"]
-        assert len(seen) == 10 and np.all(np.isfinite(seen)) and seen != arm["mi_per_t"], name
+        assert len(seen) == 10 and np.all(np.isfinite(seen)) and np.abs(seen).max() > 0, name  # (an untrained psi reads 0)
     assert results["training"]["iterations"] == 2 and results["training"]["stopped_by"] is None
     rows = _mi_rows(run_dir)
     for row in rows:

@@ -699,13 +699,13 @@ class MIPPO:
         return {**state.policy_params, "predictor": state.predictor_params}
 
     def training_predictor_mi(self, psi, a, u, alive):
-        """I(a; u_t) per t as the TRAINING predictor psi reads evaluation episodes a [n, T, A]: what the
-        constraint sees (Algorithm 3's term scores u with it; :func:`reading_mi_per_t`: the prefix
-        a_{1:t} for mi.context=episode, else the k-action windows it was trained on). Beside the fresh
-        predictor's lower bound (:meth:`evaluate`) it shows how far psi lags the policy."""
+        """The MI term's score (``mi.term``) per t as the TRAINING predictor psi reads evaluation episodes
+        a [n, T, A] (:func:`reading_mi_per_t`: the prefix a_{1:t} for mi.context=episode, else the
+        k-action windows it was trained on). Beside the fresh predictor's lower bound
+        (:meth:`evaluate`): where psi is far below it, psi was blind to what the policy tells of u."""
         window = None if self.context == "episode" else self.k
         return reading_mi_per_t(FittedPredictor(self.predictor, psi, None), a, u, -jnp.log(float(self.num_u)),
-                                window=window, mask=alive)
+                                window=window, mask=alive, term=self.term)
 
     def evaluate(self, params, key, episodes: int, keep: int, reset_kwargs: dict | None = None):
         """Episode return and the full-trajectory MI I(a_{1:t}; u_t) per t, from a FRESH predictor

@@ -252,28 +252,29 @@ def episode_windows(actions, alive, u, k: int, starts):
     return flat(acts), flat(t_index), flat(us), flat(mask)
 
 
-def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int | None = None, mask=None):
-    """I(a; u_t) per t float [T] as ``fitted`` reads whole episodes actions [N, T, A] (u int [N]):
-    mean over episodes (those with ``mask`` [N, T] true at t) of log p_psi(u | read_t) - log p(u),
-    where read_t is the prefix a_{1:t} (``window=None``: :func:`heldout_mi`'s positions) or the
-    ``window`` = k actions ending at t (a_{1:k} for t < k), at their own time indices: what a
-    predictor trained on Algorithm 3's k-step windows sees of a full episode."""
+def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int | None = None, mask=None,
+                     term: str = "likelihood"):
+    """The MI term's score per t float [T] as ``fitted`` reads whole episodes actions [N, T, A] (u
+    int [N]): mean over episodes (those with ``mask`` [N, T] true at t) of :func:`mi_scores` ``term``
+    (Algorithm 3's 'likelihood' log p_psi(u | read_t) - log p(u) by default), where read_t is the
+    prefix a_{1:t} (``window=None``) or the ``window`` = k actions ending at t at their own time
+    indices (:func:`episode_windows`; for t < k the first window, whose causal position t reads
+    a_{1:t}): what a predictor trained on Algorithm 3's k-step windows sees of a full episode."""
     actions = jnp.asarray(actions, jnp.float32)
     n, T = actions.shape[:2]
     ts = jnp.arange(T)
+    m = jnp.ones((n, T), jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
+    log_probs = lambda a, t: jax.nn.log_softmax(fitted.model.apply(fitted.params, a, t), axis=-1)
     if window is None:
-        return heldout_mi(fitted, actions, ts, u, log_p_u, mask=mask)[0]
-    k = int(window)
-    starts = jnp.clip(ts - k + 1, 0, T - k)  # [T] the window read at each t
-
-    def at(t, s):  # log p_psi(u | the window ending at t) [N]
-        win = jax.lax.dynamic_slice_in_dim(actions, s, k, 1)
-        pos = jnp.broadcast_to(s + jnp.arange(k), win.shape[:2])
-        return predictor_log_prob(fitted.model.apply, fitted.params, win, pos, u)[:, t - s]
-
-    terms = jax.vmap(at, out_axes=1)(ts, starts) - log_p_u  # [N, T]
-    m = jnp.ones((n, T)) if mask is None else jnp.asarray(mask, jnp.float32)
-    return jnp.sum(terms * m, 0) / jnp.maximum(jnp.sum(m, 0), 1.0)
+        t_index = jnp.broadcast_to(ts, (n, T))
+        scores = mi_scores(log_probs(actions, t_index), u, t_index, log_p_u, term)  # [N, T]
+    else:
+        k = int(window)
+        starts = jnp.clip(ts - k + 1, 0, T - k)  # [T] the window read at each t
+        wa, wt, wu, _ = episode_windows(actions, m, u, k, jnp.broadcast_to(starts, (n, T)))  # [N*T, k, ...]
+        per_window = mi_scores(log_probs(wa, wt), wu, wt, log_p_u, term).reshape(n, T, k)
+        scores = jnp.take_along_axis(per_window, (ts - starts)[None, :, None], axis=-1)[..., 0]  # [N, T]
+    return jnp.sum(scores * m, 0) / jnp.maximum(jnp.sum(m, 0), 1.0)
 
 
 def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None):
