@@ -113,8 +113,12 @@ def predictor_log_prob(apply_fn, params, actions, t_index, u):
     """log p_psi(u | a_{<=j}) float [..., K]; ``apply_fn(params, actions, t_index)`` gives the logits
     (e.g. ``model.apply`` with params = {'params': ...}); u int [...] or [..., K]."""
     t_index = jnp.asarray(t_index)
-    log_probs = jax.nn.log_softmax(apply_fn(params, actions, t_index), axis=-1)
-    return log_prob_of(log_probs, u, t_index)
+    return log_prob_of(predictor_log_probs(apply_fn, params, actions, t_index), u, t_index)
+
+
+def predictor_log_probs(apply_fn, params, actions, t_index):
+    """log p_psi(. | a_{<=j}) float [..., K, num_u]: the predictor's log-probabilities of every u."""
+    return jax.nn.log_softmax(apply_fn(params, actions, jnp.asarray(t_index)), axis=-1)
 
 
 def log_prob_of(log_probs, u, t_index):
@@ -264,7 +268,7 @@ def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int |
     n, T = actions.shape[:2]
     ts = jnp.arange(T)
     m = jnp.ones((n, T), jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
-    log_probs = lambda a, t: jax.nn.log_softmax(fitted.model.apply(fitted.params, a, t), axis=-1)
+    log_probs = lambda a, t: predictor_log_probs(fitted.model.apply, fitted.params, a, t)
     if window is None:
         t_index = jnp.broadcast_to(ts, (n, T))
         scores = mi_scores(log_probs(actions, t_index), u, t_index, log_p_u, term)  # [N, T]

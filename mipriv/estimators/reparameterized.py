@@ -22,7 +22,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mipriv.estimators.predictor import mi_scores, truncated_mi_estimate
+from mipriv.estimators.predictor import mi_scores, predictor_log_probs, truncated_mi_estimate
 
 
 @jax.custom_vjp
@@ -94,13 +94,8 @@ def prefix_log_probs(predictor_apply, params, history, actions, t_index):
     T = history.shape[-2]
     seq = jax.vmap(with_prefix)(history, actions, t_index)  # [r, T, A]
     positions = jnp.broadcast_to(jnp.arange(T, dtype=jnp.int32), seq.shape[:-1])
-    log_p = jax.nn.log_softmax(predictor_apply(params, seq, positions), axis=-1)  # [r, T, num_u]
+    log_p = predictor_log_probs(predictor_apply, params, seq, positions)  # [r, T, num_u]
     return jnp.take_along_axis(log_p, jnp.clip(t_index, 0, T - 1)[..., None], axis=1)
-
-
-def window_log_probs(predictor_apply, params, actions, t_index):
-    """log p_psi(. | a_{t0:t}) float [r, k, num_u]: the predictor reading the unroll's actions alone."""
-    return jax.nn.log_softmax(predictor_apply(params, actions, t_index), axis=-1)
 
 
 def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, starts, t0, u, k: int, horizon: int,
@@ -117,7 +112,7 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
     actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, k, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
     if history is None:
-        log_p = window_log_probs(predictor_apply, params, actions, t_index)  # [r, k, num_u]
+        log_p = predictor_log_probs(predictor_apply, params, actions, t_index)  # [r, k, num_u]: the unroll's actions alone
     else:
         log_p = prefix_log_probs(predictor_apply, params, history, actions, t_index)
     if valid is not None:
@@ -134,7 +129,7 @@ def truncated_mi_curve(env, policy_action, predictor_apply, predictor_params, st
     kmax = max(ks)
     actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, kmax, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
-    scores = mi_scores(window_log_probs(predictor_apply, params, actions, t_index), u, t_index,
+    scores = mi_scores(predictor_log_probs(predictor_apply, params, actions, t_index), u, t_index,
                        -jnp.log(float(num_u)), term)  # [r, kmax]
     positions = jnp.arange(kmax)
     return jnp.stack([truncated_mi_estimate(scores, 0.0, mask * (positions < k)) for k in ks])
