@@ -267,6 +267,33 @@ def test_evaluate_rewrites_a_sweeps_results_keeping_what_it_replaced(tmp_path):
     assert bad.returncode == 2 and "neither a completed run" in bad.stderr
 
 
+def test_a_snapshots_run_dir_carries_its_training_predictor_and_lambda(tmp_path):
+    """`mipriv evaluate --at` lays the snapshot out as a run (evaluate._snapshot_run_dir): its params.npz
+    keeps the policy, critic and training predictor groups (MI-PPO's reading needs the predictor of
+    that checkpoint), drops the multipliers into results.json, and cuts metrics.csv at the snapshot."""
+    from mipriv.evaluate import _snapshot_run_dir
+    from mipriv.runner import snapshot_path
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("arm,seed,iteration\nc,0,0\nc,0,1\nc,0,2\nc,0,3\n")
+    (run / "status.json").write_text(json.dumps({"state": "completed", "iteration": 4}))
+    (run / "results.json").write_text(json.dumps({"experiment": "pusher", "training": {"iterations": 4},
+                                                  "arms": {"c": {"per_seed": [{"seed": 0, "lam_final": 9.0}]}}}))
+    arrays = {"c::0::policy/w": np.ones(2), "c::0::critic/w": np.zeros(1), "c::0::predictor/params/w": np.full(3, 2.0),
+              "c::0::lam": np.asarray(0.5)}
+    path = snapshot_path(run, 2)
+    path.parent.mkdir()
+    np.savez(path, **arrays)
+    block = _snapshot_run_dir(run, 2, tmp_path / "out")
+    with np.load(tmp_path / "out" / "params.npz") as p:
+        assert sorted(p.files) == ["c::0::critic/w", "c::0::policy/w", "c::0::predictor/params/w"]
+        np.testing.assert_array_equal(p["c::0::predictor/params/w"], arrays["c::0::predictor/params/w"])
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert results["arms"]["c"]["per_seed"][0]["lam_final"] == 0.5 and block["iteration"] == 2
+    assert (tmp_path / "out" / "metrics.csv").read_text().count("\n") == 3  # header + iterations 0, 1
+
+
 def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the_run(tmp_path, capsys):
     """Every checkpoint keeps the members' parameters and lambda (RUN/snapshots/); `mipriv evaluate
     RUN --at N` evaluates that policy into RUN/snapshots/at-N with metrics up to N, leaves RUN alone,
