@@ -20,7 +20,8 @@
 #             mi.context=episode: the training predictor reads the whole action prefix a_1:t, session 33;
 #             with it split eps 0.001 seed 0 reached full MI 0.038 at 190 iterations and moved both balls, one seed, session 34;
 #             trained on to 240 it read 0.396, its training predictor -0.32 on the same episodes (confidently wrong), session 35;
-#             mi.term=posterior_kl scores KL(p_psi(.|a) || p(u)), which that cannot fool but whose gradient is weaker, session 35)
+#             mi.term=posterior_kl scores KL(p_psi(.|a) || p(u)), which that cannot fool but whose gradient is weaker:
+#             with it (plus mi.context=episode) seed 0 read full MI 0.084 at 240, reward -28.40, one seed, session 35)
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT
