@@ -478,10 +478,11 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         warn(f"{note} (all members; per iteration in metrics.csv)")
 
     t2 = time.time()
-    evaluation = jax.device_get(eval_compiled.result()(eval_params(state), eval_keys))
+    inputs = eval_params(state)
+    evaluation = jax.device_get(eval_compiled.result()(inputs, eval_keys))
     eval_s = time.time() - t2
     final_lam = np.asarray(state.lagrange.lam)
-    predictor = trained_predictor(eval_params(state))
+    predictor = trained_predictor(inputs)
     for i, spec in enumerate(specs):
         ev = _take(evaluation, i)
         if hasattr(algo, "finish_evaluation"):  # host-side (NumPy) estimators, outside jit
