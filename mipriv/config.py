@@ -309,6 +309,9 @@ class ReparamMIConfig:
     # them: one unroll per n / steps iterations (which must divide train.log_every)
     every: int = 1
     hold: bool = False  # with every > 1: apply each unroll's MI gradient on the steps until the next one too
+    # with hold: also run the PID update (Algorithm 4) after each held step, with the held unroll's I, as
+    # Algorithm 4 steps after every gradient step; without it the integral gains 1/every as fast per step
+    hold_pid: bool = False
     # the predictor's likelihood step on every n-th gradient step only (n divides mi.every), each on
     # n x mi.windows windows of the iteration's whole batch (1 = every step, Algorithm 3); between
     # them its gradient is zero, but AdamW's momentum still moves it. For GPUs (small steps are
@@ -596,6 +599,9 @@ def validate_robotics(cfg) -> None:
     if m.enabled and m.every > n_steps and cfg.train.log_every % (m.every // n_steps):
         raise UserError(f"mi.every={m.every} unrolls once per {m.every // n_steps} iterations, which must divide "
                         f"train.log_every={cfg.train.log_every} (iterations per compiled chunk)")
+    if m.hold_pid and not (m.hold and m.every > 1):
+        raise UserError(f"mi.hold_pid=true needs mi.hold=true and mi.every > 1 (it runs the PID on the held steps), "
+                        f"got mi.hold={m.hold}, mi.every={m.every}")
     if min(m.every, n_steps) % m.predictor_every:
         raise UserError(f"mi.predictor_every={m.predictor_every} must divide mi.every={m.every} and the {n_steps} "
                         "gradient steps per iteration (the predictor steps on the unrolls' gradient steps and on "

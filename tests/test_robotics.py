@@ -377,6 +377,44 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.parametrize("every", [4, 8])  # 4 gradient steps per iteration: one unroll per 1 / 2 iterations
+def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measurement(every):
+    """mi.hold_pid: after an unroll's step the PID (Algorithm 4) also steps after each of the held
+    steps up to the next unroll, with that unroll's measurement, so lambda's integral grows by
+    mi.every x (I - eps) per unroll instead of (I - eps). Checked against pid_update applied by hand
+    to the iterations' logged I; without mi.hold_pid the PID steps once per unroll."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.lagrange import pid_update
+
+    eps = -0.5  # a budget below any reading: delta > 0, so the integral is never clipped at 0
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0))
+    integral = {}
+    for hold_pid in (True, False):
+        cfg = toy_cfg(**{"train.epochs": 2, "train.log_every": 2, "mi.every": every, "mi.hold": True,
+                         "mi.hold_pid": hold_pid})
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+        state0 = jax.jit(jax.vmap(algo.init))(members)
+        state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state0, members)
+        mi = np.asarray(metrics["mi_batch"])[0]  # every = 8: iteration 1 repeats iteration 0's unroll
+        pid = jax.tree.map(lambda x: x[0], state0.lagrange)
+        for i in range(2):
+            unrolled = every == 4 or i == 0
+            for _ in range(4 if hold_pid else int(unrolled)):  # 4 gradient steps per iteration
+                pid = pid_update(pid, mi[i], eps, cfg.mi.kp, cfg.mi.ki, cfg.mi.kd)
+        for got, want in zip(jax.tree.map(lambda x: x[0], state.lagrange), pid):
+            np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
+        integral[hold_pid] = float(state.lagrange.integral[0])
+    assert integral[True] > 3 * integral[False] > 0, integral
+
+
+def test_hold_pid_needs_a_held_gradient():
+    from mipriv.config import validate
+    from mipriv.errors import UserError
+
+    with pytest.raises(UserError, match="mi.hold_pid=true needs mi.hold=true"):
+        validate(toy_cfg(**{"mi.every": 4, "mi.hold": False, "mi.hold_pid": True}))
+
+
 def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
     """mi.max_grad_norm = c: the unroll's d I / d phi (held in the state, mi.every = 2 iterations' steps)
     is scaled down to global norm c when longer, while ``mi_grad_norm`` still reports the raw norm;

@@ -23,7 +23,9 @@ GPU schedules (not Algorithm 3 verbatim; the k-step reverse-mode unroll is seque
 latency-bound): ``mi.every = n`` runs the unroll (and the PID step) on every n-th gradient step
 only; ``mi.hold`` then adds that step's d I / d phi, times the current lambda, on the n - 1 steps
 after it as well (a gradient at most n steps stale, as PPO's samples are), so the constraint acts
-on every step at the unroll cost of 1/n of them. ``mi.predictor_every = m`` (m divides n) takes
+on every step at the unroll cost of 1/n of them. The PID steps on the unroll's step only, so its
+integral gains 1/n as fast per gradient step as Algorithm 4's; ``mi.hold_pid`` also runs Algorithm 4
+after each held step with the held measurement (the integral then gains n x (I - eps) per unroll). ``mi.predictor_every = m`` (m divides n) takes
 the predictor's likelihood step on every m-th gradient step only (those of the unrolls among them),
 each on m x ``mi.windows`` windows of the whole iteration's batch: as many windows per iteration in
 1/m as many small, latency-bound transformer steps. (On the steps between, the predictor's gradient
@@ -263,6 +265,7 @@ class MIPPO:
         self.term = str(m.term)  # the MI term's per-step score (mi_scores)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
+        self.mi_hold_pid = bool(m.hold_pid)
         self.psi_every = int(m.predictor_every)
         self.steps_per_iteration = self.epochs_per_batch * self.M
         # mi.every > gradient steps per iteration: one unroll per `mi_cycle` iterations (1 otherwise)
@@ -471,10 +474,12 @@ class MIPPO:
 
         pe = self.psi_every
 
-        def grad_step(carry, inp, with_mi: bool, held=None, with_psi: bool = True):
+        def grad_step(carry, inp, with_mi: bool, held=None, with_psi: bool = True, held_pid=None):
             """One minibatch step; ``held``: an earlier step's d I / d phi, added (times the current
             lambda) on a step without its own unroll (``mi.hold``); ``with_psi``: whether the predictor
-            takes its likelihood step here (``mi.predictor_every``). Returns the step's d I / d phi too.
+            takes its likelihood step here (``mi.predictor_every``); ``held_pid`` (``mi.hold_pid``; bool,
+            whether the held unroll was good): Algorithm 4's update after this step too, with the held
+            unroll's measurement I = delta_prev + eps. Returns the step's d I / d phi too.
             ``ppo.target_kl``: once a minibatch's approximate KL from the behaviour policy exceeds 1.5 x
             the target (checked before its step, as Stable-Baselines3's PPO), this and the iteration's
             later steps change nothing (nor does the PID step; the carry counts those steps)."""
@@ -523,6 +528,11 @@ class MIPPO:
                 keep = use_pid & mi_ok & ~stopped
                 pid = jax.tree.map(lambda a, b, c: jnp.where(keep, a, jnp.where(use_pid, c, b)), new_pid,
                                    init_pid(lam0), pid)
+            elif held_pid is not None:  # mi.hold_pid: the held measurement stands for this step as well
+                new_pid = pid_update(pid, pid.prev_error + eps, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
+                keep = use_pid & held_pid & ~stopped
+                pid = jax.tree.map(lambda a, b, c: jnp.where(keep, a, jnp.where(use_pid, c, b)), new_pid,
+                                   init_pid(lam0), pid)
             out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
                    "mi_grad_norm": mi_gn, "grad_norm": jnp.where(step_ok, gn, 0.0), "lam": lam,
                    "mi_dropped": 1.0 - mi_ok.astype(jnp.float32), "skipped": 1.0 - step_ok.astype(jnp.float32)}
@@ -553,23 +563,29 @@ class MIPPO:
 
             def group(c, x):
                 ig, kg = x
+                # mi.hold_pid: whether the held gradient is a good unroll's (with mi_cycle > 1 a dropped
+                # unroll falls back to the last good one, whose measurement the PID state still holds)
+                held_ok = jnp.asarray(True)
                 if unroll:
                     c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
+                    ok = out["mi_dropped"] == 0
                     if self.mi_cycle > 1:  # a dropped (non-finite) unroll: the last good one's gradient
-                        ok = out["mi_dropped"] == 0
                         g_mi = jax.tree.map(lambda a, b: jnp.where(ok, a, b), g_mi, state.mi_held)
-                else:  # an iteration between unrolls: the last one's gradient, held from the state
+                    else:
+                        held_ok = ok
+                held_pid = held_ok if self.mi_hold_pid else None
+                if not unroll:  # an iteration between unrolls: the last one's gradient, held from the state
                     g_mi = state.mi_held
-                    c, out, _ = grad_step(c, (ig[0], kg[0]), False, g_mi if self.mi_hold else None, True)
+                    c, out, _ = grad_step(c, (ig[0], kg[0]), False, g_mi if self.mi_hold else None, True, held_pid)
                 held = g_mi if self.mi_hold else None
 
                 def plain(c2, x2):  # a step with neither an unroll nor a predictor step
-                    c2, o2, _ = grad_step(c2, x2, False, held, False)
+                    c2, o2, _ = grad_step(c2, x2, False, held, False, held_pid)
                     return c2, o2["skipped"]
 
                 def sub(c3, x3):  # a predictor step, then pe - 1 plain ones
                     i3, k3 = x3
-                    c3, o3, _ = grad_step(c3, (i3[0], k3[0]), False, held, True)
+                    c3, o3, _ = grad_step(c3, (i3[0], k3[0]), False, held, True, held_pid)
                     c3, rest = steps(c3, plain, i3[1:], k3[1:])
                     return c3, o3["skipped"] + rest
 
