@@ -42,7 +42,7 @@ def policies(run_dir: Path, cfg, algo) -> tuple[dict, int | None]:
     from mipriv.runner import MemberSpec, restore_members, stack_members
 
     if (run_dir / "params.npz").is_file():
-        return {f"{label} seed {seed}": p for (label, seed), p in sorted(load_policies(run_dir, algo).items())}, None
+        return {f"{label} seed {seed}": p for (label, seed), p in sorted(load_policies(run_dir).items())}, None
     n_members = len(checkpoint_members(run_dir))
     members = stack_members([MemberSpec(f"m{i}", 0, [0.0], [0.01], None) for i in range(n_members)], 1.0)
     state, iteration = restore_members(run_dir, algo, members, bool(cfg.checkpoint_env))

@@ -52,7 +52,7 @@ def compare(run_dir: Path, episodes: int, seed: int) -> dict:
         sys.exit(f"pusher_start_states: {run_dir} is a {cfg.name!r} run, not pusher")
     layouts = training_layouts(run_dir)
     _, algo = load_experiment(cfg.name).build(cfg)
-    policies = load_policies(run_dir, algo)
+    policies = load_policies(run_dir)
     if len(policies) != layouts.shape[0]:
         sys.exit(f"pusher_start_states: {len(policies)} policies but {layouts.shape[0]} checkpointed members")
 

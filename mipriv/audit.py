@@ -138,7 +138,7 @@ def load_params_group(run_dir: Path, group: str) -> dict:
     return {k: unflatten_dict(v) for k, v in groups.items()}
 
 
-def load_policies(run_dir: Path, algo) -> dict:
+def load_policies(run_dir: Path) -> dict:
     """{(label, seed): policy params} from params.npz, shaped like a fresh policy."""
     return load_params_group(run_dir, "policy")
 
@@ -170,7 +170,7 @@ def audit_run(run_dir: Path, threat: str = "a_t", n: int = 20000, seed: int = 12
     for part in parts:
         if part != run_dir:
             env, algo = module.build(typed_config(OmegaConf.load(part / "config.yaml")))
-        policies = load_policies(part, algo)
+        policies = load_policies(part)
         audited |= {k[0] for k in policies}
         rollout = jax.jit(lambda p, k, algo=algo: algo.rollout(p, k, n))
         exact_fn = jax.jit(algo.exact) if algo.tabular else None

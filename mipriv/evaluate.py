@@ -75,7 +75,7 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
     # (run dir, label, seed) of every policy, and its parameters
     entries, params, predictors = [], [], []
     for d in run_dirs:
-        policies = load_policies(d, algo)
+        policies = load_policies(d)
         critics = load_params_group(d, "critic")
         trained = load_params_group(d, "predictor")  # the training predictor (runs since session 35)
         for (label, seed), p in sorted(policies.items()):
