@@ -10,7 +10,11 @@ evaluation key, ``eval.episodes``): the fresh predictor's full-trajectory MI per
 otherwise). A training reading far below the fresh one means the constraint was blind to what the
 policy revealed: the predictor lagged the policy.
 
-    python benchmarks/training_predictor_reading.py RUN_DIR [--episodes N] [--training-layouts] [--out reading.json]
+    python benchmarks/training_predictor_reading.py RUN_DIR [--episodes N] [--training-layouts] [--term T] [--out reading.json]
+
+``--term likelihood`` scores a posterior_kl run's training predictor with Algorithm 3's likelihood
+score, E[log p_psi(u | a) - log p(u)]: a lower bound on I for any predictor (Barber-Agakov), where the
+KL score reads the predictor's confidence, which a wrong predictor can have too.
 
 ``--training-layouts`` (pusher): the same from the ball layouts training ran from (its auto-reset
 restores each env's first physics state and redraws u only; benchmarks/pusher_start_states.py),
@@ -37,7 +41,7 @@ def blocks(per_t, size: int = 10) -> list[float]:
     return [float(per_t[i:i + size].mean()) for i in range(0, per_t.size, size)]
 
 
-def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False) -> dict:
+def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False, term: str | None = None) -> dict:
     import jax
     from omegaconf import OmegaConf
 
@@ -46,6 +50,9 @@ def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False)
     from mipriv.runner import restore_first_member
 
     cfg = typed_config(OmegaConf.load(run_dir / "config.yaml"))
+    run_term = cfg.mi.term
+    if term is not None:  # read with another score than the run trained with (the predictor is the same)
+        OmegaConf.update(cfg, "mi.term", term)
     validate(cfg)
     _, algo = load_experiment(cfg.name).build(cfg)
     if not hasattr(algo, "training_predictor_mi") or not algo.mi_on:
@@ -54,7 +61,7 @@ def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False)
     n = int(episodes or cfg.eval.episodes)
     key = jax.random.fold_in(jax.random.PRNGKey(int(cfg.seed)), 2**31 - 1)  # the run's evaluation key
     out = {"run": str(run_dir), "arm": label, "seed": int(cfg.seed), "checkpoint_iteration": iteration,
-           "context": algo.context, "episodes": n, "starts": {}}
+           "context": algo.context, "episodes": n, "run_term": run_term, "term": cfg.mi.term, "starts": {}}
     starts = {"fresh": None}  # the evaluation's start states; then the pusher's training ball layouts
     if training_layouts and (cfg.name != "pusher" or not cfg.checkpoint_env):
         sys.exit(f"training_predictor_reading: --training-layouts needs a pusher run with checkpoint_env=true "
@@ -92,12 +99,16 @@ def main(argv=None) -> int:
     ap.add_argument("--training-layouts", action="store_true",
                     help="pusher: also from the ball layouts training ran from (the checkpoint's env states; "
                          "training's auto-reset restores them), beside the evaluation's fresh ones")
+    ap.add_argument("--term", choices=["likelihood", "posterior_kl"], default=None,
+                    help="score the training predictor with this mi.term instead of the run's: 'likelihood' "
+                         "is a lower bound on I for any predictor; 'posterior_kl' reads its confidence")
     args = ap.parse_args(argv)
     if not (args.run_dir / "checkpoint").is_dir():
         sys.exit(f"training_predictor_reading: {args.run_dir} has no checkpoint/")
-    r = reading(args.run_dir, args.episodes, args.training_layouts)
+    r = reading(args.run_dir, args.episodes, args.training_layouts, args.term)
     print(f"{r['run']} ({r['arm']}, seed {r['seed']}), checkpoint of iteration {r['checkpoint_iteration']}, "
-          f"mi.context={r['context']}, {r['episodes']} episodes per start-state set")
+          f"mi.context={r['context']}, {r['episodes']} episodes per start-state set; training predictor scored with "
+          f"mi.term={r['term']} (the run trained with {r['run_term']})")
     for name, e in r["starts"].items():
         print(f"\nstarts: {name}, reward {e['reward_mean']:.2f}")
         print(f"{'t':>9} {'fresh predictor':>16} {'training predictor':>19}")
