@@ -80,3 +80,13 @@ def pid_update(state: PIDState, measurement, eps, kp=1.0, ki=0.1, kd=0.001) -> P
     integral = jnp.maximum(0.0, state.integral + delta)
     lam = jnp.maximum(0.0, kp * delta + ki * integral + kd * derivative)
     return PIDState(integral=integral, prev_error=delta, lam=lam)
+
+
+def pid_hold(state: PIDState, kp=1.0, ki=0.1) -> PIDState:
+    """Algorithm 4's update with the previous measurement repeated (``mi.hold_pid``): delta =
+    delta_prev, so the derivative term is 0, sigma = max{0, sigma + delta}, lambda = max{0, k_p delta +
+    k_i sigma}. Equals ``pid_update(state, delta_prev + eps, eps, kp, ki, kd)`` without the round trip
+    through eps (an eps = inf member's delta_prev is 0: it is never updated)."""
+    integral = jnp.maximum(0.0, state.integral + state.prev_error)
+    lam = jnp.maximum(0.0, kp * state.prev_error + ki * integral)
+    return PIDState(integral=integral, prev_error=state.prev_error, lam=lam)

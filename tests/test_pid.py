@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mipriv.lagrange import init_pid, pid_update
+from mipriv.lagrange import init_pid, pid_hold, pid_update
 
 
 def test_matches_algorithm_4_on_a_hand_worked_example():
@@ -75,3 +75,21 @@ def test_vmaps_over_budgets_and_matches_the_loop():
             np.testing.assert_allclose(row[j], s.lam, atol=1e-6)
     # a tighter budget never gets a smaller multiplier on the same MI sequence
     assert np.all(np.diff(np.asarray(lams), axis=0) <= 1e-6)
+
+
+def test_hold_repeats_the_last_measurement():
+    """pid_hold (mi.hold_pid) is Algorithm 4's update with the previous I repeated: the derivative
+    term vanishes, the integral adds delta_prev again (clipped at 0 when it is negative)."""
+    eps = 0.05
+    for measurements in ([0.3, 0.1], [0.3, 0.0], [0.01]):
+        pid = init_pid(0.0)
+        for m in measurements:
+            pid = pid_update(pid, m, eps)
+        for _ in range(5):
+            held, want = pid_hold(pid), pid_update(pid, measurements[-1], eps)
+            for a, b in zip(held, want):
+                np.testing.assert_allclose(float(a), float(b), rtol=1e-6, atol=1e-7)
+            pid = held
+    # worked: I = 0.3 then held twice at eps 0.05: sigma = 0.25 x 3, lambda = 0.25 + 0.1 x 0.75
+    pid = pid_hold(pid_hold(pid_update(init_pid(0.0), 0.3, eps)))
+    np.testing.assert_allclose([float(pid.integral), float(pid.lam)], [0.75, 0.325], rtol=1e-6)

@@ -387,7 +387,8 @@ def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measureme
     from mipriv.lagrange import pid_update
 
     eps = -0.5  # a budget below any reading: delta > 0, so the integral is never clipped at 0
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0))
+    # and an unconstrained sweep member (eps = inf), which keeps lambda = lam0 = 0 on held steps too
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0), _member(eps=float("inf"), dual_lr=1.0))
     integral = {}
     for hold_pid in (True, False):
         cfg = toy_cfg(**{"train.epochs": 2, "train.log_every": 2, "mi.every": every, "mi.hold": True,
@@ -404,6 +405,7 @@ def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measureme
         for got, want in zip(jax.tree.map(lambda x: x[0], state.lagrange), pid):
             np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
         integral[hold_pid] = float(state.lagrange.integral[0])
+        assert float(state.lagrange.lam[1]) == 0.0 and float(state.lagrange.integral[1]) == 0.0
     assert integral[True] > 3 * integral[False] > 0, integral
 
 

@@ -31,8 +31,8 @@ each on m x ``mi.windows`` windows of the whole iteration's batch: as many windo
 1/m as many small, latency-bound transformer steps. (On the steps between, the predictor's gradient
 is zero but the shared AdamW still moves it by its decaying first moment and weight decay, like a
 held gradient; its parameters are not frozen there.) ``mi.every`` may also be a multiple q of the
-gradient steps per iteration: the unroll (and the PID step) then runs on the first step of every
-q-th iteration only (``run_chunk`` alternates ``update(..., unroll=True)`` with q - 1
+gradient steps per iteration: the unroll (and the PID step; ``mi.hold_pid`` adds the held ones)
+then runs on the first step of every q-th iteration only (``run_chunk`` alternates ``update(..., unroll=True)`` with q - 1
 ``unroll=False`` iterations), and ``mi.hold`` carries its d I / d phi over the iterations between
 in ``TrainState.mi_held`` (at most q iterations stale); their metrics repeat the last unroll's MI.
 
@@ -64,7 +64,7 @@ from mipriv.algorithms.score_pg import global_norm, scan_iterations
 from mipriv.estimators.predictor import (CausalTransformerPredictor, FittedPredictor, fit_predictor, heldout_mi,
                                         predictor_nll, reading_mi_per_t)
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, with_prefix
-from mipriv.lagrange import PIDState, init_pid, pid_update
+from mipriv.lagrange import PIDState, init_pid, pid_hold, pid_update
 
 LOG_2PI = float(jnp.log(2 * jnp.pi))
 
@@ -459,8 +459,8 @@ class MIPPO:
     def update(self, state: TrainState, member, unroll: bool = True):
         """One PPO iteration (Algorithm 3's outer loop body). ``unroll=False``: an iteration between
         two unrolls (``mi.every`` > gradient steps per iteration, ``run_chunk`` alternates them): no
-        k-step unroll and no PID step; with ``mi.hold`` the last unroll's d I / d phi acts on all its
-        gradient steps."""
+        k-step unroll and no PID step (with ``mi.hold_pid``: the held measurement's, after each step);
+        with ``mi.hold`` the last unroll's d I / d phi acts on all its gradient steps."""
         p = self.cfg.ppo
         key, k_roll, k_perm, k_steps, k_diag = jax.random.split(state.key, 5)
         start_states = state.env_state  # one start state per env and unroll: the pool of Algorithm 3
@@ -473,6 +473,12 @@ class MIPPO:
         lam0 = member.lam0[0]
 
         pe = self.psi_every
+
+        def pid_select(new_pid, pid, ok):
+            """The PID step's state where it counts (ok) on a constrained member; lam0 on an
+            unconstrained one (eps = inf or dual_lr = 0); else unchanged."""
+            return jax.tree.map(lambda a, b, c: jnp.where(use_pid & ok, a, jnp.where(use_pid, c, b)), new_pid,
+                                init_pid(lam0), pid)
 
         def grad_step(carry, inp, with_mi: bool, held=None, with_psi: bool = True, held_pid=None):
             """One minibatch step; ``held``: an earlier step's d I / d phi, added (times the current
@@ -523,16 +529,11 @@ class MIPPO:
             new_params = {**params, **optax.apply_updates(self.optimized(params), updates)}
             params, opt_state = jax.tree.map(lambda a, b: jnp.where(step_ok & ~stopped, a, b), (new_params, new_opt),
                                              (params, opt_state))
+            m = self.cfg.mi
             if with_mi:  # Algorithm 4 after each gradient step that measured I
-                new_pid = pid_update(pid, mi, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
-                keep = use_pid & mi_ok & ~stopped
-                pid = jax.tree.map(lambda a, b, c: jnp.where(keep, a, jnp.where(use_pid, c, b)), new_pid,
-                                   init_pid(lam0), pid)
+                pid = pid_select(pid_update(pid, mi, eps, m.kp, m.ki, m.kd), pid, mi_ok & ~stopped)
             elif held_pid is not None:  # mi.hold_pid: the held measurement stands for this step as well
-                new_pid = pid_update(pid, pid.prev_error + eps, eps, self.cfg.mi.kp, self.cfg.mi.ki, self.cfg.mi.kd)
-                keep = use_pid & held_pid & ~stopped
-                pid = jax.tree.map(lambda a, b, c: jnp.where(keep, a, jnp.where(use_pid, c, b)), new_pid,
-                                   init_pid(lam0), pid)
+                pid = pid_select(pid_hold(pid, m.kp, m.ki), pid, held_pid & ~stopped)
             out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
                    "mi_grad_norm": mi_gn, "grad_norm": jnp.where(step_ok, gn, 0.0), "lam": lam,
                    "mi_dropped": 1.0 - mi_ok.astype(jnp.float32), "skipped": 1.0 - step_ok.astype(jnp.float32)}
