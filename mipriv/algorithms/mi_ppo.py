@@ -22,19 +22,20 @@ a fixed multiplier (dual_lr = 0, e.g. the unconstrained one) keep lambda = lam0.
 GPU schedules (not Algorithm 3 verbatim; the k-step reverse-mode unroll is sequential and
 latency-bound): ``mi.every = n`` runs the unroll (and the PID step) on every n-th gradient step
 only; ``mi.hold`` then adds that step's d I / d phi, times the current lambda, on the n - 1 steps
-after it as well (a gradient at most n steps stale, as PPO's samples are), so the constraint acts
-on every step at the unroll cost of 1/n of them. The PID steps on the unroll's step only, so its
+after it as well (a gradient at most n steps stale, as PPO's samples are), so the constraint acts on
+every step at the unroll cost of 1/n of them. The PID steps on the unroll's step only, so its
 integral gains 1/n as fast per gradient step as Algorithm 4's; ``mi.hold_pid`` also runs Algorithm 4
 after each held step with the held measurement (the integral then gains n x (I - eps) per unroll).
 ``mi.predictor_every = m`` (m divides n) takes the predictor's likelihood step on every m-th
-gradient step only (those of the unrolls among them), each on m x ``mi.windows`` windows of the whole iteration's batch: as many windows per iteration in
-1/m as many small, latency-bound transformer steps. (On the steps between, the predictor's gradient
-is zero but the shared AdamW still moves it by its decaying first moment and weight decay, like a
-held gradient; its parameters are not frozen there.) ``mi.every`` may also be a multiple q of the
-gradient steps per iteration: the unroll (and the PID step; ``mi.hold_pid`` adds the held ones)
-then runs on the first step of every q-th iteration only (``run_chunk`` alternates
-``update(..., unroll=True)`` with q - 1 ``unroll=False`` iterations), and ``mi.hold`` carries its
-d I / d phi over the iterations between in ``TrainState.mi_held`` (at most q iterations stale); their metrics repeat the last unroll's MI.
+gradient step only (those of the unrolls among them), each on m x ``mi.windows`` windows of the
+whole iteration's batch: as many windows per iteration in 1/m as many small, latency-bound
+transformer steps. (On the steps between, the predictor's gradient is zero but the shared AdamW
+still moves it by its decaying first moment and weight decay, like a held gradient; its parameters
+are not frozen there.) ``mi.every`` may also be a multiple q of the gradient steps per iteration:
+the unroll (and the PID step; ``mi.hold_pid`` adds the held ones) then runs on the first step of
+every q-th iteration only (``run_chunk`` alternates ``update(..., unroll=True)`` with q - 1
+``unroll=False`` iterations), and ``mi.hold`` carries its d I / d phi over the iterations between in
+``TrainState.mi_held`` (at most q iterations stale); their metrics repeat the last unroll's MI.
 
 The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
 uses the Gaussian log-density of the pre-tanh sample (the tanh Jacobian does not depend on phi
