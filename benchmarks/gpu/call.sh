@@ -22,7 +22,7 @@
 #             trained on to 240 it read 0.396, its training predictor -0.32 on the same episodes (confidently wrong), session 35;
 #             mi.term=posterior_kl scores KL(p_psi(.|a) || p(u)), which that cannot fool but whose gradient is weaker:
 #             with it (plus mi.context=episode) seed 0 read full MI 0.084 at 240, reward -28.40, one seed, session 35;
-#             seed 1 read 0.0038 at 240 (reward -31.71), its training predictor confidently wrong there, session 36;
+#             seed 1 read 0.0038 at 240 (reward -31.71) but 0.091 at 220, its training predictor confidently wrong at 240, session 36;
 #             mi.hold_pid=true runs the PID on the held steps too (Algorithm 4's per-step integral), session 36)
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
