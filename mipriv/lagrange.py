@@ -77,9 +77,7 @@ def pid_update(state: PIDState, measurement, eps, kp=1.0, ki=0.1, kd=0.001) -> P
     delta = measurement - jnp.asarray(eps, jnp.float32)
     change = delta - state.prev_error  # nan only for eps = inf (inf - inf): no constraint, no D term
     derivative = jnp.where(jnp.isnan(change), 0.0, jnp.maximum(0.0, change))
-    integral = jnp.maximum(0.0, state.integral + delta)
-    lam = jnp.maximum(0.0, kp * delta + ki * integral + kd * derivative)
-    return PIDState(integral=integral, prev_error=delta, lam=lam)
+    return _pid_step(state, delta, derivative, kp, ki, kd)
 
 
 def pid_hold(state: PIDState, kp=1.0, ki=0.1) -> PIDState:
@@ -87,6 +85,11 @@ def pid_hold(state: PIDState, kp=1.0, ki=0.1) -> PIDState:
     delta_prev, so the derivative term is 0, sigma = max{0, sigma + delta}, lambda = max{0, k_p delta +
     k_i sigma}. Equals ``pid_update(state, delta_prev + eps, eps, kp, ki, kd)`` without the round trip
     through eps (an eps = inf member's delta_prev is 0: it is never updated)."""
-    integral = jnp.maximum(0.0, state.integral + state.prev_error)
-    lam = jnp.maximum(0.0, kp * state.prev_error + ki * integral)
-    return PIDState(integral=integral, prev_error=state.prev_error, lam=lam)
+    return _pid_step(state, state.prev_error, 0.0, kp, ki, 0.0)
+
+
+def _pid_step(state: PIDState, delta, derivative, kp, ki, kd) -> PIDState:
+    """Algorithm 4's integral and multiplier from this update's error delta and derivative term."""
+    integral = jnp.maximum(0.0, state.integral + delta)
+    lam = jnp.maximum(0.0, kp * delta + ki * integral + kd * derivative)
+    return PIDState(integral=integral, prev_error=delta, lam=lam)
