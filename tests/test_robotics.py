@@ -409,6 +409,36 @@ def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measureme
     assert integral[True] > 3 * integral[False] > 0, integral
 
 
+@pytest.mark.parametrize("every", [4, 8])
+def test_hold_pid_skips_a_dropped_unroll_and_holds_the_last_good_measurement(every):
+    """mi.hold_pid with a non-finite unroll (debug.nan_mi_at_iteration): the dropped unroll's step
+    feeds nothing to the PID. With one unroll per iteration (every = 4) its held steps do not step it
+    either (their held gradient is the dropped one, zeroed); with one per two iterations (every = 8)
+    the held steps keep the last good unroll's gradient (test above) and so its measurement. Checked
+    against pid_update applied by hand to the iterations' logged I."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.lagrange import pid_update
+
+    eps, nan_at = -0.5, 1 if every == 4 else 2  # every = 8: unrolls at iterations 0 and 2
+    members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0))
+    cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 4, "mi.every": every, "mi.hold": True,
+                     "mi.hold_pid": True, "debug.nan_mi_at_iteration": nan_at})
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+    state0 = jax.jit(jax.vmap(algo.init))(members)
+    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state0, members)
+    mi, dropped = np.asarray(metrics["mi_batch"])[0], np.asarray(metrics["mi_dropped"])[0]
+    assert dropped.tolist() == [int(i == nan_at) for i in range(4)] and mi[nan_at] == 0, (dropped, mi)
+    pid = jax.tree.map(lambda x: x[0], state0.lagrange)
+    if every == 4:  # 4 PID steps in each iteration but the dropped one's
+        readings = [m for i, m in enumerate(mi) for _ in range(4) if i != nan_at]
+    else:  # iteration 0's reading on every step but the dropped unroll's
+        readings = [mi[0]] * 15
+    for m in readings:
+        pid = pid_update(pid, m, eps, cfg.mi.kp, cfg.mi.ki, cfg.mi.kd)
+    for got, want in zip(jax.tree.map(lambda x: x[0], state.lagrange), pid):
+        np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
+
+
 def test_hold_pid_needs_a_held_gradient():
     from mipriv.config import validate
     from mipriv.errors import UserError
