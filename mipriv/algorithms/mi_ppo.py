@@ -566,7 +566,10 @@ class MIPPO:
             def group(c, x):
                 ig, kg = x
                 # mi.hold_pid: whether the held gradient is a good unroll's (with mi_cycle > 1 a dropped
-                # unroll falls back to the last good one, whose measurement the PID state still holds)
+                # unroll falls back to the last good one, whose measurement the PID state still holds;
+                # before any good one that is init_pid's delta = 0: the held gradient is zero then, and
+                # those steps only show lambda 0 for lam0 until the first good unroll, whose update is
+                # the same as from init_pid, Algorithm 4 not reading the previous lambda)
                 held_ok = jnp.asarray(True)
                 if unroll:
                     c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
