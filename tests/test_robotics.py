@@ -414,7 +414,8 @@ def test_hold_pid_skips_a_dropped_unroll_and_holds_the_last_good_measurement(eve
     """mi.hold_pid with a non-finite unroll (debug.nan_mi_at_iteration): the dropped unroll's step
     feeds nothing to the PID. With one unroll per iteration (every = 4) its held steps do not step it
     either (their held gradient is the dropped one, zeroed); with one per two iterations (every = 8)
-    the held steps keep the last good unroll's gradient (test above) and so its measurement. Checked
+    the held steps keep the last good unroll's gradient
+    (test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations) and so its measurement. Checked
     against pid_update applied by hand to the iterations' logged I."""
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.lagrange import pid_update

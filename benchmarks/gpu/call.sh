@@ -24,7 +24,7 @@
 #             with it (plus mi.context=episode) seed 0 read full MI 0.084 at 240, reward -28.40, one seed, session 35;
 #             seed 1 read 0.0038 at 240 (reward -31.71) but 0.091 at 220, its training predictor confidently wrong at 240, session 36;
 #             mi.hold_pid=true runs the PID on the held steps too (Algorithm 4's per-step integral), session 36;
-#             it drove lambda to ~30, cost 8-15 reward and read full MI 0.052 (seed 0) / 0.186 (seed 1): not a fix, session 37)
+#             it drove lambda to ~30, cost 8-17 reward and read full MI 0.052 (seed 0) / 0.186 (seed 1): not a fix, session 37)
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT

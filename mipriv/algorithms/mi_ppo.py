@@ -566,10 +566,11 @@ class MIPPO:
             def group(c, x):
                 ig, kg = x
                 # mi.hold_pid: whether the held gradient is a good unroll's (with mi_cycle > 1 a dropped
-                # unroll falls back to the last good one, whose measurement the PID state still holds;
-                # before any good one that is init_pid's delta = 0: the held gradient is zero then, and
-                # those steps only show lambda 0 for lam0 until the first good unroll, whose update is
-                # the same as from init_pid, Algorithm 4 not reading the previous lambda)
+                # unroll falls back to the last good one, whose measurement the PID state still holds.
+                # Before any good unroll the held gradient is zero and the held steps set lambda to 0
+                # (init_pid's delta = 0): only with lagrange.lam_init > 0 does that differ, the first
+                # good unroll's step then scaling its gradient by 0, not lam0; its PID update is the
+                # same, Algorithm 4 not reading the previous lambda)
                 held_ok = jnp.asarray(True)
                 if unroll:
                     c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)
