@@ -377,33 +377,44 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def _hold_pid_run(members, every: int, hold_pid: bool, **cfg_items):
+    """(cfg, initial state, final state, metrics) of a toy MI-PPO run with mi.hold and mi.every = ``every``."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    cfg = toy_cfg(**{"mi.every": every, "mi.hold": True, "mi.hold_pid": hold_pid, **cfg_items})
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+    state0 = jax.jit(jax.vmap(algo.init))(members)
+    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state0, members)
+    return cfg, state0, state, metrics
+
+
+def _assert_pid_matches_by_hand(cfg, state0, state, readings, eps):
+    """Member 0's PID state after the run equals pid_update (Algorithm 4) applied to ``readings`` in turn."""
+    from mipriv.lagrange import pid_update
+
+    pid = jax.tree.map(lambda x: x[0], state0.lagrange)
+    for m in readings:
+        pid = pid_update(pid, m, eps, cfg.mi.kp, cfg.mi.ki, cfg.mi.kd)
+    for got, want in zip(jax.tree.map(lambda x: x[0], state.lagrange), pid):
+        np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("every", [4, 8])  # 4 gradient steps per iteration: one unroll per 1 / 2 iterations
 def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measurement(every):
     """mi.hold_pid: after an unroll's step the PID (Algorithm 4) also steps after each of the held
     steps up to the next unroll, with that unroll's measurement, so lambda's integral grows by
     mi.every x (I - eps) per unroll instead of (I - eps). Checked against pid_update applied by hand
     to the iterations' logged I; without mi.hold_pid the PID steps once per unroll."""
-    from mipriv.algorithms.mi_ppo import MIPPO
-    from mipriv.lagrange import pid_update
-
     eps = -0.5  # a budget below any reading: delta > 0, so the integral is never clipped at 0
     # and an unconstrained sweep member (eps = inf), which keeps lambda = lam0 = 0 on held steps too
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0), _member(eps=float("inf"), dual_lr=1.0))
     integral = {}
     for hold_pid in (True, False):
-        cfg = toy_cfg(**{"train.epochs": 2, "train.log_every": 2, "mi.every": every, "mi.hold": True,
-                         "mi.hold_pid": hold_pid})
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
-        state0 = jax.jit(jax.vmap(algo.init))(members)
-        state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state0, members)
+        cfg, state0, state, metrics = _hold_pid_run(members, every, hold_pid, **{"train.epochs": 2, "train.log_every": 2})
         mi = np.asarray(metrics["mi_batch"])[0]  # every = 8: iteration 1 repeats iteration 0's unroll
-        pid = jax.tree.map(lambda x: x[0], state0.lagrange)
-        for i in range(2):
-            unrolled = every == 4 or i == 0
-            for _ in range(4 if hold_pid else int(unrolled)):  # 4 gradient steps per iteration
-                pid = pid_update(pid, mi[i], eps, cfg.mi.kp, cfg.mi.ki, cfg.mi.kd)
-        for got, want in zip(jax.tree.map(lambda x: x[0], state.lagrange), pid):
-            np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
+        # 4 gradient steps per iteration; without hold_pid one PID step per unroll
+        readings = [mi[i] for i in range(2) for _ in range(4 if hold_pid else int(every == 4 or i == 0))]
+        _assert_pid_matches_by_hand(cfg, state0, state, readings, eps)
         integral[hold_pid] = float(state.lagrange.integral[0])
         assert float(state.lagrange.lam[1]) == 0.0 and float(state.lagrange.integral[1]) == 0.0
     assert integral[True] > 3 * integral[False] > 0, integral
@@ -414,30 +425,20 @@ def test_hold_pid_skips_a_dropped_unroll_and_holds_the_last_good_measurement(eve
     """mi.hold_pid with a non-finite unroll (debug.nan_mi_at_iteration): the dropped unroll's step
     feeds nothing to the PID. With one unroll per iteration (every = 4) its held steps do not step it
     either (their held gradient is the dropped one, zeroed); with one per two iterations (every = 8)
-    the held steps keep the last good unroll's gradient
-    (test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations) and so its measurement. Checked
-    against pid_update applied by hand to the iterations' logged I."""
-    from mipriv.algorithms.mi_ppo import MIPPO
-    from mipriv.lagrange import pid_update
-
+    the held steps keep the last good unroll's gradient (see
+    test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations) and so its
+    measurement. Checked against pid_update applied by hand to the iterations' logged I."""
     eps, nan_at = -0.5, 1 if every == 4 else 2  # every = 8: unrolls at iterations 0 and 2
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0))
-    cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 4, "mi.every": every, "mi.hold": True,
-                     "mi.hold_pid": True, "debug.nan_mi_at_iteration": nan_at})
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
-    state0 = jax.jit(jax.vmap(algo.init))(members)
-    state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state0, members)
+    cfg, state0, state, metrics = _hold_pid_run(members, every, True, **{
+        "train.epochs": 4, "train.log_every": 4, "debug.nan_mi_at_iteration": nan_at})
     mi, dropped = np.asarray(metrics["mi_batch"])[0], np.asarray(metrics["mi_dropped"])[0]
     assert dropped.tolist() == [int(i == nan_at) for i in range(4)] and mi[nan_at] == 0, (dropped, mi)
-    pid = jax.tree.map(lambda x: x[0], state0.lagrange)
     if every == 4:  # 4 PID steps in each iteration but the dropped one's
         readings = [m for i, m in enumerate(mi) for _ in range(4) if i != nan_at]
     else:  # iteration 0's reading on every step but the dropped unroll's
         readings = [mi[0]] * 15
-    for m in readings:
-        pid = pid_update(pid, m, eps, cfg.mi.kp, cfg.mi.ki, cfg.mi.kd)
-    for got, want in zip(jax.tree.map(lambda x: x[0], state.lagrange), pid):
-        np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
+    _assert_pid_matches_by_hand(cfg, state0, state, readings, eps)
 
 
 def test_hold_pid_needs_a_held_gradient():
