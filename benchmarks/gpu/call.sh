@@ -39,6 +39,11 @@
 #             mi.rollouts=512;mi.num_layers=2;mi.d_model=64;mi.predictor_every=32|pe1:(same without it)' ... bench predbatch
 #   predbatch bench_predictor_batching.py: the predictor's likelihood gradient as 32 x 256 windows vs 8 x 1024,
 #             4 x 2048, 1 x 8192 (what mi.predictor_every trades; on the 2-core CPU 1 x 8192 is 1.65x slower), ~30 s
+#             PRECOMPILE=1: benchmarks/bench_precompiled.py instead: one process per item (each ours variant,
+#             env, brax) compiling at once within TL_PRECOMPILE, then each timed alone from the compilation
+#             cache within TL_BENCH (per item); session 39's MI-on variants compiled in 133-183 s side by side,
+#             then loaded in 50-67 s (which left room for five of them in one call):
+#             PRECOMPILE=1 TL_PRECOMPILE=320 TL_BENCH=90 BENCH_PARTS=ours BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS=...
 #   brax      bench_robotics.py --parts brax: brax.training's PPO baseline alone (needs > 120 s)
 # Budget: a device call is at most 600 s. pusher and ant (400 s of training + ~150 s compile each)
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
@@ -92,55 +97,6 @@ EPS=${EPS:-0.001,0.01,0.1,0.3,inf}
 VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.hold=true;mi.rollouts=$R1"
 VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
-bench_precompiled() {  # PRECOMPILE=1 (bench, ours part): first every variant compiled at once, one process
-  # each (XLA's compile is mostly one thread; the machine has 16 cores), each timing one chunk beside
-  # the others (not used), within TL_PRECOMPILE; then each variant timed alone, in a process of its own
-  # that loads what its twin put in the compilation cache, within TL_BENCH each. One process per
-  # variant in both phases: after tracing one variant, jax traces the next to a slightly different
-  # program (its shared private functions are numbered in order of first use; seen on the CPU, session
-  # 39), which would miss the cache. Rows merged into $OUT/bench.json; logs in bench.tgz
-  [ "${BENCH_PARTS:-ours}" = ours ] || { echo "PRECOMPILE=1 times the ours part only: set BENCH_PARTS=ours"; return 2; }
-  local d=$OUT/runs/bench vs i pids=()
-  mkdir -p "$d"
-  IFS='|' read -ra vs <<< "$VARIANTS"
-  for i in "${!vs[@]}"; do
-    XLA_PYTHON_CLIENT_PREALLOCATE=false timeout "${TL_PRECOMPILE:-360}" python3 benchmarks/bench_robotics.py --parts ours \
-      --ours-variants "${vs[$i]}" "${BENCH[@]}" ${BENCH_ARGS:-} --ours-chunks 1 --out "$d/precompile_$i.json" >"$d/precompile_$i.log" 2>&1 &
-    pids+=($!)
-  done
-  wait "${pids[@]}"
-  echo "=== precompiled $(date -u +%T):" $(cat "$d"/precompile_*.json 2>/dev/null | grep -o '"label": "[^"]*"\|"compile_s": [0-9.]*')
-  for i in "${!vs[@]}"; do
-    [ -s "$d/precompile_$i.json" ] || { echo "=== ${vs[$i]%%:*}: not compiled in TL_PRECOMPILE, not timed"; continue; }
-    echo "=== timing ${vs[$i]%%:*} $(date -u +%T)"
-    timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts ours --ours-variants "${vs[$i]}" "${BENCH[@]}" \
-      ${BENCH_ARGS:-} --out "$d/bench_$i.json" >"$d/bench_$i.log" 2>&1 || echo "    rc=$? (log: bench.tgz runs/bench/bench_$i.log)"
-  done
-  python3 - "$OUT/bench.json" "$d" "${#vs[@]}" <<'PY'
-import json, os, sys
-out, d, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
-info, rows = {}, []
-for i in range(n):
-    f = os.path.join(d, f"bench_{i}.json")
-    pre = os.path.join(d, f"precompile_{i}.json")
-    got = json.load(open(f)) if os.path.exists(f) else {"rows": [{"part": "ours", "error": "no result (timed out?)"}]}
-    info = got.get("info", info)
-    for r in got["rows"]:
-        if os.path.exists(pre):
-            r["precompile_compile_s"] = json.load(open(pre))["rows"][0].get("compile_s")
-        rows.append(r)
-json.dump({"info": dict(info, precompiled=True), "rows": rows}, open(out, "w"), indent=1)
-base = next((r["steps_per_s"] for r in rows if r.get("label") == "mi_off" and "steps_per_s" in r), None)
-print("| variant | env steps/s | MI term's cost | compile (parallel, cold) | load + warm-up (timed run) |\n|---|---:|---:|---:|---:|")
-for r in rows:
-    if "steps_per_s" not in r:
-        print(f"| {r.get('label', '?')} | ERROR {r.get('error', '')[:100]} | | | |"); continue
-    cost = f"{100 * (1 - r['steps_per_s'] / base):.1f}%" if base and r["label"] != "mi_off" else "-"
-    pc = r.get("precompile_compile_s")
-    print(f"| {r['label']} | {r['steps_per_s']:,.0f} | {cost} | {pc:.0f} s | {r['compile_s']:.0f} s |" if pc else
-          f"| {r['label']} | {r['steps_per_s']:,.0f} | {cost} | - | {r['compile_s']:.0f} s |")
-PY
-}
 run_job() {
   local job=$1 tl
   case $job in
@@ -155,7 +111,11 @@ run_job() {
         "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;
-    bench) if [ "${PRECOMPILE:-0}" = 1 ]; then bench_precompiled; return; fi
+    bench) if [ "${PRECOMPILE:-0}" = 1 ]; then  # benchmarks/bench_precompiled.py: the compiles side by side
+        python3 benchmarks/bench_precompiled.py --parts "${BENCH_PARTS:-env,ours}" --ours-variants "$VARIANTS" \
+          --precompile-timeout "${TL_PRECOMPILE:-360}" --timeout "${TL_BENCH:-120}" --out "$OUT/bench.json" \
+          --logs "$OUT/runs/bench" "${BENCH[@]}" ${BRAX_STEPS:+--brax-steps $BRAX_STEPS} ${BENCH_ARGS:-}
+        return; fi
       timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts "${BENCH_PARTS:-env,ours}" --out "$OUT/bench.json" \
         --ours-variants "$VARIANTS" "${BENCH[@]}" ${BRAX_STEPS:+--brax-steps $BRAX_STEPS} ${BENCH_ARGS:-} ;;
     brax) timeout "${TL_BRAX:-540}" python3 benchmarks/bench_robotics.py --parts brax --out "$OUT/bench_brax.json" "${BENCH[@]}" \
