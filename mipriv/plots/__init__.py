@@ -11,18 +11,29 @@ from mipriv.errors import UserError
 FIGURE_DIR = "figures"
 
 
-def figure_inputs(run_dir: Path, out_dir: Path):
-    """(pyplot, results.json, evaluation.npz by arm/seed) for a figure of a run; out_dir made."""
+def figure_inputs(run_dir: Path, out_dir: Path, evaluation: bool = True):
+    """(pyplot, results.json, evaluation.npz by arm/seed) for a figure of a run; out_dir made.
+    ``evaluation=False``: the figure reads no episodes, and None stands for them."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mipriv.runner import load_evaluation
-
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     results = json.loads((Path(run_dir) / "results.json").read_text())
-    return plt, results, load_evaluation(run_dir)
+    return plt, results, run_evaluation(run_dir) if evaluation else None
+
+
+def run_evaluation(run_dir: Path, required: bool = True) -> dict | None:
+    """The run's evaluation.npz by arm/seed; if it is missing (a run copied without its episodes),
+    a UserError, or None where ``required`` is false."""
+    from mipriv.runner import load_evaluation
+
+    if not (Path(run_dir) / "evaluation.npz").is_file():
+        if required:
+            raise UserError(f"{run_dir} has no evaluation.npz (its evaluation episodes), which this figure reads")
+        return None
+    return load_evaluation(run_dir)
 
 
 def save_figure(fig, out_dir: Path, stem: str) -> list[Path]:

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from mipriv.plots import figure_inputs, save_figure
+from mipriv.plots import figure_inputs, run_evaluation, save_figure
 
 
 def sweep_members(results: dict, run_dir: Path | None = None) -> list[tuple[float, str, dict, Path]]:
@@ -54,11 +55,10 @@ def _forward_return(evaluation: dict) -> float | None:
 
 
 def optimal_private_reward(run_dir: Path, label: str) -> float | None:
-    """Ant: reward - (1 - 1/sqrt 2) * forward progress of the unconstrained policy (its episodes)."""
-    from mipriv.runner import load_evaluation
-
+    """Ant: reward - (1 - 1/sqrt 2) * forward progress of the unconstrained policy (its episodes;
+    None without them)."""
     results = json.loads((Path(run_dir) / "results.json").read_text())
-    ev = load_evaluation(run_dir).get(label)
+    ev = (run_evaluation(run_dir, required=False) or {}).get(label)
     if ev is None:
         return None
     fwd = _forward_return(ev)
@@ -68,7 +68,7 @@ def optimal_private_reward(run_dir: Path, label: str) -> float | None:
 
 
 def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
-    plt, results, _ = figure_inputs(run_dir, out_dir)
+    plt, results, _ = figure_inputs(run_dir, out_dir, evaluation=False)
     members = sweep_members(results, Path(run_dir))
     by_eps: dict = {}
     for eps, label, arm, mdir in members:
@@ -85,11 +85,12 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
                      yerr=[stat(e, "reward_mean", np.std) for e in order], marker="o", capsize=3, color="tab:orange",
                      label="reward")
     axes[1].set_ylabel("episode reward")
-    if experiment == "ant" and math.inf in by_eps:
-        label, _, mdir = by_eps[math.inf][0]
-        opt = optimal_private_reward(mdir, label)
-        if opt is not None:
-            axes[1].axhline(opt, color="tab:green", ls="--", label="optimal private reward")
+    if experiment == "ant" and math.inf in by_eps:  # mean over the unconstrained members with their episodes
+        free = by_eps[math.inf]
+        opts = [o for o in (optimal_private_reward(mdir, label) for label, _, mdir in free) if o is not None]
+        if opts:
+            some = "" if len(opts) == len(free) else f" ({len(opts)} of {len(free)} seeds: the others lack episodes)"
+            axes[1].axhline(float(np.mean(opts)), color="tab:green", ls="--", label="optimal private reward" + some)
     axes[1].legend(fontsize=8)
     for ax in axes:
         ax.set_xticks(x, [_label_of(e) for e in order])
@@ -99,10 +100,11 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     return save_figure(fig, out_dir, f"robotics_mi_reward_{experiment}")
 
 
-def _paths(member_dir: Path) -> dict:
-    from mipriv.runner import load_evaluation
-
-    ev = load_evaluation(member_dir)
+def _paths(member_dir: Path) -> dict | None:
+    """{label: (paths [E, T, P], u [E])} of a member's evaluation episodes (None without them)."""
+    ev = run_evaluation(member_dir, required=False)
+    if ev is None:
+        return None
     out = {}
     for label, seeds in ev.items():
         out[label] = (np.concatenate([v["traj::x"] for v in seeds.values()]),
@@ -111,14 +113,15 @@ def _paths(member_dir: Path) -> dict:
 
 
 def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
-    plt, results, _ = figure_inputs(run_dir, out_dir)
+    plt, results, _ = figure_inputs(run_dir, out_dir, evaluation=False)
     members = sweep_members(results, Path(run_dir))
     finite = sorted(e for e, _, _, _ in members if not math.isinf(e))
     panels = []  # (title, paths [E, T, P], u [E]): unconstrained, then the tightest budget
     for want in [math.inf] + finite[:1]:
-        for eps, label, _, mdir in members:
-            if eps == want:
-                x, u = _paths(mdir)[label]
+        for eps, label, _, mdir in members:  # the first member of that budget with its episodes
+            paths = _paths(mdir) if eps == want else None
+            if paths is not None and label in paths:
+                x, u = paths[label]
                 title = f"{label} (eps {_label_of(eps)})"
                 if experiment == "pusher":  # the claim in numbers: does the inactive ball move too?
                     from mipriv.experiments.pusher import ball_motion
@@ -128,6 +131,9 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
                         title += f"\nball path: active {m['active_path_m']:.3f} m, inactive {m['inactive_path_m']:.3f} m"
                 panels.append((title, x, u))
                 break
+    if not panels:
+        print(f"{experiment}_qualitative: not drawn (no member has its evaluation.npz)", file=sys.stderr)
+        return []
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
     colors = {0: "tab:blue", 1: "tab:orange"}
     for ax, (title, x, u) in zip(axes[0], panels):
@@ -167,7 +173,7 @@ def plot_grad_norm(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     cols = sorted({k for r in rows for k in r if k.startswith("mi_grad_norm_k")}, key=lambda c: int(c[len("mi_grad_norm_k"):]))
     if not cols:
         return []
-    plt, _, _ = figure_inputs(run_dir, out_dir)
+    plt, _, _ = figure_inputs(run_dir, out_dir, evaluation=False)
     arms = sorted({r["arm"] for r in rows if any(c in r for c in cols)})
     fig, axes = plt.subplots(1, len(arms), figsize=(5.5 * len(arms), 3.5), squeeze=False, sharey=True)
     for ax, arm in zip(axes[0], arms):
