@@ -42,8 +42,11 @@
 #             PRECOMPILE=1: benchmarks/bench_precompiled.py instead: one process per item (each ours variant,
 #             env, brax) compiling at once within TL_PRECOMPILE, then each timed alone from the compilation
 #             cache within TL_BENCH (per item); session 39's MI-on variants compiled in 133-183 s side by side,
-#             then loaded in 50-67 s (which left room for five of them in one call):
-#             PRECOMPILE=1 TL_PRECOMPILE=320 TL_BENCH=90 BENCH_PARTS=ours BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS=...
+#             then loaded in 50-67 s (which left room for five of them in one call; the MI term cost 30-31% with
+#             mi.every=64 mi.predictor_every=32, 47% with mi.every=32). The issue's table in one call:
+#             PRECOMPILE=1 TL_PRECOMPILE=250 TL_BENCH=120 BRAX_STEPS=4000000 BENCH_PARTS=ours,env,brax
+#             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:...|every64_pe32:...' (475 s; give each MI
+#             variant beyond two ~60 s more of TL_PRECOMPILE: with five processes one needed > 250 s)
 #   brax      bench_robotics.py --parts brax: brax.training's PPO baseline alone (needs > 120 s)
 # Budget: a device call is at most 600 s. pusher and ant (400 s of training + ~150 s compile each)
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
