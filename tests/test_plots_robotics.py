@@ -9,8 +9,11 @@ import json
 import math
 
 import numpy as np
+import pytest
 
-from mipriv.plots.robotics import optimal_private_reward, plot_robotics
+from mipriv.errors import UserError
+from mipriv.plots import run_evaluation
+from mipriv.plots.robotics import optimal_private_reward, plot_robotics, private_reward_lines, sweep_members
 
 T, E = 100, 4
 
@@ -33,7 +36,19 @@ def _member(root, eps, seed, reward, mi, episodes: bool, forward=50.0):
     return d
 
 
-def test_plot_sweep_with_members_lacking_episodes(tmp_path, capsys):
+def _by_eps(run_dir):
+    results = json.loads((run_dir / "results.json").read_text())
+    by_eps: dict = {}
+    for eps, label, arm, mdir in sweep_members(results, run_dir):
+        by_eps.setdefault(eps, []).append((label, arm, mdir))
+    return by_eps, sorted(by_eps)
+
+
+def private_reward(reward, forward):
+    return reward - (1 - 1 / math.sqrt(2)) * forward
+
+
+def test_plot_sweep_with_members_lacking_episodes(tmp_path):
     root = tmp_path / "ant"
     _member(root, 0.01, 0, 110.0, 0.08, episodes=False)
     _member(root, math.inf, 0, 125.0, 0.65, episodes=False)
@@ -41,12 +56,31 @@ def test_plot_sweep_with_members_lacking_episodes(tmp_path, capsys):
     free1 = _member(root, math.inf, 1, 157.0, 0.64, episodes=True, forward=80.0)
 
     assert optimal_private_reward(root / "eps=inf_seed=0", "eps=inf") is None  # no episodes: no line from it
-    assert optimal_private_reward(free1, "eps=inf") == np.float64(157.0 - (1 - 1 / math.sqrt(2)) * 80.0)
+    assert optimal_private_reward(free1, "eps=inf") == pytest.approx(private_reward(157.0, 80.0))
+    # one unconstrained member of two has its episodes: its line, beside its own seed's rewards only
+    (line,) = private_reward_lines(*_by_eps(free1))
+    assert line["seed"] == 1 and line["value"] == pytest.approx(private_reward(157.0, 80.0))
+    assert line["rewards"] == [(0, 140.0), (1, 157.0)]  # eps 0.01, inf
 
     paths = plot_robotics(free1, tmp_path / "figs", "ant")
     names = {p.name for p in paths}
     assert {"robotics_mi_reward_ant.png", "ant_qualitative.png"} <= names
     assert all(p.stat().st_size > 0 for p in paths)
+
+
+def test_private_reward_is_one_mean_line_when_every_unconstrained_member_has_episodes(tmp_path):
+    root = tmp_path / "ant"
+    _member(root, math.inf, 0, 125.0, 0.65, episodes=True, forward=60.0)
+    free1 = _member(root, math.inf, 1, 157.0, 0.64, episodes=True, forward=80.0)
+    (line,) = private_reward_lines(*_by_eps(free1))
+    assert line["seed"] is None and line["members"] == 2
+    assert line["value"] == pytest.approx((private_reward(125.0, 60.0) + private_reward(157.0, 80.0)) / 2)
+
+
+def test_a_figure_that_needs_episodes_says_so_in_one_line(tmp_path):
+    with pytest.raises(UserError, match="has no evaluation.npz"):
+        run_evaluation(tmp_path)
+    assert run_evaluation(tmp_path, required=False) is None
 
 
 def test_plot_sweep_without_any_episodes_draws_figure_4_only(tmp_path, capsys):
@@ -56,4 +90,5 @@ def test_plot_sweep_without_any_episodes_draws_figure_4_only(tmp_path, capsys):
 
     names = {p.name for p in plot_robotics(free, tmp_path / "figs", "ant")}
     assert "robotics_mi_reward_ant.png" in names and "ant_qualitative.png" not in names
-    assert "ant_qualitative: not drawn (no member has its evaluation.npz)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no panel for eps unconstr." in err and "no panel for eps 0.01" in err and "ant_qualitative: not drawn" in err

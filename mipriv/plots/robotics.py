@@ -67,6 +67,33 @@ def optimal_private_reward(run_dir: Path, label: str) -> float | None:
     return float(results["arms"][label]["reward_mean"] - (1.0 - 1.0 / math.sqrt(2.0)) * fwd)
 
 
+def _seed_of(member_dir: Path):
+    try:
+        return json.loads((Path(member_dir) / "results.json").read_text()).get("sweep", {}).get("seed")
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
+    """Ant's optimal-private-reward reference(s) for Figure 4 ({eps: [(label, arm, member dir)]}).
+    Every unconstrained member has its episodes: one line, their mean ({"seed": None, "value",
+    "members"}). Only some: one line per such member's seed, with that seed's own rewards by budget
+    ({"seed", "value", "index", "rewards": [(x position, reward)]}), so that a line is only set beside
+    the seed it was measured on, not beside a mean over seeds whose reference is unknown. None: []."""
+    free = by_eps.get(math.inf, [])
+    found = [(mdir, o) for label, _, mdir in free if (o := optimal_private_reward(mdir, label)) is not None]
+    if not found:
+        return []
+    if len(found) == len(free):
+        return [{"seed": None, "value": float(np.mean([o for _, o in found])), "members": len(found)}]
+    lines = []
+    for i, (mdir, value) in enumerate(found):
+        seed = _seed_of(mdir)
+        rewards = [(j, a["reward_mean"]) for j, e in enumerate(order) for _, a, md in by_eps[e] if _seed_of(md) == seed]
+        lines.append({"seed": seed, "value": value, "index": i, "rewards": rewards})
+    return lines
+
+
 def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     plt, results, _ = figure_inputs(run_dir, out_dir, evaluation=False)
     members = sweep_members(results, Path(run_dir))
@@ -83,14 +110,17 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     axes[0].set_ylabel("full-trajectory MI (nats)\nmean_t I(a_1:t; u_t)")
     axes[1].errorbar(x, [stat(e, "reward_mean", np.mean) for e in order],
                      yerr=[stat(e, "reward_mean", np.std) for e in order], marker="o", capsize=3, color="tab:orange",
-                     label="reward")
+                     label="reward" + (" (mean, std over seeds)" if max(len(v) for v in by_eps.values()) > 1 else ""))
     axes[1].set_ylabel("episode reward")
-    if experiment == "ant" and math.inf in by_eps:  # mean over the unconstrained members with their episodes
-        free = by_eps[math.inf]
-        opts = [o for o in (optimal_private_reward(mdir, label) for label, _, mdir in free) if o is not None]
-        if opts:
-            some = "" if len(opts) == len(free) else f" ({len(opts)} of {len(free)} seeds: the others lack episodes)"
-            axes[1].axhline(float(np.mean(opts)), color="tab:green", ls="--", label="optimal private reward" + some)
+    if experiment == "ant":
+        for ref in private_reward_lines(by_eps, order):
+            color = "tab:green" if ref["seed"] is None else f"C{2 + ref['index']}"
+            if ref["seed"] is None:
+                axes[1].axhline(ref["value"], color=color, ls="--", label="optimal private reward" + (
+                    f" (mean of {ref['members']} seeds)" if ref["members"] > 1 else ""))
+                continue
+            axes[1].axhline(ref["value"], color=color, ls="--", label=f"optimal private reward, seed {ref['seed']}")
+            axes[1].plot(*zip(*ref["rewards"]), color=color, ls=":", marker=".", label=f"reward, seed {ref['seed']}")
     axes[1].legend(fontsize=8)
     for ax in axes:
         ax.set_xticks(x, [_label_of(e) for e in order])
@@ -106,9 +136,10 @@ def _paths(member_dir: Path) -> dict | None:
     if ev is None:
         return None
     out = {}
-    for label, seeds in ev.items():
-        out[label] = (np.concatenate([v["traj::x"] for v in seeds.values()]),
-                      np.concatenate([v["traj::u"][:, 0] for v in seeds.values()]))
+    for label, seeds in ev.items():  # arms whose every seed logged its paths and u
+        if all("traj::x" in v and "traj::u" in v for v in seeds.values()):
+            out[label] = (np.concatenate([v["traj::x"] for v in seeds.values()]),
+                          np.concatenate([v["traj::u"][:, 0] for v in seeds.values()]))
     return out
 
 
@@ -131,8 +162,11 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
                         title += f"\nball path: active {m['active_path_m']:.3f} m, inactive {m['inactive_path_m']:.3f} m"
                 panels.append((title, x, u))
                 break
+        else:
+            print(f"{experiment}_qualitative: no panel for eps {_label_of(want)} (no member of it has its logged "
+                  "evaluation episodes, evaluation.npz)", file=sys.stderr)
     if not panels:
-        print(f"{experiment}_qualitative: not drawn (no member has its evaluation.npz)", file=sys.stderr)
+        print(f"{experiment}_qualitative: not drawn", file=sys.stderr)
         return []
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
     colors = {0: "tab:blue", 1: "tab:orange"}
