@@ -34,19 +34,21 @@
 #             BENCH_PARTS picks its parts (e.g. env,mi_parts,ours), BENCH_ARGS adds arguments; the
 #             issue's whole table in one call (~520 s on an H200/H100, estimated from the parts' times):
 #             BENCH_PARTS=env,brax,ours BRAX_STEPS=4000000 BENCH_VARIANTS='mi_off:...|mi_on_X:...'  (two variants)
-#             mi.predictor_every (sessions 11-12, not yet timed; ~400 s with predbatch): TL_BENCH=360 BENCH_PARTS=ours
-#             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:mi.enabled=false|pe32:mi.k={k};mi.every=32;mi.hold=true;
-#             mi.rollouts=512;mi.num_layers=2;mi.d_model=64;mi.predictor_every=32|pe1:(same without it)' ... bench predbatch
-#   predbatch bench_predictor_batching.py: the predictor's likelihood gradient as 32 x 256 windows vs 8 x 1024,
-#             4 x 2048, 1 x 8192 (what mi.predictor_every trades; on the 2-core CPU 1 x 8192 is 1.65x slower), ~30 s
 #             PRECOMPILE=1: benchmarks/bench_precompiled.py instead: one process per item (each ours variant,
 #             env, brax) compiling at once within TL_PRECOMPILE, then each timed alone from the compilation
-#             cache within TL_BENCH (per item); session 39's MI-on variants compiled in 133-183 s side by side,
-#             then loaded in 50-67 s (which left room for five of them in one call; the MI term cost 30-31% with
+#             cache within TL_BENCH (per item), all within TL_BENCH_TOTAL (default 540); session 39's MI-on
+#             variants compiled in 133-217 s side by side, then traced and loaded in 50-67 s (which left room
+#             for five of them in one call; the MI term cost 30-31% with
 #             mi.every=64 mi.predictor_every=32, 47% with mi.every=32). The issue's table in one call:
 #             PRECOMPILE=1 TL_PRECOMPILE=250 TL_BENCH=120 BRAX_STEPS=4000000 BENCH_PARTS=ours,env,brax
 #             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:...|every64_pe32:...' (475 s; give each MI
 #             variant beyond two ~60 s more of TL_PRECOMPILE: with five processes one needed > 250 s)
+#             mi.predictor_every (sessions 11-12; timed in session 39: with mi.every=32 it changed nothing,
+#             with mi.every=64 it took 3.5 points off the MI cost) without PRECOMPILE (~400 s with predbatch): TL_BENCH=360 BENCH_PARTS=ours
+#             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:mi.enabled=false|pe32:mi.k={k};mi.every=32;mi.hold=true;
+#             mi.rollouts=512;mi.num_layers=2;mi.d_model=64;mi.predictor_every=32|pe1:(same without it)' ... bench predbatch
+#   predbatch bench_predictor_batching.py: the predictor's likelihood gradient as 32 x 256 windows vs 8 x 1024,
+#             4 x 2048, 1 x 8192 (what mi.predictor_every trades; on the 2-core CPU 1 x 8192 is 1.65x slower), ~30 s
 #   brax      bench_robotics.py --parts brax: brax.training's PPO baseline alone (needs > 120 s)
 # Budget: a device call is at most 600 s. pusher and ant (400 s of training + ~150 s compile each)
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
@@ -116,7 +118,7 @@ run_job() {
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;
     bench) if [ "${PRECOMPILE:-0}" = 1 ]; then  # benchmarks/bench_precompiled.py: the compiles side by side
         python3 benchmarks/bench_precompiled.py --parts "${BENCH_PARTS:-env,ours}" --ours-variants "$VARIANTS" \
-          --precompile-timeout "${TL_PRECOMPILE:-360}" --timeout "${TL_BENCH:-120}" --out "$OUT/bench.json" \
+          --precompile-timeout "${TL_PRECOMPILE:-360}" --timeout "${TL_BENCH:-120}" --budget "${TL_BENCH_TOTAL:-540}" --out "$OUT/bench.json" \
           --logs "$OUT/runs/bench" "${BENCH[@]}" ${BRAX_STEPS:+--brax-steps $BRAX_STEPS} ${BENCH_ARGS:-}
         return; fi
       timeout "${TL_BENCH:-540}" python3 benchmarks/bench_robotics.py --parts "${BENCH_PARTS:-env,ours}" --out "$OUT/bench.json" \
