@@ -27,7 +27,10 @@
 #             it drove lambda to ~30, cost 8-17 reward and read full MI 0.052 (seed 0) / 0.186 (seed 1): not a fix, session 37)
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
-#   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT
+#   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT; session 39: EXTRA='seed=1' (370 s: 305
+#             iterations, 422 s in all); the MI schedule that met the bench's 40% (one held unroll per two
+#             iterations, predictor every 16 steps) at the sweep's size, next to run and compare with it:
+#             EXTRA='seed=1 mi.every=32 mi.predictor_every=16 train.log_every=10'
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules);
