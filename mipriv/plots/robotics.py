@@ -110,7 +110,7 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     axes[0].set_ylabel("full-trajectory MI (nats)\nmean_t I(a_1:t; u_t)")
     axes[1].errorbar(x, [stat(e, "reward_mean", np.mean) for e in order],
                      yerr=[stat(e, "reward_mean", np.std) for e in order], marker="o", capsize=3, color="tab:orange",
-                     label="reward" + (" (mean, std over seeds)" if max(len(v) for v in by_eps.values()) > 1 else ""))
+                     label="reward" + (" (mean, std over seeds)" if max((len(v) for v in by_eps.values()), default=0) > 1 else ""))
     axes[1].set_ylabel("episode reward")
     if experiment == "ant":
         for ref in private_reward_lines(by_eps, order):
@@ -162,9 +162,10 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
                         title += f"\nball path: active {m['active_path_m']:.3f} m, inactive {m['inactive_path_m']:.3f} m"
                 panels.append((title, x, u))
                 break
-        else:
-            print(f"{experiment}_qualitative: no panel for eps {_label_of(want)} (no member of it has its logged "
-                  "evaluation episodes, evaluation.npz)", file=sys.stderr)
+        else:  # (budgets the run does not have are not mentioned)
+            if any(eps == want for eps, _, _, _ in members):
+                print(f"{experiment}_qualitative: no panel for eps {_label_of(want)} (no member of it has its logged "
+                      "evaluation episodes, evaluation.npz)", file=sys.stderr)
     if not panels:
         print(f"{experiment}_qualitative: not drawn", file=sys.stderr)
         return []
