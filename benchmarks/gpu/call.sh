@@ -30,7 +30,9 @@
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT; session 39: EXTRA='seed=1' (370 s: 305
 #             iterations, 422 s in all); the MI schedule that met the bench's 40% (one held unroll per two
 #             iterations, predictor every 16 steps) at the sweep's size, next to run and compare with it:
-#             EXTRA='seed=1 mi.every=32 mi.predictor_every=16 train.log_every=10'
+#             EXTRA='seed=1 mi.every=32 mi.predictor_every=16 train.log_every=10'; on the toy task
+#             (benchmarks/toy_mi_schedules.py) predictor_every let 1-2 of 8 seeds reveal u: run first without it,
+#             EXTRA='seed=1 mi.every=32 train.log_every=10' (34.4% MI cost on the bench)
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules);
