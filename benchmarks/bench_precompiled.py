@@ -63,22 +63,22 @@ def items(parts, variants):
     return out
 
 
-def read_rows(path):
-    """The rows of a bench_robotics JSON, or None (missing, unreadable, or without rows)."""
+def read_result(path):
+    """A bench_robotics JSON as (rows, info), or (None, {}) (missing, unreadable, or without rows)."""
     try:
         with open(path) as f:
-            rows = json.load(f)["rows"]
+            got = json.load(f)
+        rows = got["rows"]
     except (OSError, ValueError, KeyError, TypeError):
-        return None
-    return rows if isinstance(rows, list) and rows else None
+        return None, {}
+    info = got.get("info", {}) if isinstance(got.get("info"), dict) else {}
+    return (rows if isinstance(rows, list) and rows else None), info
 
 
-def run(extra, rest, json_path, log_path, env, timeout):
-    """One bench_robotics process: its return code, or 'timeout'."""
-    with open(log_path, "w") as log:
-        p = subprocess.Popen([sys.executable, BENCH, *extra, *rest, "--out", json_path], stdout=log,
-                             stderr=subprocess.STDOUT, env=env)
-        return wait(p, timeout)
+def spawn(args, json_path, log, env):
+    """One bench_robotics process with ``args`` writing ``json_path``, its output into the open ``log``."""
+    return subprocess.Popen([sys.executable, BENCH, *args, "--out", json_path], stdout=log,
+                            stderr=subprocess.STDOUT, env=env)
 
 
 def wait(p, timeout):
@@ -119,8 +119,7 @@ def main(argv=None) -> int:
         json_path = name("precompile", i) + ".json"
         more = ["--ours-chunks", "1"] if extra[1] == "ours" else []
         log = open(name("precompile", i) + ".log", "w")
-        procs.append((subprocess.Popen([sys.executable, BENCH, *extra, *rest, *more, "--out", json_path], stdout=log,
-                                       stderr=subprocess.STDOUT, env=env1), log))
+        procs.append((spawn([*extra, *rest, *more], json_path, log, env1), log))
     limit = min(args.precompile_timeout, left())
     phase1_rc = []
     for p, log in procs:
@@ -136,7 +135,7 @@ def main(argv=None) -> int:
 
     for i, (label, extra) in enumerate(todo):
         part = extra[1]
-        phase1 = read_rows(name("precompile", i) + ".json")
+        phase1, _ = read_result(name("precompile", i) + ".json")
         if phase1_rc[i] != 0 or phase1 is None or any("error" in r for r in phase1):
             why = "ran out of --precompile-timeout" if phase1_rc[i] == "timeout" else f"rc {phase1_rc[i]}"
             print(f"  {label}: phase 1 did not complete ({why}; see its log): not timed", flush=True)
@@ -150,18 +149,15 @@ def main(argv=None) -> int:
             save()
             continue
         t = time.perf_counter()
-        rc = run(extra, rest, name("bench", i) + ".json", name("bench", i) + ".log", dict(os.environ), budget)
+        with open(name("bench", i) + ".log", "w") as log:
+            rc = wait(spawn([*extra, *rest], name("bench", i) + ".json", log, dict(os.environ)), budget)
         print(f"  {label}: timed run {time.perf_counter() - t:.0f} s (rc {rc})", flush=True)
-        got = read_rows(name("bench", i) + ".json")
+        got, got_info = read_result(name("bench", i) + ".json")
         if got is None:
             rows.append({"part": part, "label": label, "error": f"timed run gave no result (rc {rc})"})
             save()
             continue
-        try:
-            with open(name("bench", i) + ".json") as f:
-                info = json.load(f).get("info", info)
-        except (OSError, ValueError):
-            pass
+        info = got_info or info
         for j, r in enumerate(got):
             r = dict(r, label=label if part == "ours" else f"{label}:{r.get('env', r.get('label', j))}@{r.get('backend', '')}")
             if j < len(phase1):  # phase 1's compile (ours, env) or whole run (brax), side by side
@@ -173,7 +169,6 @@ def main(argv=None) -> int:
     save()
     print_table(rows, info)
     return 1 if any("error" in r for r in rows) else 0
-
 
 
 def print_table(rows, info):

@@ -86,10 +86,11 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
         return []
     if len(found) == len(free):
         return [{"seed": None, "value": float(np.mean([o for _, o in found])), "members": len(found)}]
+    seed_of = {md: _seed_of(md) for e in order for _, _, md in by_eps[e]}  # each member's results.json read once
     lines = []
     for i, (mdir, value) in enumerate(found):
-        seed = _seed_of(mdir)
-        rewards = [(j, a["reward_mean"]) for j, e in enumerate(order) for _, a, md in by_eps[e] if _seed_of(md) == seed]
+        seed = seed_of[mdir]
+        rewards = [(j, a["reward_mean"]) for j, e in enumerate(order) for _, a, md in by_eps[e] if seed_of[md] == seed]
         lines.append({"seed": seed, "value": value, "index": i, "rewards": rewards})
     return lines
 
