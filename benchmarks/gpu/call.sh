@@ -74,6 +74,8 @@
 #   descent   backend_mi_descent.py on session 7's u-revealing pusher (RESUME or .gpu_resume, carried;
 #             DESCENT_RUN= another run dir) for DESCENT_BACKENDS (default mjx,generalized), 1024 envs,
 #             1024 evaluation episodes, 40 iterations, TL_DESCENT (560 s; $OUT/descent.json rewritten after every evaluation)
+# ant-LABEL / pusher-LABEL: the same sweep into runs/JOB-LABEL with $EXTRA_LABEL's overrides added, so that
+# PAR=1 can run two schedules side by side: PAR=1 EXTRA_a='mi.ki=0.4' EXTRA_b='mi.hold_pid=true' ... ant-a ant-b
 # EXTRA="mi.remat=true ...": more overrides for the pusher/ant/gradnorm runs (mi.remat cuts the MI
 # gradient's memory ~10x; see benchmarks/bench_mi_memory.py).
 # CHECK=1 bash benchmarks/gpu/call.sh JOB ...: the same command lines at smoke size on this CPU
@@ -107,18 +109,23 @@ EPS=${EPS:-0.001,0.01,0.1,0.3,inf}
 VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.hold=true;mi.rollouts=$R1"
 VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
-run_job() {
-  local job=$1 tl
+run_job() {  # JOB, or JOB-LABEL: runs/JOB-LABEL with the overrides in $EXTRA_LABEL added to $EXTRA
+  local name=$1 job=${1%%-*} tl more=
+  if [ "$name" != "$job" ]; then
+    case $job in pusher|ant) ;; *) echo "$name: only pusher-LABEL and ant-LABEL take a label"; return 2 ;; esac
+    local var=EXTRA_${name#*-}; [[ ${name#*-} =~ ^[A-Za-z0-9_]+$ ]] || { echo "$name: LABEL must be letters, digits, _"; return 2; }
+    more=${!var:-}
+  fi
   case $job in
     pusher|ant) tl=$([ "$job" = ant ] && echo "${TL_ANT:-400}" || echo "${TL_PUSHER:-400}")
-      if [ -n "${RESUME:-}" ] && [ -d "$RESUME/runs/$job" ]; then
-        mkdir -p "$OUT/runs" && cp -r "$RESUME/runs/$job" "$OUT/runs/$job" || { echo "cannot copy $RESUME/runs/$job"; return 1; }
-        echo "=== $job resumes from $RESUME/runs/$job"
+      if [ -n "${RESUME:-}" ] && [ -d "$RESUME/runs/$name" ]; then
+        mkdir -p "$OUT/runs" && cp -r "$RESUME/runs/$name" "$OUT/runs/$name" || { echo "cannot copy $RESUME/runs/$name"; return 1; }
+        echo "=== $name resumes from $RESUME/runs/$name"
       fi
       # --force: on a fresh machine no member's process can still be alive, even if one was killed
       # mid-run last time (its status still reads "running")
-      timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" ${RESUME:+--force} hydra.sweep.dir="$OUT/runs/$job" \
-        "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} ;;
+      timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" ${RESUME:+--force} hydra.sweep.dir="$OUT/runs/$name" \
+        "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} $more ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;
     bench) if [ "${PRECOMPILE:-0}" = 1 ]; then  # benchmarks/bench_precompiled.py: the compiles side by side
@@ -136,7 +143,7 @@ run_job() {
       [ -d "$src" ] || { echo "descent: no run at $src (carry .gpu_resume, or set DESCENT_RUN)"; return 1; }
       timeout "${TL_DESCENT:-560}" python3 benchmarks/backend_mi_descent.py "$src" --backends "${DESCENT_BACKENDS:-mjx,generalized}" \
         --out "$OUT/descent.json" "${DESCENT[@]}" ${DESCENT_ARGS:-} ;;
-    *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax|predbatch|descent)"; return 2 ;;
+    *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax|predbatch|descent, or pusher-LABEL|ant-LABEL)"; return 2 ;;
   esac
 }
 pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints unless CKPT=1 and without

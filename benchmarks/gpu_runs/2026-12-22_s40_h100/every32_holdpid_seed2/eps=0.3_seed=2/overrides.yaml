@@ -1,0 +1,9 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=430
+- seed=2
+- mi.every=32
+- train.log_every=10
+- mi.hold_pid=true
+- (sweep member eps=0.3 seed=2)

@@ -1,0 +1,8 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=370
+- seed=1
+- mi.every=32
+- train.log_every=10
+- (sweep member eps=0.01 seed=1)

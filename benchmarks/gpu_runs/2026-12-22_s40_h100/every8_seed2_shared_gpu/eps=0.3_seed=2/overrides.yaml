@@ -1,0 +1,6 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=430
+- seed=2
+- (sweep member eps=0.3 seed=2)
