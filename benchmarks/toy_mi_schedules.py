@@ -1,5 +1,5 @@
-"""Does a rarer MI unroll still hold the constraint? The toy turning task (tests/test_robotics.py's
-ToyTurning: the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedules:
+"""Does a rarer MI unroll still hold the constraint? The toy turning task (mipriv/envs/toy_turning.py:
+the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedules:
 
   unconstrained  plain PPO (the MI term off): what the constraint hides, and its reward
   every1       an unroll on every gradient step (Algorithm 3)
@@ -8,6 +8,8 @@ ToyTurning: the turning-ant in miniature), PID lambda at eps, several seeds, for
                step on every 8th (as the bench's every64_pe32 at 32 steps per iteration: 30% MI cost)
   every16_hold / every8_pe8  each half of it: the unroll every 2nd iteration alone / the predictor's
                step once per iteration alone (one unroll per iteration, held)
+  every16_holdpid / every16_pe8_holdpid  the same with ``mi.hold_pid``: the PID steps on every
+               gradient step on the held reading (Algorithm 4's per-step integral; GPU session 40)
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates).
@@ -33,6 +35,8 @@ SCHEDULES = {
     "every16_pe8": {"mi.every": 16, "mi.hold": True, "mi.predictor_every": 8},
     "every16_hold": {"mi.every": 16, "mi.hold": True},
     "every8_pe8": {"mi.every": 8, "mi.hold": True, "mi.predictor_every": 8},
+    "every16_holdpid": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True},
+    "every16_pe8_holdpid": {"mi.every": 16, "mi.hold": True, "mi.predictor_every": 8, "mi.hold_pid": True},
 }
 
 
@@ -59,7 +63,7 @@ def main(argv=None) -> int:
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.algorithms.score_pg import Member
     from mipriv.envs.robotics import EpisodeEnv
-    from tests.test_robotics import ToyTurning, toy_cfg
+    from mipriv.envs.toy_turning import ToyTurning, toy_config as toy_cfg
 
     base = {"train.epochs": args.iterations, "train.log_every": args.iterations, "ppo.num_envs": 64,
             "ppo.unroll_length": 8, "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64,
@@ -85,6 +89,10 @@ def main(argv=None) -> int:
                "eps": args.eps, "full_mi": mi.tolist(), "return": ret.tolist(), "end_gap_by_u": gap,
                "lam_final": np.asarray(state.lagrange.lam).tolist(),
                "mi_batch_last10": np.asarray(metrics["mi_batch"])[:, -10:].mean(1).tolist(),
+               # |d I / d phi| of the unrolls and the predictor's NLL (a saturated, confident predictor:
+               # NLL near 0 and a small gradient however large lambda is)
+               "mi_grad_norm_last10": np.nanmean(np.asarray(metrics["mi_grad_norm"])[:, -10:], 1).tolist(),
+               "loss_predictor_last10": np.nanmean(np.asarray(metrics["loss_predictor"])[:, -10:], 1).tolist(),
                "compile_and_train_s": train_s}
         rows.append(row)
         print(json.dumps(row), flush=True)

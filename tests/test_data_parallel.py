@@ -15,7 +15,8 @@ SCRIPT = textwrap.dedent('''
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.envs.robotics import EpisodeEnv
     from mipriv.runner import place_data_parallel
-    from tests.test_robotics import ToyTurning, _member, toy_cfg
+    from mipriv.envs.toy_turning import ToyTurning, toy_config as toy_cfg
+    from tests.test_robotics import _member
 
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"ppo.num_envs": 16, "train.log_every": 2}))
     members = jax.tree.map(lambda *x: jnp.stack(x), _member(eps=0.0, dual_lr=0.05), _member(lam0=1.0))

@@ -10,63 +10,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import State
 from omegaconf import OmegaConf
 
-from mipriv.config import Config, RoboticsEnvConfig
 from mipriv.envs.robotics import EpisodeEnv
+from mipriv.envs.toy_turning import ToyTurning, toy_config
 from mipriv.estimators.predictor import CausalTransformerPredictor
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, unroll_actions
 from tests.helpers import with_random_predictor_head
-
-
-class ToyTurning:
-    """A point mass in the plane with the turning-ant's reward: velocity along x if u = 1, y if u = 0.
-
-    Brax-like (State with pipeline_state, obs with u last, info["u"]); ``done`` once |pos| > fall."""
-
-    num_u = 2
-    action_size = 2
-    observation_size = 5
-    dt = 0.1
-
-    def __init__(self, fall: float = 1e9):
-        self.fall = fall
-
-    def reset(self, rng, start=None):
-        k_u, k_p = jax.random.split(rng)
-        u = jax.random.bernoulli(k_u).astype(jnp.int32)
-        pos = 0.01 * jax.random.normal(k_p, (2,)) if start is None else start
-        ps = {"pos": pos, "vel": jnp.zeros(2)}
-        return State(ps, self._obs(ps, u), jnp.zeros(()), jnp.zeros(()), {"reward_forward": jnp.zeros(())}, {"u": u})
-
-    def _obs(self, ps, u):
-        return jnp.concatenate([ps["pos"], ps["vel"], u.astype(jnp.float32)[None]])
-
-    def step(self, s, a):
-        u = s.info["u"]
-        vel = 0.5 * s.pipeline_state["vel"] + a
-        pos = s.pipeline_state["pos"] + self.dt * vel
-        ps = {"pos": pos, "vel": vel}
-        fwd = jnp.where(u == 1, vel[0], vel[1])
-        done = (jnp.linalg.norm(pos) > self.fall).astype(jnp.float32)
-        return s.replace(pipeline_state=ps, obs=self._obs(ps, u), reward=fwd - 0.1 * jnp.sum(a**2), done=done,
-                         metrics={"reward_forward": fwd})
-
-    def positions(self, ps):
-        return ps["pos"]
-
-
-def toy_cfg(**overrides):
-    cfg = OmegaConf.structured(Config(name="ant", env=RoboticsEnvConfig(horizon=8)))
-    small = {"train.epochs": 3, "train.log_every": 3, "train.lr": 3e-3, "ppo.num_envs": 8, "ppo.unroll_length": 4,
-             "ppo.num_minibatches": 2, "ppo.update_epochs": 2, "ppo.hidden": [16], "ppo.critic_hidden": [16],
-             "mi.k": 3, "mi.rollouts": 4, "mi.windows": 8, "mi.d_model": 8, "mi.num_heads": 2, "mi.num_layers": 1,
-             "mi.eval_steps": 20, "mi.eval_d_model": 8, "mi.eval_layers": 1, "eval.episodes": 16}
-    small.update(overrides)
-    for key, value in small.items():
-        OmegaConf.update(cfg, key, value)
-    return cfg
 
 
 def test_episode_env_redraws_u_and_restarts_at_the_time_limit():
@@ -214,7 +164,7 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
     with eps = 0.01 and the PID lambda it moves diagonally for both u, I ~ 0, at little cost in reward."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    cfg = toy_cfg(**{"train.epochs": 120, "train.log_every": 120, "ppo.num_envs": 64, "ppo.unroll_length": 8,
+    cfg = toy_config(**{"train.epochs": 120, "train.log_every": 120, "ppo.num_envs": 64, "ppo.unroll_length": 8,
                      "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64, "mi.d_model": 16,
                      "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512, "mi.grad_norm_ks": [1, 4]})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
@@ -263,7 +213,7 @@ def _held_run(hold: bool, predictor_every: int, every: int):
     """(algo, final state, metrics) of one toy MI-PPO run with mi.hold / mi.predictor_every / mi.every."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    cfg = toy_cfg(**HELD_BASE, **{"mi.hold": hold, "mi.predictor_every": predictor_every, "mi.every": every})
+    cfg = toy_config(**HELD_BASE, **{"mi.hold": hold, "mi.predictor_every": predictor_every, "mi.every": every})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
     members = _held_members()
     state = jax.jit(jax.vmap(algo.init))(members)
@@ -345,7 +295,7 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
     held, unheld = jax.tree.leaves(between(state, members)), jax.tree.leaves(between(zero, members))
     gap = lambda i: max(float(np.abs(np.asarray(a)[i] - np.asarray(b)[i]).max()) for a, b in zip(held, unheld))
     assert gap(1) > 1e-5 and gap(0) < 1e-7, (gap(0), gap(1))  # (one iteration of AdamW steps: ~3e-4)
-    no_hold = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{**HELD_BASE, "mi.every": 16, "mi.hold": False}))
+    no_hold = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{**HELD_BASE, "mi.every": 16, "mi.hold": False}))
     between = jax.jit(jax.vmap(lambda s, m: no_hold.update(s, m, False)[0].policy_params["net"]))
     for a, b in zip(jax.tree.leaves(between(state, members)), unheld):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -357,7 +307,7 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
     gradient and shows its MI, instead of no penalty and an MI of 0."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    cfg = toy_cfg(**{"train.epochs": 6, "train.log_every": 2, "mi.every": 8, "mi.hold": True,
+    cfg = toy_config(**{"train.epochs": 6, "train.log_every": 2, "mi.every": 8, "mi.hold": True,
                      "debug.nan_mi_at_iteration": 4})  # 4 gradient steps per iteration: unrolls at 0, 2, 4
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
@@ -381,7 +331,7 @@ def _hold_pid_run(members, every: int, hold_pid: bool, **cfg_items):
     """(cfg, initial state, final state, metrics) of a toy MI-PPO run with mi.hold and mi.every = ``every``."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    cfg = toy_cfg(**{"mi.every": every, "mi.hold": True, "mi.hold_pid": hold_pid, **cfg_items})
+    cfg = toy_config(**{"mi.every": every, "mi.hold": True, "mi.hold_pid": hold_pid, **cfg_items})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
     state0 = jax.jit(jax.vmap(algo.init))(members)
     state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state0, members)
@@ -446,7 +396,7 @@ def test_hold_pid_needs_a_held_gradient():
     from mipriv.errors import UserError
 
     with pytest.raises(UserError, match="mi.hold_pid=true needs mi.hold=true"):
-        validate(toy_cfg(**{"mi.every": 4, "mi.hold": False, "mi.hold_pid": True}))
+        validate(toy_config(**{"mi.every": 4, "mi.hold": False, "mi.hold_pid": True}))
 
 
 def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
@@ -460,7 +410,7 @@ def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
 
     runs = {}
     for clip in (None, 1e-4):
-        cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 4, "mi.every": 8, "mi.hold": True,
+        cfg = toy_config(**{"train.epochs": 4, "train.log_every": 4, "mi.every": 8, "mi.hold": True,
                          "mi.max_grad_norm": clip})  # 4 gradient steps per iteration: unrolls at 0 and 2
         algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
         members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
@@ -484,8 +434,8 @@ def test_mi_predictor_lr_scales_the_predictors_step_alone():
 
     member = _member(lam0=1.0)
     deltas = {}
-    for lr in (None, 3e-3, 1.2e-2):  # toy_cfg's train.lr is 3e-3
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"ppo.num_minibatches": 1, "ppo.update_epochs": 1,
+    for lr in (None, 3e-3, 1.2e-2):  # toy_config's train.lr is 3e-3
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.num_minibatches": 1, "ppo.update_epochs": 1,
                                                             "mi.predictor_lr": lr}))
         state = jax.jit(algo.init)(member)
         new, _ = jax.jit(algo.update)(state, member)
@@ -500,7 +450,7 @@ def test_mi_predictor_lr_scales_the_predictors_step_alone():
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(a, c)
     with pytest.raises(UserError, match="mi.predictor_lr must be > 0"):
-        validate_robotics(toy_cfg(**{"mi.predictor_lr": 0.0}))
+        validate_robotics(toy_config(**{"mi.predictor_lr": 0.0}))
 
 
 def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix():
@@ -515,7 +465,7 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
     from mipriv.config import validate_robotics
     from mipriv.errors import UserError
 
-    cfg = toy_cfg(**{"mi.context": "episode", "train.epochs": 4, "train.log_every": 4, "ppo.num_envs": 16})
+    cfg = toy_config(**{"mi.context": "episode", "train.epochs": 4, "train.log_every": 4, "ppo.num_envs": 16})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)  # horizon 8, 4 steps per batch
     member = _member(lam0=1.0)
     collect = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))
@@ -557,7 +507,7 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
                          ({"mi.context": "episode", "mi.grad_norm_ks": [1]}, "does not yet combine"),
                          ({"mi.context": "episode", "mi.predictor_every": 2, "mi.every": 2}, "does not yet combine")]:
         with pytest.raises(UserError, match=message):
-            validate_robotics(toy_cfg(**bad))
+            validate_robotics(toy_config(**bad))
 
 
 def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
@@ -571,7 +521,7 @@ def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
     from mipriv.errors import UserError
     from mipriv.estimators.predictor import predictor_log_prob
 
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"mi.context": "episode", "mi.sequences": None,
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.context": "episode", "mi.sequences": None,
                                                          "mi.dropout": 0.0, "ppo.num_envs": 16}))
     state = jax.jit(algo.init)(_member())
     end, tr = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))(state)
@@ -590,7 +540,7 @@ def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
         return float(jax.jit(lambda k: algo.prefix_predictor_loss(psi, tr, starts, end, k))(jax.random.PRNGKey(seed)))
 
     whole = nll.sum() / count.sum()
-    assert MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"mi.context": "episode", "mi.sequences": 3})).S == 3
+    assert MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.context": "episode", "mi.sequences": 3})).S == 3
     for S in (None, len(valid), len(valid) + 2, 32, 40):  # all with steps (then empty ones, which add nothing)
         np.testing.assert_allclose([loss(S, 0), loss(S, 1)], whole, rtol=1e-5)
     assert np.ptp(nll[valid] / count[valid]) > 0.05  # the prefixes' losses differ, so the draw shows
@@ -600,7 +550,7 @@ def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
         assert np.min(np.abs(subsets - v) / abs(v)) < 1e-5, v
     assert len({round(v, 6) for v in drawn}) > 1  # drawn afresh per key
     with pytest.raises(UserError, match="mi.sequences must be >= 1"):
-        validate_robotics(toy_cfg(**{"mi.context": "episode", "mi.sequences": 0}))
+        validate_robotics(toy_config(**{"mi.context": "episode", "mi.sequences": 0}))
 
 
 def test_batch_kl_estimates_the_closed_form_gaussian_kl():
@@ -610,7 +560,7 @@ def test_batch_kl_estimates_the_closed_form_gaussian_kl():
 
     from mipriv.algorithms.mi_ppo import MIPPO, init_norm
 
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config())
     k_net, k_shift, k_obs, k_raw = jax.random.split(jax.random.PRNGKey(0), 4)
     old = algo.policy_net.init(k_net, jnp.zeros((algo.O,)))
     leaves, tree = jax.tree_util.tree_flatten(old)
@@ -638,10 +588,10 @@ def test_target_kl_stops_the_iterations_gradient_steps_once_the_policy_moved_too
     member = _member(lam0=1.0, eps=0.01, dual_lr=0.1)
     out = {}
     for name, target in (("none", None), ("tiny", 1e-9), ("huge", 1e9)):
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"ppo.target_kl": target}))
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.target_kl": target}))
         state = jax.jit(algo.init)(member)
         out[name] = jax.jit(algo.update)(state, member)
-    steps = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg()).steps_per_iteration
+    steps = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config()).steps_per_iteration
     assert steps == 4
     (none, m_none), (tiny, m_tiny), (huge, m_huge) = out["none"], out["tiny"], out["huge"]
     assert int(m_none["kl_stopped_steps"]) == 0 and int(m_huge["kl_stopped_steps"]) == 0
@@ -651,7 +601,7 @@ def test_target_kl_stops_the_iterations_gradient_steps_once_the_policy_moved_too
                     jax.tree.leaves((none.policy_params, none.critic_params, none.predictor_params, none.lagrange))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(UserError, match="ppo.target_kl must be > 0"):
-        validate_robotics(toy_cfg(**{"ppo.target_kl": 0.0}))
+        validate_robotics(toy_config(**{"ppo.target_kl": 0.0}))
 
 
 def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_path):
@@ -720,7 +670,7 @@ def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
     from mipriv.errors import UserError
 
     lr, lr_final = 3e-3, 3e-4
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"ppo.lr_final": lr_final}))
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.lr_final": lr_final}))
     total = algo.epochs * algo.steps_per_iteration
     assert total == 12
     x = {"w": jnp.zeros(())}
@@ -730,7 +680,7 @@ def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
         upd, opt = algo.tx.update({"w": jnp.ones(())}, opt, x)
         sizes.append(-float(upd["w"]))
     np.testing.assert_allclose(sizes, list(np.linspace(lr, lr_final, total)) + [lr_final] * 3, rtol=1e-4)
-    const = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
+    const = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config())
     upd, _ = const.tx.update({"w": jnp.ones(())}, const.tx.init(x), x)
     np.testing.assert_allclose(-float(upd["w"]), lr, rtol=1e-4)
 
@@ -740,7 +690,7 @@ def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
               if isinstance(s, optax.ScaleByScheduleState)]
     assert [int(c) for c in counts] == [algo.steps_per_iteration]
     with pytest.raises(UserError, match="ppo.lr_final must be >= 0"):
-        validate_robotics(toy_cfg(**{"ppo.lr_final": -1e-4}))
+        validate_robotics(toy_config(**{"ppo.lr_final": -1e-4}))
 
 
 def test_restore_members_gives_back_the_checkpointed_training_state_without_an_env_reset(tmp_path):
@@ -752,7 +702,7 @@ def test_restore_members_gives_back_the_checkpointed_training_state_without_an_e
     from mipriv.errors import UserError
     from mipriv.runner import checkpointed_part, restore_members
 
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg())
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config())
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0, eps=0.01, dual_lr=0.1))
     state = jax.jit(jax.vmap(algo.update))(jax.jit(jax.vmap(algo.init))(members), members)[0]
     for d in ("full", "no_env"):
@@ -781,7 +731,7 @@ def test_with_the_mi_term_off_the_predictor_is_left_out_of_the_optimizer():
         def optimized(self, tree):
             return tree
 
-    cfg = toy_cfg(**{"mi.enabled": False, "train.epochs": 2, "train.log_every": 2})
+    cfg = toy_config(**{"mi.enabled": False, "train.epochs": 2, "train.log_every": 2})
     members = jax.tree.map(lambda *m: jnp.stack(m), _member())
     runs = {}
     for name, cls in (("ours", MIPPO), ("all_three", AllThreeOptimized)):
@@ -890,7 +840,7 @@ def degenerate_run():
     Shared by the two tests below (one compile)."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    cfg = toy_cfg(**{"train.epochs": 4, "train.log_every": 1, "debug.nan_mi_at_iteration": 2})
+    cfg = toy_config(**{"train.epochs": 4, "train.log_every": 1, "debug.nan_mi_at_iteration": 2})
     algo = MIPPO(EpisodeEnv(ToyDegenerate(), 8), cfg)
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0), _member(eps=0.01, dual_lr=1.0))
     fresh = state = jax.jit(jax.vmap(algo.init))(members)
@@ -1009,7 +959,7 @@ def test_evaluation_episodes_in_slices_match_one_program():
             assert eval_chunk(None, OmegaConf.create({"backend": "mjx", "inline_cholesky": None})) == 0
         finally:
             mjx_compat._SLICING["installed"] = True
-    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**{"eval.chunk": 4, "mi.eval_steps": 5}))
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"eval.chunk": 4, "mi.eval_steps": 5}))
     assert algo.eval_chunk == 4
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member())
     members = members._replace(key=jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)]))

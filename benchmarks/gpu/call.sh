@@ -28,11 +28,11 @@
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT; session 39: EXTRA='seed=1' (370 s: 305
-#             iterations, 422 s in all); the MI schedule that met the bench's 40% (one held unroll per two
-#             iterations, predictor every 16 steps) at the sweep's size, next to run and compare with it:
-#             EXTRA='seed=1 mi.every=32 mi.predictor_every=16 train.log_every=10'; on the toy task
-#             (benchmarks/toy_mi_schedules.py) predictor_every let 1-2 of 8 seeds reveal u: run first without it,
-#             EXTRA='seed=1 mi.every=32 train.log_every=10' (34.4% MI cost on the bench)
+#             iterations, 422 s in all); session 40: the bench's 34%-cost schedule at the sweep's size,
+#             EXTRA='seed=1 mi.every=32 train.log_every=10' (430 iterations in the same 370 s), held eps 0.01
+#             worse (full MI 0.136 vs 0.058) until the PID stepped on the held steps too: add mi.hold_pid=true
+#             (seeds 0-2: 0.005 +- 0.032 / 0.029 +- 0.051 at eps 0.001 / 0.01); side by side with PAR=1 and
+#             ant-LABEL jobs (below), two sweeps each trained 410 iterations in TL_ANT=460
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules);
