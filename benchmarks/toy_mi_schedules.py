@@ -40,6 +40,15 @@ SCHEDULES = {
 }
 
 
+def last10(metrics, key, overrides):
+    """Per seed, the mean of the last 10 iterations' ``metrics[key]``; None with the MI term off."""
+    import numpy as np
+
+    if overrides.get("mi.enabled", True) is False:
+        return None
+    return np.asarray(metrics[key])[:, -10:].mean(1).tolist()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=4)
@@ -63,7 +72,7 @@ def main(argv=None) -> int:
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.algorithms.score_pg import Member
     from mipriv.envs.robotics import EpisodeEnv
-    from mipriv.envs.toy_turning import ToyTurning, toy_config as toy_cfg
+    from mipriv.envs.toy_turning import ToyTurning, toy_config
 
     base = {"train.epochs": args.iterations, "train.log_every": args.iterations, "ppo.num_envs": 64,
             "ppo.unroll_length": 8, "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64,
@@ -73,7 +82,7 @@ def main(argv=None) -> int:
                dual_lr=jnp.asarray(1.0)) for s in range(args.seeds)])
     rows = []
     for name in args.schedules.split(","):
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_cfg(**base, **SCHEDULES[name]))
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**base, **SCHEDULES[name]))
         t0 = time.perf_counter()
         state = jax.jit(jax.vmap(algo.init))(members)
         state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
@@ -89,10 +98,11 @@ def main(argv=None) -> int:
                "eps": args.eps, "full_mi": mi.tolist(), "return": ret.tolist(), "end_gap_by_u": gap,
                "lam_final": np.asarray(state.lagrange.lam).tolist(),
                "mi_batch_last10": np.asarray(metrics["mi_batch"])[:, -10:].mean(1).tolist(),
-               # |d I / d phi| of the unrolls and the predictor's NLL (a saturated, confident predictor:
-               # NLL near 0 and a small gradient however large lambda is)
-               "mi_grad_norm_last10": np.nanmean(np.asarray(metrics["mi_grad_norm"])[:, -10:], 1).tolist(),
-               "loss_predictor_last10": np.nanmean(np.asarray(metrics["loss_predictor"])[:, -10:], 1).tolist(),
+               # |d I / d phi| of the unrolls (with an unroll every 2nd iteration, the held one's repeated
+               # between) and the training predictor's NLL on its likelihood steps: a saturated, confident
+               # predictor has an NLL near 0 and a small gradient (None with the MI term off)
+               "mi_grad_norm_last10": last10(metrics, "mi_grad_norm", SCHEDULES[name]),
+               "loss_predictor_last10": last10(metrics, "loss_predictor", SCHEDULES[name]),
                "compile_and_train_s": train_s}
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -104,10 +114,13 @@ def main(argv=None) -> int:
     print(f"\ntoy turning task, eps = {args.eps}, PID lambda, {args.iterations} iterations x 8 gradient steps, "
           f"{args.seeds} seeds (mean ± std over seeds)\n")
     print("| schedule | full-trajectory MI (fresh predictor) | worst seed | return | path ends apart by u | final lambda "
-          "| training reading, last 10 it. |\n|---|---:|---:|---:|---:|---:|---:|")
+          "| training reading, last 10 it. | \\|d I / d phi\\|, last 10 it. | predictor NLL, last 10 it. |\n"
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    opt = lambda v: "-" if v is None else f3(v)
     for r in rows:
         print(f"| {r['schedule']} | {f3(r['full_mi'])} | {max(r['full_mi']):.3f} | {f3(r['return'])} | "
-              f"{f3(r['end_gap_by_u'])} | {f3(r['lam_final'])} | {f3(r['mi_batch_last10'])} |")
+              f"{f3(r['end_gap_by_u'])} | {f3(r['lam_final'])} | {f3(r['mi_batch_last10'])} | "
+              f"{opt(r['mi_grad_norm_last10'])} | {opt(r['loss_predictor_last10'])} |")
     return 0
 
 

@@ -165,8 +165,8 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
     from mipriv.algorithms.mi_ppo import MIPPO
 
     cfg = toy_config(**{"train.epochs": 120, "train.log_every": 120, "ppo.num_envs": 64, "ppo.unroll_length": 8,
-                     "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64, "mi.d_model": 16,
-                     "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512, "mi.grad_norm_ks": [1, 4]})
+                        "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64, "mi.d_model": 16,
+                        "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512, "mi.grad_norm_ks": [1, 4]})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
     # members: unconstrained, eps = 0.01 (PID), eps = inf (the sweep's unconstrained member), fixed lambda = 2
     members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(eps=0.01, dual_lr=1.0),
@@ -308,7 +308,7 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
     from mipriv.algorithms.mi_ppo import MIPPO
 
     cfg = toy_config(**{"train.epochs": 6, "train.log_every": 2, "mi.every": 8, "mi.hold": True,
-                     "debug.nan_mi_at_iteration": 4})  # 4 gradient steps per iteration: unrolls at 0, 2, 4
+                        "debug.nan_mi_at_iteration": 4})  # 4 gradient steps per iteration: unrolls at 0, 2, 4
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
     members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
     state = jax.jit(jax.vmap(algo.init))(members)
@@ -411,7 +411,7 @@ def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
     runs = {}
     for clip in (None, 1e-4):
         cfg = toy_config(**{"train.epochs": 4, "train.log_every": 4, "mi.every": 8, "mi.hold": True,
-                         "mi.max_grad_norm": clip})  # 4 gradient steps per iteration: unrolls at 0 and 2
+                            "mi.max_grad_norm": clip})  # 4 gradient steps per iteration: unrolls at 0 and 2
         algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
         members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
         state = jax.jit(jax.vmap(algo.init))(members)
@@ -436,7 +436,7 @@ def test_mi_predictor_lr_scales_the_predictors_step_alone():
     deltas = {}
     for lr in (None, 3e-3, 1.2e-2):  # toy_config's train.lr is 3e-3
         algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.num_minibatches": 1, "ppo.update_epochs": 1,
-                                                            "mi.predictor_lr": lr}))
+                                                                "mi.predictor_lr": lr}))
         state = jax.jit(algo.init)(member)
         new, _ = jax.jit(algo.update)(state, member)
         deltas[lr] = [jax.tree.leaves(jax.tree.map(lambda a, b: np.asarray(a) - np.asarray(b), getattr(new, f),
@@ -522,7 +522,7 @@ def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
     from mipriv.estimators.predictor import predictor_log_prob
 
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.context": "episode", "mi.sequences": None,
-                                                         "mi.dropout": 0.0, "ppo.num_envs": 16}))
+                                                            "mi.dropout": 0.0, "ppo.num_envs": 16}))
     state = jax.jit(algo.init)(_member())
     end, tr = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))(state)
     leaves, tree = jax.tree_util.tree_flatten(state.predictor_params)  # a predictor that tells the prefixes apart

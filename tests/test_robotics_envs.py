@@ -4,7 +4,7 @@ solver settings would need a lax.while_loop), u is in the observation and picks 
 The gradient tests compile a reverse-mode MJX program (one per env, vmapped over the two values of u):
 about 6 and 9 minutes on the shared 2-core machine (load ~8), so they are marked slow; the default
 suite checks the solver options that make MJX reverse-differentiable (MJX keeps a lax.while_loop in
-its solver unless opt.iterations == 1) and, with the toy env of test_robotics.py, the unroll itself."""
+its solver unless opt.iterations == 1) and, with the toy env of mipriv/envs/toy_turning.py, the unroll itself."""
 
 from __future__ import annotations
 

@@ -74,13 +74,25 @@
 #   descent   backend_mi_descent.py on session 7's u-revealing pusher (RESUME or .gpu_resume, carried;
 #             DESCENT_RUN= another run dir) for DESCENT_BACKENDS (default mjx,generalized), 1024 envs,
 #             1024 evaluation episodes, 40 iterations, TL_DESCENT (560 s; $OUT/descent.json rewritten after every evaluation)
-# ant-LABEL / pusher-LABEL: the same sweep into runs/JOB-LABEL with $EXTRA_LABEL's overrides added, so that
+# ant-LABEL / pusher-LABEL: the same sweep into runs/JOB-LABEL with $EXTRA_LABEL's overrides added (it must be
+# set; all job names are checked before the wheels install), so that
 # PAR=1 can run two schedules side by side: PAR=1 EXTRA_a='mi.ki=0.4' EXTRA_b='mi.hold_pid=true' ... ant-a ant-b
 # EXTRA="mi.remat=true ...": more overrides for the pusher/ant/gradnorm runs (mi.remat cuts the MI
 # gradient's memory ~10x; see benchmarks/bench_mi_memory.py).
 # CHECK=1 bash benchmarks/gpu/call.sh JOB ...: the same command lines at smoke size on this CPU
 # (no wheels, OUT=/tmp/gpu_check), to catch a broken script before it costs device time.
 set -uo pipefail
+JOBS="pusher|ant|gradnorm|bench|brax|predbatch|descent"
+check_job() {  # JOB, or pusher-LABEL / ant-LABEL with EXTRA_LABEL set (EXTRA_LABEL= for no overrides)
+  local job=${1%%-*} label=${1#*-}
+  [[ $job =~ ^($JOBS)$ ]] || { echo "unknown job $1 ($JOBS, or pusher-LABEL|ant-LABEL)"; return 2; }
+  [ "$1" = "$job" ] && return 0
+  case $job in pusher|ant) ;; *) echo "$1: only pusher-LABEL and ant-LABEL take a label"; return 2 ;; esac
+  [[ $label =~ ^[A-Za-z0-9_]+$ ]] || { echo "$1: LABEL must be letters, digits, _"; return 2; }
+  local var=EXTRA_$label
+  [ -n "${!var+x}" ] || { echo "$1: EXTRA_$label is not set (the overrides of $1; EXTRA_$label= for none)"; return 2; }
+}
+for job in "$@"; do check_job "$job" || exit 2; done  # all names before any device time is spent
 # MI schedules of the bench (E1/R1, E2/R2): every step (Algorithm 3, r=128), every 8th step with 8x
 # the rollouts (robotics_fast), once per iteration (32 gradient steps) with 32x; the check's 4
 # gradient steps scale them down
@@ -109,13 +121,10 @@ EPS=${EPS:-0.001,0.01,0.1,0.3,inf}
 VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:mi.k={k};mi.every=$E1;mi.hold=true;mi.rollouts=$R1"
 VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
-run_job() {  # JOB, or JOB-LABEL: runs/JOB-LABEL with the overrides in $EXTRA_LABEL added to $EXTRA
+set -f  # no globbing of the overrides below (EXTRA='mi.k=[1]' stays as written)
+run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's overrides after $EXTRA's
   local name=$1 job=${1%%-*} tl more=
-  if [ "$name" != "$job" ]; then
-    case $job in pusher|ant) ;; *) echo "$name: only pusher-LABEL and ant-LABEL take a label"; return 2 ;; esac
-    local var=EXTRA_${name#*-}; [[ ${name#*-} =~ ^[A-Za-z0-9_]+$ ]] || { echo "$name: LABEL must be letters, digits, _"; return 2; }
-    more=${!var:-}
-  fi
+  if [ "$name" != "$job" ]; then local var=EXTRA_${name#*-}; more=${!var}; fi
   case $job in
     pusher|ant) tl=$([ "$job" = ant ] && echo "${TL_ANT:-400}" || echo "${TL_PUSHER:-400}")
       if [ -n "${RESUME:-}" ] && [ -d "$RESUME/runs/$name" ]; then
@@ -143,7 +152,7 @@ run_job() {  # JOB, or JOB-LABEL: runs/JOB-LABEL with the overrides in $EXTRA_LA
       [ -d "$src" ] || { echo "descent: no run at $src (carry .gpu_resume, or set DESCENT_RUN)"; return 1; }
       timeout "${TL_DESCENT:-560}" python3 benchmarks/backend_mi_descent.py "$src" --backends "${DESCENT_BACKENDS:-mjx,generalized}" \
         --out "$OUT/descent.json" "${DESCENT[@]}" ${DESCENT_ARGS:-} ;;
-    *) echo "unknown job $job (pusher|ant|gradnorm|bench|brax|predbatch|descent, or pusher-LABEL|ant-LABEL)"; return 2 ;;
+    *) check_job "$name"; return 2 ;;
   esac
 }
 pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints unless CKPT=1 and without

@@ -5,7 +5,8 @@ A point mass in the plane, v' = 0.5 v + a, p' = p + dt v'; reward the velocity a
 along y if u = 0, minus 0.1 |a|^2. u is drawn at reset and is the last observation entry, as in
 the Brax envs of ``mipriv.envs.robotics``; a policy that hides u moves diagonally. The dynamics are
 smooth, so gradients through k steps are exact and cheap. ``toy_config`` gives the small MI-PPO
-sizes the tests and ``benchmarks/toy_mi_schedules.py`` run it with.
+sizes the tests and ``benchmarks/toy_mi_schedules.py`` run it with. Needs brax (the ``robotics`` extra),
+for its ``State``.
 """
 
 from __future__ import annotations
