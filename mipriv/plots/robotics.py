@@ -54,17 +54,18 @@ def _forward_return(evaluation: dict) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-def optimal_private_reward(run_dir: Path, label: str) -> float | None:
+def optimal_private_reward(run_dir: Path, label: str, reward_mean: float | None = None) -> float | None:
     """Ant: reward - (1 - 1/sqrt 2) * forward progress of the unconstrained policy (its episodes;
-    None without them)."""
-    results = json.loads((Path(run_dir) / "results.json").read_text())
+    None without them). ``reward_mean``: the arm's, when the caller holds it (else read from results.json)."""
     ev = (run_evaluation(run_dir, required=False) or {}).get(label)
     if ev is None:
         return None
     fwd = _forward_return(ev)
     if fwd is None:
         return None
-    return float(results["arms"][label]["reward_mean"] - (1.0 - 1.0 / math.sqrt(2.0)) * fwd)
+    if reward_mean is None:
+        reward_mean = json.loads((Path(run_dir) / "results.json").read_text())["arms"][label]["reward_mean"]
+    return float(reward_mean - (1.0 - 1.0 / math.sqrt(2.0)) * fwd)
 
 
 def _seed_of(member_dir: Path):
@@ -81,7 +82,8 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
     ({"seed", "value", "index", "rewards": [(x position, reward)]}), so that a line is only set beside
     the seed it was measured on, not beside a mean over seeds whose reference is unknown. None: []."""
     free = by_eps.get(math.inf, [])
-    found = [(mdir, o) for label, _, mdir in free if (o := optimal_private_reward(mdir, label)) is not None]
+    found = [(mdir, o) for label, arm, mdir in free
+             if (o := optimal_private_reward(mdir, label, arm["reward_mean"])) is not None]
     if not found:
         return []
     if len(found) == len(free):
@@ -149,9 +151,12 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
     members = sweep_members(results, Path(run_dir))
     finite = sorted(e for e, _, _, _ in members if not math.isinf(e))
     panels = []  # (title, paths [E, T, P], u [E]): unconstrained, then the tightest budget
+    loaded: dict = {}  # member dir -> _paths (a non-sweep run's arms share one evaluation.npz)
     for want in [math.inf] + finite[:1]:
         for eps, label, _, mdir in members:  # the first member of that budget with its episodes
-            paths = _paths(mdir) if eps == want else None
+            if eps == want and mdir not in loaded:
+                loaded[mdir] = _paths(mdir)
+            paths = loaded[mdir] if eps == want else None
             if paths is not None and label in paths:
                 x, u = paths[label]
                 title = f"{label} (eps {_label_of(eps)})"
