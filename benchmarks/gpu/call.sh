@@ -48,6 +48,12 @@
 #             PRECOMPILE=1 TL_PRECOMPILE=250 TL_BENCH=120 BRAX_STEPS=4000000 BENCH_PARTS=ours,env,brax
 #             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:...|every64_pe32:...' (475 s; give each MI
 #             variant beyond two ~60 s more of TL_PRECOMPILE: with five processes one needed > 250 s)
+#             next (session 40's plan, validated at these sizes): the 34% schedule with mi.hold_pid (what held the
+#             ant's constraint) and MI off with the small predictor (mi_off's default 6 x 256 one no longer steps,
+#             e42174a: the 47%-vs-41-44% question), PRECOMPILE=1 TL_PRECOMPILE=300 TL_BENCH=100 BENCH_PARTS=ours
+#             BENCH_ARGS='--ours-chunks 6' BENCH_VARIANTS='mi_off:mi.enabled=false|mi_off_small:mi.enabled=false;
+#             mi.num_layers=2;mi.d_model=64|every32:mi.k={k};mi.every=32;mi.hold=true;mi.rollouts=512;mi.num_layers=2;
+#             mi.d_model=64|every64_hp:(every32 with mi.every=64);mi.hold_pid=true;train.log_every=6'
 #             mi.predictor_every (sessions 11-12; timed in session 39: with mi.every=32 it changed nothing,
 #             with mi.every=64 it took 3.5 points off the MI cost) without PRECOMPILE (~400 s with predbatch): TL_BENCH=360 BENCH_PARTS=ours
 #             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:mi.enabled=false|pe32:mi.k={k};mi.every=32;mi.hold=true;
