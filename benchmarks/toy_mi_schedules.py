@@ -10,6 +10,8 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
                step once per iteration alone (one unroll per iteration, held)
   every16_holdpid / every16_pe8_holdpid  the same with ``mi.hold_pid``: the PID steps on every
                gradient step on the held reading (Algorithm 4's per-step integral; GPU session 40)
+  ..._T4 / ..._T16  the same schedules with ``mi.grad_temperature`` 4 / 16: the MI gradient through
+               the tempered predictor, which does not saturate as it grows confident (session 40)
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates).
@@ -37,6 +39,12 @@ SCHEDULES = {
     "every8_pe8": {"mi.every": 8, "mi.hold": True, "mi.predictor_every": 8},
     "every16_holdpid": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True},
     "every16_pe8_holdpid": {"mi.every": 16, "mi.hold": True, "mi.predictor_every": 8, "mi.hold_pid": True},
+    "every16_pe8_T4": {"mi.every": 16, "mi.hold": True, "mi.predictor_every": 8, "mi.grad_temperature": 4.0},
+    "every8_pe8_T4": {"mi.every": 8, "mi.hold": True, "mi.predictor_every": 8, "mi.grad_temperature": 4.0},
+    "every1_T4": {"mi.every": 1, "mi.grad_temperature": 4.0},
+    "every16_hold_T4": {"mi.every": 16, "mi.hold": True, "mi.grad_temperature": 4.0},
+    "every16_pe8_T16": {"mi.every": 16, "mi.hold": True, "mi.predictor_every": 8, "mi.grad_temperature": 16.0},
+    "every8_pe8_T16": {"mi.every": 8, "mi.hold": True, "mi.predictor_every": 8, "mi.grad_temperature": 16.0},
 }
 
 
@@ -94,9 +102,14 @@ def main(argv=None) -> int:
         x = np.asarray(ev["trajectories"]["x"])[:, :, -1]
         u = np.asarray(ev["trajectories"]["u"])[:, :, 0]
         gap = [float(np.linalg.norm(x[m][u[m] == 0].mean(0) - x[m][u[m] == 1].mean(0))) for m in range(args.seeds)]
+        a = np.asarray(ev["trajectories"]["a"])  # [seeds, episodes, T, A] tanh actions
+        slope = (1.0 - a**2).reshape(args.seeds, -1).mean(1)  # the tanh squashing's mean slope d a / d pre-tanh
         row = {"schedule": name, "overrides": SCHEDULES[name], "seeds": args.seeds, "iterations": args.iterations,
                "eps": args.eps, "full_mi": mi.tolist(), "return": ret.tolist(), "end_gap_by_u": gap,
                "lam_final": np.asarray(state.lagrange.lam).tolist(),
+               # mean 1 - a^2 of the evaluation actions: near 0, the policy sits where tanh is flat and the
+               # pathwise MI gradient through its actions vanishes whatever the predictor says
+               "tanh_slope": slope.tolist(),
                "mi_batch_last10": np.asarray(metrics["mi_batch"])[:, -10:].mean(1).tolist(),
                # |d I / d phi| of the unrolls (with an unroll every 2nd iteration, the held one's repeated
                # between) and the training predictor's NLL on its likelihood steps: a saturated, confident

@@ -264,6 +264,7 @@ class MIPPO:
         self.W = int(m.windows)
         self.S = None if m.sequences is None else int(m.sequences)  # mi.context=episode's prefixes per step
         self.term = str(m.term)  # the MI term's per-step score (mi_scores)
+        self.grad_temperature = float(m.grad_temperature)  # its gradient's predictor temperature (1: Algorithm 3)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.mi_hold_pid = bool(m.hold_pid)
@@ -384,7 +385,8 @@ class MIPPO:
         s = jax.tree.map(lambda x: x[idx], starts)
         prefix = {"history": s.history, "valid": valid[idx]} if self.context == "episode" else {}
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
-                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, term=self.term, **prefix)
+                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, term=self.term,
+                                  grad_temperature=self.grad_temperature, **prefix)
         return mi
 
     def mi_curve(self, net, norm, psi, starts, key):

@@ -99,7 +99,8 @@ def prefix_log_probs(predictor_apply, params, history, actions, t_index):
 
 
 def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, starts, t0, u, k: int, horizon: int,
-                      num_u: int, key, remat: bool = False, history=None, valid=None, term: str = "likelihood"):
+                      num_u: int, key, remat: bool = False, history=None, valid=None, term: str = "likelihood",
+                      grad_temperature: float = 1.0):
     """Algorithm 3's approximate MI I over r rollouts (scalar), and the rollouts' (actions, t, mask).
 
     ``starts`` is a batch [r] of un-wrapped env states, ``t0`` int [r] their timesteps and
@@ -108,7 +109,10 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
     the episode's actions before each start; the predictor then scores u from the whole prefix
     a_{1:t} (:func:`prefix_log_probs`) instead of the unroll's actions alone, and ``valid`` float [r]
     weights out starts whose history is incomplete (an episode begun part-way). ``term``: each
-    position's score (``mi.term``, :func:`mi_scores`): Algorithm 3's 'likelihood' or 'posterior_kl'."""
+    position's score (``mi.term``, :func:`mi_scores`): Algorithm 3's 'likelihood' or 'posterior_kl'.
+    ``grad_temperature`` T != 1 (``mi.grad_temperature``): the same value, but its gradient is T times
+    that of the score of the tempered predictor log_softmax(log p_psi / T), which does not saturate
+    as p_psi -> 1 (for binary u the same direction per rollout, reweighted)."""
     actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, k, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
     if history is None:
@@ -117,8 +121,22 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
         log_p = prefix_log_probs(predictor_apply, params, history, actions, t_index)
     if valid is not None:
         mask = mask * jnp.asarray(valid, mask.dtype)[:, None]
-    mi = truncated_mi_estimate(mi_scores(log_p, u, t_index, -jnp.log(float(num_u)), term), 0.0, mask)
+    mi = scored_mi(log_p, u, t_index, num_u, mask, term, grad_temperature)
     return mi, (actions, t_index, mask)
+
+
+def scored_mi(log_p, u, t_index, num_u: int, mask, term: str = "likelihood", grad_temperature: float = 1.0):
+    """Algorithm 3's approximate MI from the predictor's log-probabilities [r, k, num_u] (the mean score,
+    ``mi_scores``, over unmasked positions). T = ``grad_temperature`` != 1: the same value, with the
+    gradient of T x the score of log_softmax(log_p / T) instead (per logit (onehot(u) - p_T) rather than
+    (onehot(u) - p) for the likelihood score: equal near p = 1/2, not vanishing as p -> 1)."""
+    log_p_u = -jnp.log(float(num_u))
+    mi = truncated_mi_estimate(mi_scores(log_p, u, t_index, log_p_u, term), 0.0, mask)
+    if grad_temperature == 1.0:
+        return mi
+    log_pt = jax.nn.log_softmax(log_p / grad_temperature, axis=-1)
+    mi_t = grad_temperature * truncated_mi_estimate(mi_scores(log_pt, u, t_index, log_p_u, term), 0.0, mask)
+    return jax.lax.stop_gradient(mi) + mi_t - jax.lax.stop_gradient(mi_t)
 
 
 def truncated_mi_curve(env, policy_action, predictor_apply, predictor_params, starts, t0, u, ks, horizon: int,
