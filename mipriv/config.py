@@ -8,6 +8,7 @@ budget, a lambda vector of the wrong length) live in :func:`validate`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional
 
@@ -361,13 +362,13 @@ class ReparamMIConfig:
     # fresh predictor read 0.39 from (RESULTS.md, session 35)
     term: str = "likelihood"
     # T > 1: the MI term's gradient through the predictor's log-probabilities tempered by T, times T
-    # (log_softmax(log p_psi / T)); its value, which the PID reads, is unchanged. For binary u each
-    # rollout's gradient keeps its direction and is reweighted by ~(1 - p_T) / (1 - p): a confident,
-    # saturated predictor (log p(u | a) flat as p -> 1) still presses the policy back. Not the paper's
-    # (1 = Algorithm 3). On the toy turning task with mi.predictor_every=8 a seed the untempered term left
-    # revealing u at lambda 8-16 hid it with T = 4 at lambda 1.8 (mean full MI 0.19 -> 0.11, 8 seeds);
-    # with mi.every=16 too 0.28 -> 0.21; without predictor_every nothing changed (RESULTS.md, session 40).
-    # The grad-norm diagnostic (mi.grad_norm_ks) stays Algorithm 3's
+    # (log_softmax(log p_psi / T)); its value, which the PID reads, is unchanged. Per position and logit
+    # onehot(u) - p_T instead of onehot(u) - p: about equal near p = 1/2, not vanishing as a confident
+    # predictor's p -> 1 (for binary u each position keeps its sign, reweighted). mi.term=likelihood
+    # only. mi_grad_norm then reports the tempered gradient's norm; the grad-norm diagnostic
+    # (mi.grad_norm_ks) stays Algorithm 3's. Not the paper's (1 = Algorithm 3). Toy evidence only, 8 seeds
+    # (RESULTS.md, session 40): with mi.predictor_every=8 one seed that lambda 16 left revealing u hid it
+    # at T = 4 with lambda 1.8 (mean full MI 0.19 -> 0.11); without predictor_every the MI did not change
     grad_temperature: float = 1.0
     kp: float = 1.0
     ki: float = 0.1
@@ -632,8 +633,11 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.predictor_lr must be > 0 or null (train.lr, the paper), got {m.predictor_lr}")
     if any(k <= 0 for k in m.grad_norm_ks):
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
-    if not m.grad_temperature > 0:
-        raise UserError(f"mi.grad_temperature must be > 0 (1 = Algorithm 3's gradient), got {m.grad_temperature}")
+    if not (m.grad_temperature > 0 and math.isfinite(m.grad_temperature)):
+        raise UserError(f"mi.grad_temperature must be finite and > 0 (1 = Algorithm 3's gradient), got {m.grad_temperature}")
+    if m.grad_temperature != 1 and m.term != "likelihood":
+        raise UserError("mi.grad_temperature != 1 needs mi.term=likelihood (the tempered KL score's gradient is ~T "
+                        "times weaker near p = 1/2, not un-saturated)")
     if m.term not in ("likelihood", "posterior_kl"):
         raise UserError(f"mi.term must be 'likelihood' (Algorithm 3) or 'posterior_kl', got {m.term!r}")
     if m.context not in ("window", "episode"):

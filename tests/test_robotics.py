@@ -93,23 +93,28 @@ def test_grad_temperature_keeps_the_mi_value_and_unsaturates_its_gradient():
     far larger for a saturated predictor, with the same sign per position (binary u)."""
     from mipriv.estimators.reparameterized import scored_mi
 
-    z = jnp.array([[[10.0, 0.0], [0.1, 0.0], [-3.0, 0.0]]])  # [r, k, num_u]: saturated, ~1/2, confidently wrong
-    u, t, mask = jnp.array([0]), jnp.arange(3)[None], jnp.ones((1, 3))
+    # [r, k, num_u]: saturated, ~1/2, confidently wrong, and a masked-out position
+    z = jnp.array([[[10.0, 0.0], [0.1, 0.0], [-3.0, 0.0], [5.0, 0.0]]])
+    u, t, mask = jnp.array([0]), jnp.arange(4)[None], jnp.array([[1.0, 1.0, 1.0, 0.0]])
     mi = lambda z, temp, term="likelihood": scored_mi(jax.nn.log_softmax(z), u, t, 2, mask, term, temp)
     for term in ("likelihood", "posterior_kl"):
         assert float(mi(z, 4.0, term)) == pytest.approx(float(mi(z, 1.0, term)), rel=1e-6)
     g1, g4 = jax.grad(mi)(z, 1.0), jax.grad(mi)(z, 4.0)
-    onehot = jnp.array([1.0, 0.0])
-    np.testing.assert_allclose(g1, (onehot - jax.nn.softmax(z)) / 3, rtol=1e-5, atol=1e-8)
-    np.testing.assert_allclose(g4, (onehot - jax.nn.softmax(z / 4.0)) / 3, rtol=1e-5, atol=1e-8)
+    onehot, live = jnp.array([1.0, 0.0]), mask[..., None]
+    np.testing.assert_allclose(g1, live * (onehot - jax.nn.softmax(z)) / 3, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(g4, live * (onehot - jax.nn.softmax(z / 4.0)) / 3, rtol=1e-5, atol=1e-7)
     assert float(g4[0, 0, 0]) > 1000 * float(g1[0, 0, 0]) > 0  # 1 - sigmoid(2.5) vs 1 - sigmoid(10)
     assert float(g4[0, 1, 0]) == pytest.approx(float(g1[0, 1, 0]), rel=0.05)
     np.testing.assert_array_equal(np.sign(g4), np.sign(g1))
     from mipriv.config import validate_robotics
     from mipriv.errors import UserError
 
-    with pytest.raises(UserError, match="mi.grad_temperature must be > 0"):
-        validate_robotics(toy_config(**{"mi.grad_temperature": 0.0}))
+    for bad in ({"mi.grad_temperature": 0.0}, {"mi.grad_temperature": float("inf")}):
+        with pytest.raises(UserError, match="mi.grad_temperature must be finite and > 0"):
+            validate_robotics(toy_config(**bad))
+    with pytest.raises(UserError, match="needs mi.term=likelihood"):
+        validate_robotics(toy_config(**{"mi.grad_temperature": 4.0, "mi.term": "posterior_kl"}))
+    validate_robotics(toy_config(**{"mi.grad_temperature": 4.0}))
 
 
 def test_episode_env_with_history_records_the_episodes_actions():

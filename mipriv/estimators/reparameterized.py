@@ -112,7 +112,7 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
     position's score (``mi.term``, :func:`mi_scores`): Algorithm 3's 'likelihood' or 'posterior_kl'.
     ``grad_temperature`` T != 1 (``mi.grad_temperature``): the same value, but its gradient is T times
     that of the score of the tempered predictor log_softmax(log p_psi / T), which does not saturate
-    as p_psi -> 1 (for binary u the same direction per rollout, reweighted)."""
+    as p_psi -> 1 (:func:`scored_mi`)."""
     actions, t_index, mask = unroll_batch(env, policy_action, starts, t0, k, horizon, key, remat)
     params = jax.lax.stop_gradient(predictor_params)
     if history is None:
@@ -127,16 +127,18 @@ def truncated_mi_term(env, policy_action, predictor_apply, predictor_params, sta
 
 def scored_mi(log_p, u, t_index, num_u: int, mask, term: str = "likelihood", grad_temperature: float = 1.0):
     """Algorithm 3's approximate MI from the predictor's log-probabilities [r, k, num_u] (the mean score,
-    ``mi_scores``, over unmasked positions). T = ``grad_temperature`` != 1: the same value, with the
-    gradient of T x the score of log_softmax(log_p / T) instead (per logit (onehot(u) - p_T) rather than
-    (onehot(u) - p) for the likelihood score: equal near p = 1/2, not vanishing as p -> 1)."""
+    ``mi_scores``, over unmasked positions). T = ``grad_temperature`` != 1 (a static Python float): the
+    same value, with the gradient of T x the score of log_softmax(log_p / T) instead; for the likelihood
+    score per logit (onehot(u) - p_T) rather than (onehot(u) - p): about equal near p = 1/2, not vanishing
+    as p -> 1 (each position reweighted, its sign kept for binary u). Meant for 'likelihood' only
+    (validate_robotics refuses it with 'posterior_kl', whose tempered gradient is ~T x weaker near 1/2)."""
     log_p_u = -jnp.log(float(num_u))
     mi = truncated_mi_estimate(mi_scores(log_p, u, t_index, log_p_u, term), 0.0, mask)
     if grad_temperature == 1.0:
         return mi
     log_pt = jax.nn.log_softmax(log_p / grad_temperature, axis=-1)
     mi_t = grad_temperature * truncated_mi_estimate(mi_scores(log_pt, u, t_index, log_p_u, term), 0.0, mask)
-    return jax.lax.stop_gradient(mi) + mi_t - jax.lax.stop_gradient(mi_t)
+    return jax.lax.stop_gradient(mi) + (mi_t - jax.lax.stop_gradient(mi_t))
 
 
 def truncated_mi_curve(env, policy_action, predictor_apply, predictor_params, starts, t0, u, ks, horizon: int,
