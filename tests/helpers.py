@@ -43,3 +43,12 @@ def random_tabular_env(seed: int = 0, num_x: int = 3, num_u: int = 2, num_a: int
         x=jnp.asarray(states // num_u, jnp.int32),
     )
     return TabularEnv(mdp=mdp, horizon=horizon, num_x=num_x, num_u=num_u)
+
+
+def toy_member(lam0=0.0, eps=0.0, dual_lr=0.0):
+    """One MI-PPO member for the toy turning task's 8 steps (``mipriv.envs.toy_turning``): PRNG key 0,
+    lambda_0 and eps the same at every t; ``dual_lr`` > 0 turns the PID on (MI-PPO), 0 keeps lambda = lam0."""
+    from mipriv.algorithms.score_pg import Member
+
+    return Member(key=jax.random.PRNGKey(0), lam0=jnp.full((8,), lam0), eps=jnp.full((8,), eps),
+                  dual_lr=jnp.asarray(dual_lr))

@@ -16,10 +16,10 @@ SCRIPT = textwrap.dedent('''
     from mipriv.envs.robotics import EpisodeEnv
     from mipriv.runner import place_data_parallel
     from mipriv.envs.toy_turning import ToyTurning, toy_config
-    from tests.test_robotics import _member
+    from tests.helpers import toy_member
 
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.num_envs": 16, "train.log_every": 2}))
-    members = jax.tree.map(lambda *x: jnp.stack(x), _member(eps=0.0, dual_lr=0.05), _member(lam0=1.0))
+    members = jax.tree.map(lambda *x: jnp.stack(x), toy_member(eps=0.0, dual_lr=0.05), toy_member(lam0=1.0))
     init, chunk = jax.jit(jax.vmap(algo.init)), jax.jit(jax.vmap(algo.run_chunk))
     out = {}
     for name, devices in (("one", None), ("four", jax.devices())):

@@ -16,7 +16,7 @@ from mipriv.envs.robotics import EpisodeEnv
 from mipriv.envs.toy_turning import ToyTurning, toy_config
 from mipriv.estimators.predictor import CausalTransformerPredictor
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, unroll_actions
-from tests.helpers import with_random_predictor_head
+from tests.helpers import toy_member, with_random_predictor_head
 
 
 def test_episode_env_redraws_u_and_restarts_at_the_time_limit():
@@ -181,13 +181,6 @@ def test_prefix_mi_term_scores_u_from_the_recorded_actions_then_the_unrolled_one
     assert float(jnp.abs(g_h).max()) == 0.0  # the recorded actions are data
 
 
-def _member(lam0=0.0, eps=0.0, dual_lr=0.0):
-    from mipriv.algorithms.score_pg import Member
-
-    return Member(key=jax.random.PRNGKey(0), lam0=jnp.full((8,), lam0), eps=jnp.full((8,), eps),
-                  dual_lr=jnp.asarray(dual_lr))
-
-
 def test_mi_constraint_hides_u_on_the_toy_turning_task():
     """Algorithm 3 end to end on the toy turning task (the turning-ant in miniature): unconstrained PPO
     moves along the active axis and its actions reveal u (fresh held-out predictor: I(a_1:t; u_t) ~ log 2);
@@ -199,8 +192,8 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
                         "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512, "mi.grad_norm_ks": [1, 4]})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
     # members: unconstrained, eps = 0.01 (PID), eps = inf (the sweep's unconstrained member), fixed lambda = 2
-    members = jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(eps=0.01, dual_lr=1.0),
-                           _member(eps=float("inf"), dual_lr=1.0), _member(lam0=2.0))
+    members = jax.tree.map(lambda *x: jnp.stack(x), toy_member(), toy_member(eps=0.01, dual_lr=1.0),
+                           toy_member(eps=float("inf"), dual_lr=1.0), toy_member(lam0=2.0))
     state = jax.jit(jax.vmap(algo.init))(members)
     assert len(np.unique(np.asarray(state.env_state.t))) > 1  # desynchronised episode clocks
     state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
@@ -235,7 +228,7 @@ HELD_BASE = {"train.epochs": 40, "train.log_every": 40, "ppo.num_envs": 64, "ppo
 
 
 def _held_members():
-    return jax.tree.map(lambda *x: jnp.stack(x), _member(), _member(lam0=2.0), _member(eps=0.01, dual_lr=1.0))
+    return jax.tree.map(lambda *x: jnp.stack(x), toy_member(), toy_member(lam0=2.0), toy_member(eps=0.01, dual_lr=1.0))
 
 
 @functools.lru_cache(maxsize=None)
@@ -340,7 +333,7 @@ def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
     cfg = toy_config(**{"train.epochs": 6, "train.log_every": 2, "mi.every": 8, "mi.hold": True,
                         "debug.nan_mi_at_iteration": 4})  # 4 gradient steps per iteration: unrolls at 0, 2, 4
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(lam0=1.0))
     state = jax.jit(jax.vmap(algo.init))(members)
     chunk = jax.jit(jax.vmap(algo.run_chunk))
     rows = []
@@ -387,7 +380,7 @@ def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measureme
     to the iterations' logged I; without mi.hold_pid the PID steps once per unroll."""
     eps = -0.5  # a budget below any reading: delta > 0, so the integral is never clipped at 0
     # and an unconstrained sweep member (eps = inf), which keeps lambda = lam0 = 0 on held steps too
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0), _member(eps=float("inf"), dual_lr=1.0))
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(eps=eps, dual_lr=1.0), toy_member(eps=float("inf"), dual_lr=1.0))
     integral = {}
     for hold_pid in (True, False):
         cfg, state0, state, metrics = _hold_pid_run(members, every, hold_pid, **{"train.epochs": 2, "train.log_every": 2})
@@ -409,7 +402,7 @@ def test_hold_pid_skips_a_dropped_unroll_and_holds_the_last_good_measurement(eve
     test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations) and so its
     measurement. Checked against pid_update applied by hand to the iterations' logged I."""
     eps, nan_at = -0.5, 1 if every == 4 else 2  # every = 8: unrolls at iterations 0 and 2
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(eps=eps, dual_lr=1.0))
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(eps=eps, dual_lr=1.0))
     cfg, state0, state, metrics = _hold_pid_run(members, every, True, **{
         "train.epochs": 4, "train.log_every": 4, "debug.nan_mi_at_iteration": nan_at})
     mi, dropped = np.asarray(metrics["mi_batch"])[0], np.asarray(metrics["mi_dropped"])[0]
@@ -443,7 +436,7 @@ def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
         cfg = toy_config(**{"train.epochs": 4, "train.log_every": 4, "mi.every": 8, "mi.hold": True,
                             "mi.max_grad_norm": clip})  # 4 gradient steps per iteration: unrolls at 0 and 2
         algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
-        members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0))
+        members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(lam0=1.0))
         state = jax.jit(jax.vmap(algo.init))(members)
         state, m, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
         held = float(jax.vmap(global_norm)(state.mi_held)[0])
@@ -462,7 +455,7 @@ def test_mi_predictor_lr_scales_the_predictors_step_alone():
     from mipriv.config import validate_robotics
     from mipriv.errors import UserError
 
-    member = _member(lam0=1.0)
+    member = toy_member(lam0=1.0)
     deltas = {}
     for lr in (None, 3e-3, 1.2e-2):  # toy_config's train.lr is 3e-3
         algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.num_minibatches": 1, "ppo.update_epochs": 1,
@@ -497,7 +490,7 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
 
     cfg = toy_config(**{"mi.context": "episode", "train.epochs": 4, "train.log_every": 4, "ppo.num_envs": 16})
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)  # horizon 8, 4 steps per batch
-    member = _member(lam0=1.0)
+    member = toy_member(lam0=1.0)
     collect = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))
     batch = jax.jit(algo.prefix_batch)
 
@@ -553,7 +546,7 @@ def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
 
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.context": "episode", "mi.sequences": None,
                                                             "mi.dropout": 0.0, "ppo.num_envs": 16}))
-    state = jax.jit(algo.init)(_member())
+    state = jax.jit(algo.init)(toy_member())
     end, tr = jax.jit(lambda s: algo.collect(s.policy_params, s.critic_params, s.env_state, s.key))(state)
     leaves, tree = jax.tree_util.tree_flatten(state.predictor_params)  # a predictor that tells the prefixes apart
     psi = tree.unflatten([x + 0.5 * jax.random.normal(jax.random.PRNGKey(i), x.shape) for i, x in enumerate(leaves)])
@@ -615,7 +608,7 @@ def test_target_kl_stops_the_iterations_gradient_steps_once_the_policy_moved_too
     from mipriv.config import validate_robotics
     from mipriv.errors import UserError
 
-    member = _member(lam0=1.0, eps=0.01, dual_lr=0.1)
+    member = toy_member(lam0=1.0, eps=0.01, dual_lr=0.1)
     out = {}
     for name, target in (("none", None), ("tiny", 1e-9), ("huge", 1e9)):
         algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.target_kl": target}))
@@ -714,7 +707,7 @@ def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
     upd, _ = const.tx.update({"w": jnp.ones(())}, const.tx.init(x), x)
     np.testing.assert_allclose(-float(upd["w"]), lr, rtol=1e-4)
 
-    member = _member(lam0=1.0, eps=0.01, dual_lr=0.1)
+    member = toy_member(lam0=1.0, eps=0.01, dual_lr=0.1)
     state = jax.jit(algo.update)(jax.jit(algo.init)(member), member)[0]
     counts = [s.count for s in jax.tree.leaves(state.opt_state, is_leaf=lambda s: isinstance(s, optax.ScaleByScheduleState))
               if isinstance(s, optax.ScaleByScheduleState)]
@@ -733,7 +726,7 @@ def test_restore_members_gives_back_the_checkpointed_training_state_without_an_e
     from mipriv.runner import checkpointed_part, restore_members
 
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config())
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0, eps=0.01, dual_lr=0.1))
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(lam0=1.0, eps=0.01, dual_lr=0.1))
     state = jax.jit(jax.vmap(algo.update))(jax.jit(jax.vmap(algo.init))(members), members)[0]
     for d in ("full", "no_env"):
         (tmp_path / d).mkdir()
@@ -762,7 +755,7 @@ def test_with_the_mi_term_off_the_predictor_is_left_out_of_the_optimizer():
             return tree
 
     cfg = toy_config(**{"mi.enabled": False, "train.epochs": 2, "train.log_every": 2})
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member())
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member())
     runs = {}
     for name, cls in (("ours", MIPPO), ("all_three", AllThreeOptimized)):
         algo = cls(EpisodeEnv(ToyTurning(), 8), cfg)
@@ -872,7 +865,7 @@ def degenerate_run():
 
     cfg = toy_config(**{"train.epochs": 4, "train.log_every": 1, "debug.nan_mi_at_iteration": 2})
     algo = MIPPO(EpisodeEnv(ToyDegenerate(), 8), cfg)
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(lam0=1.0), _member(eps=0.01, dual_lr=1.0))
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(lam0=1.0), toy_member(eps=0.01, dual_lr=1.0))
     fresh = state = jax.jit(jax.vmap(algo.init))(members)
     chunk = jax.jit(jax.vmap(algo.run_chunk))
     pid, rows = [], []
@@ -991,7 +984,7 @@ def test_evaluation_episodes_in_slices_match_one_program():
             mjx_compat._SLICING["installed"] = True
     algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"eval.chunk": 4, "mi.eval_steps": 5}))
     assert algo.eval_chunk == 4
-    members = jax.tree.map(lambda *m: jnp.stack(m), _member(), _member())
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(), toy_member())
     members = members._replace(key=jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)]))
     params = jax.jit(jax.vmap(algo.init))(members).policy_params
     one = jax.tree.map(lambda x: x[0], params)
