@@ -444,33 +444,51 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     n_chunks = -(-(algo.epochs - start) // algo.chunk)
     limit = float(cfg.train.time_limit_s)
     stopped = False
-    for c in range(n_chunks):
-        state, metrics, summary = compiled(state, members)
-        metrics = jax.device_get(metrics)
-        summary = jax.device_get(summary)
-        check_finite(metrics, specs)  # before anything is saved: the last checkpoint stays good
-        for i, spec in enumerate(specs):
-            rows = metric_rows(spec.label, spec.seed, _take(metrics, i), _take(summary, i) if summary else None)
-            spec.out.log_rows(rows)
-        iterations = np.asarray(state.iteration)
-        stopped = bool(limit) and c < n_chunks - 1 and time.time() - t0 >= limit  # compile included
-        kept = None  # the members' parameters and lambda for the policy snapshots, fetched once a chunk
+    first = np.asarray(state.iteration)
+    saved = {id(out): int(first[index[id(out)]].max()) for out in outs}  # each run directory's checkpointed iteration
+
+    def checkpoint(st, force: bool = False):
+        """Checkpoint (and snapshot) each run directory whose iteration in ``st`` is not saved yet and
+        is due: a multiple of checkpoint_every, the last iteration, or any with ``force``."""
+        iterations, kept = np.asarray(st.iteration), None  # kept: the snapshots' arrays, fetched once
         for out in outs:
             done = int(iterations[index[id(out)]].max())
-            if done % every == 0 or done >= algo.epochs or stopped:
-                save_checkpoint(out.dir, _gather(checkpointed_part(state, skip), index[id(out)]), done, {"members": [
+            if done > saved[id(out)] and (force or done % every == 0 or done >= algo.epochs):
+                save_checkpoint(out.dir, _gather(checkpointed_part(st, skip), index[id(out)]), done, {"members": [
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
+                saved[id(out)] = done
                 if cfg.snapshot_policies:
                     if kept is None:  # not the env states
-                        kept = jax.device_get((state.policy_params, state.critic_params, state.lagrange.lam,
-                                               trained_predictor(eval_params(state))))
+                        kept = jax.device_get((st.policy_params, st.critic_params, st.lagrange.lam,
+                                               trained_predictor(eval_params(st))))
                     save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
             out.status("running", done)
-        progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
-        if stopped:
-            print(f"[{name}] train.time_limit_s={limit:g} reached after {int(iterations.min())} of {algo.epochs} "
-                  "iterations: checkpointed; evaluating what was trained (resume to continue)", file=sys.stderr, flush=True)
-            break
+
+    logged = None  # the state of the last chunk whose metrics are logged (what an interrupt checkpoints)
+    try:
+        for c in range(n_chunks):
+            state, metrics, summary = compiled(state, members)
+            metrics = jax.device_get(metrics)
+            summary = jax.device_get(summary)
+            check_finite(metrics, specs)  # before anything is saved: the last checkpoint stays good
+            for i, spec in enumerate(specs):
+                rows = metric_rows(spec.label, spec.seed, _take(metrics, i), _take(summary, i) if summary else None)
+                spec.out.log_rows(rows)
+            logged = state
+            iterations = np.asarray(state.iteration)
+            stopped = bool(limit) and c < n_chunks - 1 and time.time() - t0 >= limit  # compile included
+            checkpoint(state, force=stopped)
+            progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
+            if stopped:
+                print(f"[{name}] train.time_limit_s={limit:g} reached after {int(iterations.min())} of {algo.epochs} "
+                      "iterations: checkpointed; evaluating what was trained (resume to continue)", file=sys.stderr, flush=True)
+                break
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the chunks logged since the last checkpoint
+        if logged is not None:
+            checkpoint(logged, force=True)
+            print(f"[{name}] interrupted: checkpointed at iteration {int(np.asarray(logged.iteration).min())} "
+                  "(the chunk in progress is lost)", file=sys.stderr, flush=True)
+        raise
     jax.block_until_ready(state)
     train_s = time.time() - t1
     note = progress.nonfinite_note()

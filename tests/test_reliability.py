@@ -78,6 +78,35 @@ def test_sigkilled_run_resumes_to_identical_results(uninterrupted, tmp_path):
     assert again.returncode == 0 and "already completed" in again.stderr
 
 
+def test_interrupted_run_checkpoints_its_last_logged_chunk_and_resumes_to_identical_results(uninterrupted, tmp_path):
+    """SIGINT (and SIGTERM, handled alike) between checkpoints: the run checkpoints the last chunk whose
+    metrics it logged, so it loses only the chunk in progress, and resumes to the uninterrupted result."""
+    run_dir = tmp_path / "interrupted"
+    proc = _popen("run", "vpn", *RUN, f"hydra.run.dir={run_dir}")
+    t0, seen = time.time(), 0
+    while time.time() - t0 < 300:  # a logged iteration between two checkpoints (checkpoint_every=300)
+        try:
+            seen = json.loads((run_dir / "status.json").read_text()).get("iteration", 0)
+        except (OSError, json.JSONDecodeError):
+            pass
+        if seen >= 100 and seen % 300:
+            break
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    it = checkpoint_iteration(run_dir)
+    assert it >= seen and it % 300, (it, seen, err)  # not the last multiple of checkpoint_every
+    assert f"interrupted: checkpointed at iteration {it}" in err
+    assert run_state(run_dir) == "interrupted"
+    resumed = mipriv("run", "--resume", str(run_dir))
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"from the checkpoint at iteration {it}" in resumed.stderr
+    assert (run_dir / "results.json").read_text() == (uninterrupted / "results.json").read_text()
+    assert (run_dir / "metrics.csv").read_text() == (uninterrupted / "metrics.csv").read_text()
+
+
 def test_killed_sweep_resumes_and_then_skips_finished_members(tmp_path):
     args = ["sweep", "vpn", "--eps", "0,1.4", "--seeds", "1", "train.epochs=1200", "checkpoint_every=200",
             "eval.episodes=512", "progress=false"]
