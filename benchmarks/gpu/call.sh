@@ -25,6 +25,11 @@
 #             seed 1 read 0.0038 at 240 (reward -31.71) but 0.091 at 220, its training predictor confidently wrong at 240, session 36;
 #             mi.hold_pid=true runs the PID on the held steps too (Algorithm 4's per-step integral), session 36;
 #             it drove lambda to ~30, cost 8-17 reward and read full MI 0.052 (seed 0) / 0.186 (seed 1): not a fix, session 37)
+#             session 41 (H200), the whole recipe as a 5-budget sweep, one seed per call: CKPT=1 TL_PUSHER=470
+#             EXTRA='env.ball_layout=split ppo.num_envs=2048 ppo.num_minibatches=16 ppo.update_epochs=4 mi.every=64
+#             mi.rollouts=512 mi.predictor_lr=1e-3 ppo.target_kl=0.1 mi.context=episode mi.term=posterior_kl'
+#             (add seed=N): compile 161 s (53 s from a warm machine's cache), 1.10 iterations/s, 340 iterations in
+#             517 s of wall time; unconstrained pushes the active ball only, eps 0.001 full MI 0.068 / 0.087, MI not monotone in eps
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT; session 39: EXTRA='seed=1' (370 s: 305
