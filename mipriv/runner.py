@@ -39,7 +39,7 @@ from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError, warn
-from mipriv.checkpoint import checkpoint_leaf_paths, load_checkpoint, save_checkpoint, write_npz_atomic
+from mipriv.checkpoint import checkpoint_iteration, checkpoint_leaf_paths, load_checkpoint, save_checkpoint, write_npz_atomic
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
@@ -447,22 +447,25 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     first = np.asarray(state.iteration)
     saved = {id(out): int(first[index[id(out)]].max()) for out in outs}  # each run directory's checkpointed iteration
 
-    def checkpoint(st, force: bool = False):
+    def checkpoint(st, force: bool = False) -> list[int]:
         """Checkpoint (and snapshot) each run directory whose iteration in ``st`` is not saved yet and
-        is due: a multiple of checkpoint_every, the last iteration, or any with ``force``."""
-        iterations, kept = np.asarray(st.iteration), None  # kept: the snapshots' arrays, fetched once
+        is due: a multiple of checkpoint_every, the last iteration, or any with ``force``. Returns the
+        iterations written."""
+        iterations, kept, written = np.asarray(st.iteration), None, []  # kept: the snapshots' arrays, fetched once
         for out in outs:
             done = int(iterations[index[id(out)]].max())
             if done > saved[id(out)] and (force or done % every == 0 or done >= algo.epochs):
                 save_checkpoint(out.dir, _gather(checkpointed_part(st, skip), index[id(out)]), done, {"members": [
                     {"label": specs[i].label, "seed": specs[i].seed} for i in index[id(out)]]})
                 saved[id(out)] = done
+                written.append(done)
                 if cfg.snapshot_policies:
                     if kept is None:  # not the env states
                         kept = jax.device_get((st.policy_params, st.critic_params, st.lagrange.lam,
                                                trained_predictor(eval_params(st))))
                     save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
             out.status("running", done)
+        return written
 
     logged = None  # the state of the last chunk whose metrics are logged (what an interrupt checkpoints)
     try:
@@ -485,9 +488,17 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
                 break
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the chunks logged since the last checkpoint
         if logged is not None:
-            checkpoint(logged, force=True)
-            print(f"[{name}] interrupted: checkpointed at iteration {int(np.asarray(logged.iteration).min())} "
-                  "(the chunk in progress is lost)", file=sys.stderr, flush=True)
+            try:
+                for out in outs:  # a checkpoint the interrupt cut off after its marker: not written again
+                    saved[id(out)] = max(saved[id(out)], checkpoint_iteration(out.dir) or 0)
+                written = checkpoint(logged, force=True)
+            except Exception as e:  # the run stays interrupted (resumable from its last checkpoint)
+                warn(f"interrupted, and checkpointing the last logged iterations failed: {type(e).__name__}: {e}")
+            else:
+                if written:
+                    at = f"{min(written)}" if min(written) == max(written) else f"{min(written)}-{max(written)}"
+                    print(f"[{name}] interrupted: checkpointed at iteration {at} (the chunk in progress is lost)",
+                          file=sys.stderr, flush=True)
         raise
     jax.block_until_ready(state)
     train_s = time.time() - t1

@@ -1,4 +1,4 @@
-"""Shared test fixtures: small configs and random tabular MDPs."""
+"""Shared test fixtures: small configs, random tabular MDPs, and the toy turning task's MI-PPO member."""
 
 from __future__ import annotations
 

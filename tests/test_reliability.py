@@ -79,25 +79,29 @@ def test_sigkilled_run_resumes_to_identical_results(uninterrupted, tmp_path):
 
 
 def test_interrupted_run_checkpoints_its_last_logged_chunk_and_resumes_to_identical_results(uninterrupted, tmp_path):
-    """SIGINT (and SIGTERM, handled alike) between checkpoints: the run checkpoints the last chunk whose
-    metrics it logged, so it loses only the chunk in progress, and resumes to the uninterrupted result."""
+    """SIGINT (SIGTERM is handled alike) before any regular checkpoint is due: the run checkpoints the
+    last chunk whose metrics it logged, so it loses only the chunk in progress, and resumes to the
+    uninterrupted result."""
     run_dir = tmp_path / "interrupted"
-    proc = _popen("run", "vpn", *RUN, f"hydra.run.dir={run_dir}")
+    args = [a if not a.startswith("checkpoint_every=") else "checkpoint_every=5000" for a in RUN]  # none due
+    proc = _popen("run", "vpn", *args, f"hydra.run.dir={run_dir}")
     t0, seen = time.time(), 0
-    while time.time() - t0 < 300:  # a logged iteration between two checkpoints (checkpoint_every=300)
-        try:
-            seen = json.loads((run_dir / "status.json").read_text()).get("iteration", 0)
-        except (OSError, json.JSONDecodeError):
-            pass
-        if seen >= 100 and seen % 300:
-            break
-        assert proc.poll() is None, proc.stderr.read()
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    try:
+        while time.time() - t0 < 300 and seen < 100:  # a logged chunk
+            try:
+                seen = json.loads((run_dir / "status.json").read_text()).get("iteration", 0)
+            except (OSError, json.JSONDecodeError):
+                pass
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
     assert proc.returncode == 130, err
     it = checkpoint_iteration(run_dir)
-    assert it >= seen and it % 300, (it, seen, err)  # not the last multiple of checkpoint_every
+    assert it is not None and seen <= it < 2000, (it, seen, err)
     assert f"interrupted: checkpointed at iteration {it}" in err
     assert run_state(run_dir) == "interrupted"
     resumed = mipriv("run", "--resume", str(run_dir))
