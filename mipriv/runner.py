@@ -428,7 +428,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         state = jax.device_put(state, sharding)
     if data_parallel:
         state = place_data_parallel(state, algo, devices)
-    start = int(np.min(np.asarray(state.iteration)))
+    first = np.asarray(state.iteration)  # per member; a resumed member starts at its checkpoint
+    start = int(first.min())
     compiled = run_chunk.lower(state, members).compile()
     compile_s = time.time() - t0
     # the evaluation program compiles in a background thread while training runs (XLA releases
@@ -444,7 +445,6 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     n_chunks = -(-(algo.epochs - start) // algo.chunk)
     limit = float(cfg.train.time_limit_s)
     stopped = False
-    first = np.asarray(state.iteration)
     saved = {id(out): int(first[index[id(out)]].max()) for out in outs}  # each run directory's checkpointed iteration
 
     def checkpoint(st, force: bool = False) -> list[int]:
@@ -464,7 +464,6 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
                         kept = jax.device_get((st.policy_params, st.critic_params, st.lagrange.lam,
                                                trained_predictor(eval_params(st))))
                     save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
-            out.status("running", done)
         return written
 
     logged = None  # the state of the last chunk whose metrics are logged (what an interrupt checkpoints)
@@ -481,6 +480,8 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             iterations = np.asarray(state.iteration)
             stopped = bool(limit) and c < n_chunks - 1 and time.time() - t0 >= limit  # compile included
             checkpoint(state, force=stopped)
+            for out in outs:
+                out.status("running", int(iterations[index[id(out)]].max()))
             progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
             if stopped:
                 print(f"[{name}] train.time_limit_s={limit:g} reached after {int(iterations.min())} of {algo.epochs} "

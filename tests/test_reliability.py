@@ -28,18 +28,39 @@ def _popen(*args, cwd=None):
                             text=True, cwd=cwd)
 
 
-def _kill_after_checkpoint(proc, run_dirs, minimum=300, timeout=300):
-    """SIGKILL proc as soon as every dir in run_dirs has a checkpoint at >= minimum."""
+def _wait_until(proc, ready, what, timeout=300, poll=0.02):
+    """Poll ``ready()`` until it returns a truthy value (returned), failing if proc exits first or
+    ``timeout`` seconds pass (``what``: the awaited event, for the message)."""
     t0 = time.time()
     while time.time() - t0 < timeout:
-        its = [checkpoint_iteration(d) if (d / CHECKPOINT_DIR / MARKER).exists() else None for d in run_dirs]
-        if all(i is not None and i >= minimum for i in its):
-            proc.send_signal(signal.SIGKILL)
-            proc.wait()
-            return its
+        value = ready()
+        if value:
+            return value
         assert proc.poll() is None, proc.stderr.read()
-        time.sleep(0.02)
-    raise AssertionError("no checkpoint appeared")
+        time.sleep(poll)
+    raise AssertionError(f"{what}: not within {timeout} s")
+
+
+def _kill_after_checkpoint(proc, run_dirs, minimum=300, timeout=300):
+    """SIGKILL proc as soon as every dir in run_dirs has a checkpoint at >= minimum."""
+    def checkpointed():
+        its = [checkpoint_iteration(d) if (d / CHECKPOINT_DIR / MARKER).exists() else None for d in run_dirs]
+        return its if all(i is not None and i >= minimum for i in its) else None
+
+    its = _wait_until(proc, checkpointed, "no checkpoint appeared", timeout)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    return its
+
+
+def _logged_iteration(run_dir, minimum):
+    """The iteration in run_dir's status.json once it is >= minimum, else None (also while the file
+    is missing or half-written)."""
+    try:
+        it = json.loads((run_dir / "status.json").read_text()).get("iteration", 0)
+    except (OSError, json.JSONDecodeError):
+        return None
+    return it if it >= minimum else None
 
 
 @pytest.fixture(scope="module")
@@ -85,15 +106,8 @@ def test_interrupted_run_checkpoints_its_last_logged_chunk_and_resumes_to_identi
     run_dir = tmp_path / "interrupted"
     args = [a if not a.startswith("checkpoint_every=") else "checkpoint_every=5000" for a in RUN]  # none due
     proc = _popen("run", "vpn", *args, f"hydra.run.dir={run_dir}")
-    t0, seen = time.time(), 0
     try:
-        while time.time() - t0 < 300 and seen < 100:  # a logged chunk
-            try:
-                seen = json.loads((run_dir / "status.json").read_text()).get("iteration", 0)
-            except (OSError, json.JSONDecodeError):
-                pass
-            assert proc.poll() is None, proc.stderr.read()
-            time.sleep(0.01)
+        seen = _wait_until(proc, lambda: _logged_iteration(run_dir, 100), "no logged chunk", poll=0.01)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
