@@ -37,6 +37,22 @@ def pytest_configure(config):
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
+# The longest tests of the default suite, started first (session 42, on 2 cores in the suite: 396 /
+# 227 / 134 s): xdist hands tests out in collection order, so collected last they ran alone at the
+# end while the other worker idled.
+LONGEST_FIRST = (
+    "tests/test_robotics_cli.py::test_pusher_run_smoke_on_cpu",
+    "tests/test_robotics_cli.py::test_ant_run_smoke_on_cpu",
+    "tests/test_reproduction.py::test_default_vpn_run_reproduces_the_paper",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Move LONGEST_FIRST to the front, in that order (the rest keep theirs)."""
+    rank = {nodeid: i for i, nodeid in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid, len(rank)))  # stable
+
+
 def pytest_unconfigure(config):
     if _CACHE is not None:  # only the process that made it
         shutil.rmtree(_CACHE, ignore_errors=True)

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from tests.xla_flags import fake_devices
 
 SCRIPT = textwrap.dedent('''
@@ -37,6 +39,7 @@ SCRIPT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_mi_ppo_data_parallel_matches_one_device():
     env = fake_devices(4, os.environ)  # with the session's level-0 flags (tests/conftest.py)
     proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=900,

@@ -4,6 +4,8 @@ XLA_FLAGS=--xla_force_host_platform_device_count=4 makes the host look like 4 de
 import csv
 import os
 
+import pytest
+
 from tests.test_cli import mipriv
 from tests.xla_flags import fake_devices
 
@@ -36,6 +38,7 @@ def test_too_many_devices_is_a_clear_error(tmp_path):
     assert "devices=9: this machine has 4 local device(s)" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_sweep_members_as_launcher_jobs_and_resume(tmp_path):
     """launcher=submitit_local: members grouped into jobs; a rerun skips completed members and, with
     --force, resumes a member still marked running by a job that is gone."""

@@ -71,6 +71,7 @@ def uninterrupted(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.xdist_group("uninterrupted_vpn_run")  # one worker computes the module fixture
 def test_sigkilled_run_resumes_to_identical_results(uninterrupted, tmp_path):
     run_dir = tmp_path / "killed"
     proc = _popen("run", "vpn", *RUN, f"hydra.run.dir={run_dir}")
@@ -99,6 +100,7 @@ def test_sigkilled_run_resumes_to_identical_results(uninterrupted, tmp_path):
     assert again.returncode == 0 and "already completed" in again.stderr
 
 
+@pytest.mark.xdist_group("uninterrupted_vpn_run")  # one worker computes the module fixture
 def test_interrupted_run_checkpoints_its_last_logged_chunk_and_resumes_to_identical_results(uninterrupted, tmp_path):
     """SIGINT (SIGTERM is handled alike) before any regular checkpoint is due: the run checkpoints the
     last chunk whose metrics it logged, so it loses only the chunk in progress, and resumes to the

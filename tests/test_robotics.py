@@ -136,6 +136,7 @@ def test_episode_env_with_history_records_the_episodes_actions():
     assert EpisodeEnv(ToyTurning(), horizon=3).reset(jax.random.PRNGKey(0)).history is None  # off by default
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_prefix_mi_term_scores_u_from_the_recorded_actions_then_the_unrolled_ones():
     """mi.context=episode: the MI term's log p(u | .) at the unroll's step t0 + c is the predictor's on
     the whole prefix (recorded a_0..a_{t0-1}, then the c + 1 unrolled actions), which differs from
@@ -257,6 +258,7 @@ def _held_full_mi(state):
     return np.asarray(_held_evaluator()(state.policy_params, _held_members().key)["mi_per_t"]).mean(-1)
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 @pytest.mark.xdist_group("toy_held_runs")
 def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     """mi.hold with mi.every = n: the unroll's d I / d phi, times lambda, is added on the n - 1 steps
@@ -282,6 +284,7 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
         assert nll[True, pe][0] < 0.15, (pe, nll)  # lambda = 0: the training predictor has learned u
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 @pytest.mark.xdist_group("toy_held_runs")
 def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_across_them():
     """mi.every = 2 x the gradient steps per iteration: the k-step unroll and the PID step run on every
@@ -324,6 +327,7 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
     """mi.every = 2 iterations' steps and the unroll of iteration 4 non-finite (debug.nan_mi_at_iteration):
     it is dropped (mi_dropped, MI shown 0 there), and the iteration after it holds iteration 2's
@@ -372,7 +376,8 @@ def _assert_pid_matches_by_hand(cfg, state0, state, readings, eps):
         np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("every", [4, 8])  # 4 gradient steps per iteration: one unroll per 1 / 2 iterations
+@pytest.mark.parametrize("every", [4, pytest.param(8, marks=pytest.mark.slow)])  # 4 gradient steps per iteration:
+# one unroll per 1 / 2 iterations (every = 8, two unrolls apart, in -m slow: session 42)
 def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measurement(every):
     """mi.hold_pid: after an unroll's step the PID (Algorithm 4) also steps after each of the held
     steps up to the next unroll, with that unroll's measurement, so lambda's integral grows by
@@ -393,7 +398,7 @@ def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measureme
     assert integral[True] > 3 * integral[False] > 0, integral
 
 
-@pytest.mark.parametrize("every", [4, 8])
+@pytest.mark.parametrize("every", [4, pytest.param(8, marks=pytest.mark.slow)])
 def test_hold_pid_skips_a_dropped_unroll_and_holds_the_last_good_measurement(every):
     """mi.hold_pid with a non-finite unroll (debug.nan_mi_at_iteration): the dropped unroll's step
     feeds nothing to the PID. With one unroll per iteration (every = 4) its held steps do not step it
@@ -422,6 +427,7 @@ def test_hold_pid_needs_a_held_gradient():
         validate(toy_config(**{"mi.every": 4, "mi.hold": False, "mi.hold_pid": True}))
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
     """mi.max_grad_norm = c: the unroll's d I / d phi (held in the state, mi.every = 2 iterations' steps)
     is scaled down to global norm c when longer, while ``mi_grad_norm`` still reports the raw norm;
@@ -447,6 +453,7 @@ def test_mi_max_grad_norm_clips_the_held_mi_gradient_alone():
     assert held_c == pytest.approx(1e-4, rel=1e-3), runs  # clipped to the bound
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_mi_predictor_lr_scales_the_predictors_step_alone():
     """mi.predictor_lr: one gradient step per iteration moves the predictor by predictor_lr / train.lr
     times the default step (AdamW's first update, scaled), leaves the policy's step unchanged, and
@@ -533,6 +540,7 @@ def test_mi_context_episode_trains_its_predictor_on_each_episodes_whole_prefix()
             validate_robotics(toy_config(**bad))
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_mi_sequences_trains_on_episode_prefixes_drawn_among_those_with_steps():
     """mi.context=episode with mi.sequences = S: the predictor's loss is the per-step NLL over S of
     prefix_batch's 2n prefixes, drawn without replacement among those with a step to train on (the
@@ -600,6 +608,7 @@ def test_batch_kl_estimates_the_closed_form_gaussian_kl():
     assert abs(float(algo.batch_kl(old, norm, tr))) < 1e-6
 
 
+@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
 def test_target_kl_stops_the_iterations_gradient_steps_once_the_policy_moved_too_far():
     """ppo.target_kl: with a tiny target the first step (the behaviour policy itself, KL 0) is taken and
     the iteration's 3 later ones are left out (kl_stopped_steps), so the policy moves less (approx_kl);
