@@ -493,6 +493,9 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
                 for out in outs:  # a checkpoint the interrupt cut off after its marker: not written again
                     saved[id(out)] = max(saved[id(out)], checkpoint_iteration(out.dir) or 0)
                 written = checkpoint(logged, force=True)
+                its = np.asarray(logged.iteration)
+                for out in outs:  # status.json's iteration: the one checkpointed (the CLI marks it interrupted)
+                    out.status("running", int(its[index[id(out)]].max()))
             except Exception as e:  # the run stays interrupted (resumable from its last checkpoint)
                 warn(f"interrupted, and checkpointing the last logged iterations failed: {type(e).__name__}: {e}")
             else:

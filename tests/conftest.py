@@ -37,9 +37,10 @@ def pytest_configure(config):
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
-# The longest tests of the default suite, started first (session 42, on 2 cores in the suite: 396 /
-# 227 / 134 s): xdist hands tests out in collection order, so collected last they ran alone at the
-# end while the other worker idled.
+# The longest tests of the default suite, collected first (session 42, on 2 cores in the suite: 396 /
+# 227 / 134 s): xdist hands work out in collection order (under --dist loadgroup it sends multi-test
+# groups ahead of single tests by default), so collected late they ran alone at the end while the
+# other worker idled.
 LONGEST_FIRST = (
     "tests/test_robotics_cli.py::test_pusher_run_smoke_on_cpu",
     "tests/test_robotics_cli.py::test_ant_run_smoke_on_cpu",

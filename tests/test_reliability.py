@@ -120,6 +120,7 @@ def test_interrupted_run_checkpoints_its_last_logged_chunk_and_resumes_to_identi
     assert it is not None and seen <= it < 2000, (it, seen, err)
     assert f"interrupted: checkpointed at iteration {it}" in err
     assert run_state(run_dir) == "interrupted"
+    assert json.loads((run_dir / "status.json").read_text())["iteration"] == it  # what the checkpoint holds
     resumed = mipriv("run", "--resume", str(run_dir))
     assert resumed.returncode == 0, resumed.stderr
     assert f"from the checkpoint at iteration {it}" in resumed.stderr
