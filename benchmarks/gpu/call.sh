@@ -37,7 +37,8 @@
 #             EXTRA='seed=1 mi.every=32 train.log_every=10' (430 iterations in the same 370 s), held eps 0.01
 #             worse (full MI 0.136 vs 0.058) until the PID stepped on the held steps too: add mi.hold_pid=true
 #             (seeds 0-2: 0.005 +- 0.032 / 0.029 +- 0.051 at eps 0.001 / 0.01); side by side with PAR=1 and
-#             ant-LABEL jobs (below), two sweeps each trained 410 iterations in TL_ANT=460
+#             ant-LABEL jobs (below), two sweeps each trained 410 iterations in TL_ANT=460 (session 42, with
+#             EXTRA_t4='mi.grad_temperature=4' EXTRA_pe='mi.predictor_every=16': 210 / 280, compiles of 296-325 s)
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules);
@@ -53,6 +54,9 @@
 #             PRECOMPILE=1 TL_PRECOMPILE=250 TL_BENCH=120 BRAX_STEPS=4000000 BENCH_PARTS=ours,env,brax
 #             BENCH_ARGS='--ours-chunks 3' BENCH_VARIANTS='mi_off:...|every64_pe32:...' (475 s; give each MI
 #             variant beyond two ~60 s more of TL_PRECOMPILE: with five processes one needed > 250 s)
+#             session 42 (H200) ran the plan below: mi_off_small 419,707 vs mi_off 417,934 steps/s (the predictor's size
+#             is not every32's cost: 49.3%), but every64_hp did not compile within TL_PRECOMPILE=300 (that machine
+#             compiled 1.5-2.2x slower than earlier ones); next: every64_hp alone or with one more, TL_PRECOMPILE=400
 #             next (session 40's plan, validated at these sizes): the 34% schedule with mi.hold_pid (what held the
 #             ant's constraint) and MI off with the small predictor (mi_off's default 6 x 256 one no longer steps,
 #             e42174a: the 47%-vs-41-44% question), PRECOMPILE=1 TL_PRECOMPILE=300 TL_BENCH=100 BENCH_PARTS=ours
