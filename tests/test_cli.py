@@ -294,7 +294,7 @@ def test_a_snapshots_run_dir_carries_its_training_predictor_and_lambda(tmp_path)
     assert (tmp_path / "out" / "metrics.csv").read_text().count("\n") == 3  # header + iterations 0, 1
 
 
-@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
+@pytest.mark.slow  # out of the default suite for its time (session 42)
 def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the_run(tmp_path, capsys):
     """Every checkpoint keeps the members' parameters and lambda (RUN/snapshots/); `mipriv evaluate
     RUN --at N` evaluates that policy into RUN/snapshots/at-N with metrics up to N, leaves RUN alone,

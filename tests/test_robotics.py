@@ -258,7 +258,7 @@ def _held_full_mi(state):
     return np.asarray(_held_evaluator()(state.policy_params, _held_members().key)["mi_per_t"]).mean(-1)
 
 
-@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
+@pytest.mark.slow  # out of the default suite for its time (session 42); the held path stays in it via the hold_pid tests
 @pytest.mark.xdist_group("toy_held_runs")
 def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     """mi.hold with mi.every = n: the unroll's d I / d phi, times lambda, is added on the n - 1 steps
@@ -284,7 +284,7 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
         assert nll[True, pe][0] < 0.15, (pe, nll)  # lambda = 0: the training predictor has learned u
 
 
-@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
+@pytest.mark.slow  # out of the default suite for its time (session 42); the held path stays in it via the hold_pid tests
 @pytest.mark.xdist_group("toy_held_runs")
 def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_across_them():
     """mi.every = 2 x the gradient steps per iteration: the k-step unroll and the PID step run on every
@@ -327,7 +327,7 @@ def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_ac
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-@pytest.mark.slow  # opt-in option; out of the default suite to keep it near 15 min on 2 cores (session 42)
+@pytest.mark.slow  # out of the default suite for its time (session 42)
 def test_a_dropped_unroll_keeps_the_last_good_held_gradient_across_iterations():
     """mi.every = 2 iterations' steps and the unroll of iteration 4 non-finite (debug.nan_mi_at_iteration):
     it is dropped (mi_dropped, MI shown 0 there), and the iteration after it holds iteration 2's
@@ -376,8 +376,9 @@ def _assert_pid_matches_by_hand(cfg, state0, state, readings, eps):
         np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("every", [4, pytest.param(8, marks=pytest.mark.slow)])  # 4 gradient steps per iteration:
-# one unroll per 1 / 2 iterations (every = 8, two unrolls apart, in -m slow: session 42)
+@pytest.mark.parametrize("every", [pytest.param(4, marks=pytest.mark.slow), 8])  # 4 gradient steps per iteration:
+# one unroll per 1 / 2 iterations; every = 8 (an unroll every second iteration, the ant recipe's mi.every=32
+# at 16 steps) stays in the default suite as its check of mi.every beyond one iteration (session 42)
 def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measurement(every):
     """mi.hold_pid: after an unroll's step the PID (Algorithm 4) also steps after each of the held
     steps up to the next unroll, with that unroll's measurement, so lambda's integral grows by
@@ -398,7 +399,7 @@ def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measureme
     assert integral[True] > 3 * integral[False] > 0, integral
 
 
-@pytest.mark.parametrize("every", [4, pytest.param(8, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("every", [pytest.param(4, marks=pytest.mark.slow), 8])  # 8 in the default suite, as above
 def test_hold_pid_skips_a_dropped_unroll_and_holds_the_last_good_measurement(every):
     """mi.hold_pid with a non-finite unroll (debug.nan_mi_at_iteration): the dropped unroll's step
     feeds nothing to the PID. With one unroll per iteration (every = 4) its held steps do not step it
