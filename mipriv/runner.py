@@ -450,7 +450,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     def checkpoint(st, force: bool = False) -> list[int]:
         """Checkpoint (and snapshot) each run directory whose iteration in ``st`` is not saved yet and
         is due: a multiple of checkpoint_every, the last iteration, or any with ``force``. Returns the
-        iterations written."""
+        iterations written. Writes each run directory's status.json iteration (running) too."""
         iterations, kept, written = np.asarray(st.iteration), None, []  # kept: the snapshots' arrays, fetched once
         for out in outs:
             done = int(iterations[index[id(out)]].max())
@@ -464,6 +464,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
                         kept = jax.device_get((st.policy_params, st.critic_params, st.lagrange.lam,
                                                trained_predictor(eval_params(st))))
                     save_policy_snapshot(out.dir, [(specs[i], *_take(kept, i)) for i in index[id(out)]], done)
+            out.status("running", done)
         return written
 
     logged = None  # the state of the last chunk whose metrics are logged (what an interrupt checkpoints)
@@ -480,8 +481,6 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             iterations = np.asarray(state.iteration)
             stopped = bool(limit) and c < n_chunks - 1 and time.time() - t0 >= limit  # compile included
             checkpoint(state, force=stopped)
-            for out in outs:
-                out.status("running", int(iterations[index[id(out)]].max()))
             progress(int(iterations.max()), metrics, force=c == n_chunks - 1 or stopped)
             if stopped:
                 print(f"[{name}] train.time_limit_s={limit:g} reached after {int(iterations.min())} of {algo.epochs} "
@@ -492,10 +491,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
             try:
                 for out in outs:  # a checkpoint the interrupt cut off after its marker: not written again
                     saved[id(out)] = max(saved[id(out)], checkpoint_iteration(out.dir) or 0)
-                written = checkpoint(logged, force=True)
-                its = np.asarray(logged.iteration)
-                for out in outs:  # status.json's iteration: the one checkpointed (the CLI marks it interrupted)
-                    out.status("running", int(its[index[id(out)]].max()))
+                written = checkpoint(logged, force=True)  # also status.json's iteration (the CLI marks it interrupted)
             except Exception as e:  # the run stays interrupted (resumable from its last checkpoint)
                 warn(f"interrupted, and checkpointing the last logged iterations failed: {type(e).__name__}: {e}")
             else:
