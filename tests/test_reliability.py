@@ -24,8 +24,11 @@ RUN = ["train.epochs=2000", "train.log_every=100", "checkpoint_every=300", "seed
 
 
 def _popen(*args, cwd=None):
+    """``python -m mipriv ARGS`` in the background, with SIGINT's default action back: a test runner
+    started as a background job of a non-interactive shell inherits SIGINT ignored, which Python (and
+    so the child) keeps, and the interrupt test's Ctrl-C would then be lost (session 43's CI run)."""
     return subprocess.Popen([sys.executable, "-m", "mipriv", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=cwd)
+                            text=True, cwd=cwd, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _wait_until(proc, ready, what, timeout=300, poll=0.02):
