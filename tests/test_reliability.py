@@ -23,12 +23,18 @@ RUN = ["train.epochs=2000", "train.log_every=100", "checkpoint_every=300", "seed
        "eval.log_episodes=2", "progress=false"]
 
 
+# ``python -m mipriv`` whose Python raises KeyboardInterrupt on SIGINT whatever it inherited: a test runner
+# started as a background job of a non-interactive shell has SIGINT ignored, every process it starts
+# inherits that, and Python installs its handler only over the default action, so the interrupt test's
+# Ctrl-C was lost (session 43's CI run). (Not preexec_fn: unsafe in a parent with threads, as JAX's.)
+_MIPRIV_MAIN = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                "runpy.run_module('mipriv', run_name='__main__', alter_sys=True)")
+
+
 def _popen(*args, cwd=None):
-    """``python -m mipriv ARGS`` in the background, with SIGINT's default action back: a test runner
-    started as a background job of a non-interactive shell inherits SIGINT ignored, which Python (and
-    so the child) keeps, and the interrupt test's Ctrl-C would then be lost (session 43's CI run)."""
-    return subprocess.Popen([sys.executable, "-m", "mipriv", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=cwd, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    """``python -m mipriv ARGS`` in the background, interruptible by SIGINT (see _MIPRIV_MAIN)."""
+    return subprocess.Popen([sys.executable, "-c", _MIPRIV_MAIN, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=cwd)
 
 
 def _wait_until(proc, ready, what, timeout=300, poll=0.02):

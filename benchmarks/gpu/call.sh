@@ -57,7 +57,7 @@
 #             session 42 (H200) ran the plan below: mi_off_small 419,707 vs mi_off 417,934 steps/s (the predictor's size
 #             is not every32's cost: 49.3%), but every64_hp did not compile within TL_PRECOMPILE=300 (that machine
 #             compiled 1.5-2.2x slower than earlier ones); next: every64_hp alone or with one more, TL_PRECOMPILE=400
-#             (still not run: session 43 got no machine in 16 calls)
+#             (still not run: none of session 43's 16 calls completed; one machine was taken back mid-call)
 #             next (session 40's plan, validated at these sizes): the 34% schedule with mi.hold_pid (what held the
 #             ant's constraint) and MI off with the small predictor (mi_off's default 6 x 256 one no longer steps,
 #             e42174a: the 47%-vs-41-44% question), PRECOMPILE=1 TL_PRECOMPILE=300 TL_BENCH=100 BENCH_PARTS=ours
