@@ -376,9 +376,9 @@ def _assert_pid_matches_by_hand(cfg, state0, state, readings, eps):
         np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("every", [pytest.param(4, marks=pytest.mark.slow), 8])  # 4 gradient steps per iteration:
-# one unroll per 1 / 2 iterations; every = 8 (an unroll every second iteration, the ant recipe's mi.every=32
-# at 16 steps) stays in the default suite as its check of mi.every beyond one iteration (session 42)
+@pytest.mark.slow  # out of the default suite for its time (session 44: two runs, 105 s there); mi.hold_pid and
+# mi.every beyond one iteration stay in it via test_hold_pid_skips_a_dropped_unroll_...[8] (its by-hand PID check)
+@pytest.mark.parametrize("every", [4, 8])  # 4 gradient steps per iteration: one unroll per 1 / 2 iterations
 def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measurement(every):
     """mi.hold_pid: after an unroll's step the PID (Algorithm 4) also steps after each of the held
     steps up to the next unroll, with that unroll's measurement, so lambda's integral grows by
@@ -399,7 +399,7 @@ def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measureme
     assert integral[True] > 3 * integral[False] > 0, integral
 
 
-@pytest.mark.parametrize("every", [pytest.param(4, marks=pytest.mark.slow), 8])  # 8 in the default suite, as above
+@pytest.mark.parametrize("every", [pytest.param(4, marks=pytest.mark.slow), 8])  # 8 in the default suite: its check of mi.hold_pid and of mi.every beyond one iteration
 def test_hold_pid_skips_a_dropped_unroll_and_holds_the_last_good_measurement(every):
     """mi.hold_pid with a non-finite unroll (debug.nan_mi_at_iteration): the dropped unroll's step
     feeds nothing to the PID. With one unroll per iteration (every = 4) its held steps do not step it
@@ -691,6 +691,7 @@ def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_pat
     assert attach_final_update(fresh, tmp_path / "tabular.csv", 1.0) == [] and "final_update" not in fresh
 
 
+@pytest.mark.slow  # out of the default suite for its time (session 44): ppo.lr_final is opt-in
 def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
     """ppo.lr_final: AdamW's step on a constant gradient (Adam's normalised update = the step size)
     falls linearly from train.lr at the first of epochs x steps-per-iteration gradient steps to lr_final

@@ -65,8 +65,10 @@ def test_mjx_solver_options_are_reverse_differentiable():
     assert int(MultiPusher(backend="generalized").sys.opt.iterations) == 20  # the XML's own setting
 
 
-@pytest.mark.parametrize("cls", [TurningAnt, MultiPusher])
-@pytest.mark.parametrize("backend", ["generalized", "positional"])
+@pytest.mark.parametrize("cls, backend", [  # one in the default suite, the rest -m slow for its time (session 44)
+    pytest.param(TurningAnt, "generalized", marks=pytest.mark.slow), (MultiPusher, "generalized"),
+    pytest.param(TurningAnt, "positional", marks=pytest.mark.slow),
+    pytest.param(MultiPusher, "positional", marks=pytest.mark.slow)])
 def test_non_mjx_backends_pass_brax_model_check_on_this_mujoco(cls, backend):
     """brax's non-MJX pipelines run ``mjcf.validate_model`` at every init; unpatched it reads
     ``MjModel.geom_solmix``, which MuJoCo 4.1 removed (mipriv/envs/brax_compat.py)."""
@@ -131,6 +133,7 @@ def test_multi_pusher_arm_is_brax_pushers_with_a_shallow_body_tree():
             np.testing.assert_allclose(d_ours.geom(geom).xmat, d_ref.geom(geom).xmat, atol=1e-6)
 
 
+@pytest.mark.slow  # out of the default suite for its time (session 44); the barrier's values stay in it (test_rotation_barrier_leaves_quat_mul...)
 def test_rotation_barrier_is_on_for_mjx_on_cpu_and_only_while_the_physics_is_traced():
     """mipriv/envs/mjx_compat.py: MJX's quat_mul passes an optimization barrier inside the envs' physics
     (XLA:CPU otherwise recomputes the arm's rotation chain), and nowhere else."""
@@ -203,6 +206,7 @@ def test_rotation_barrier_leaves_the_pusher_physics_unchanged():
     np.testing.assert_allclose(with_barrier, without, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow  # out of the default suite for its time (session 44): env.inline_cholesky is the fallback where the LAPACK slicing cannot be installed
 def test_inline_cholesky_matches_jax_scipy_values_triangles_and_gradients():
     """mipriv/envs/mjx_compat.py's cho_factor / cho_solve (no LAPACK custom call) against jax.scipy.linalg:
     the factor reads the same triangle (junk in the other one is ignored), solves with vector and matrix
@@ -337,6 +341,7 @@ def test_turning_ant_gradients_and_reward_axis():
     assert EpisodeEnv(env, 100).obs_size == 28
 
 
+@pytest.mark.slow  # out of the default suite for its time (session 44): env.ball_layout=split is opt-in
 def test_ball_layouts_draw_brax_pusher_positions_on_shared_or_split_sides():
     """ball_position: Brax's Pusher region ([-0.3, 0) x [-0.2, 0.2], at least 0.17 from the goal) over
     both sides (shared) or one side of the second offset (split); the split pusher's reset puts ball 0
