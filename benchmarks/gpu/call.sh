@@ -30,6 +30,8 @@
 #             mi.rollouts=512 mi.predictor_lr=1e-3 ppo.target_kl=0.1 mi.context=episode mi.term=posterior_kl'
 #             (add seed=N): compile 161 s (53 s from a warm machine's cache), 1.10 iterations/s, 340 iterations in
 #             517 s of wall time; unconstrained pushes the active ball only, eps 0.001 full MI 0.068 / 0.087, MI not monotone in eps
+#             session 44 (H200), seed=2 TL_PUSHER=460: 330 iterations in 513 s of wall time, eps 0.001 full MI 0.226;
+#             three seeds: full MI flat in eps (0.13-0.18 mean), 0.692 unconstrained (RESULTS.md)
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT; session 39: EXTRA='seed=1' (370 s: 305
@@ -57,8 +59,9 @@
 #             session 42 (H200) ran the plan below: mi_off_small 419,707 vs mi_off 417,934 steps/s (the predictor's size
 #             is not every32's cost: 49.3%), but every64_hp did not compile within TL_PRECOMPILE=300 (that machine
 #             compiled 1.5-2.2x slower than earlier ones); next: every64_hp alone or with one more, TL_PRECOMPILE=400
-#             (still not run: none of session 43's 16 calls completed; one machine was taken back mid-call)
-#             next (session 40's plan, validated at these sizes): the 34% schedule with mi.hold_pid (what held the
+#             session 44 (H200) ran it with TL_PRECOMPILE=380 TL_BENCH=90 TL_BENCH_TOTAL=540: every64_hp 272,510 vs
+#             mi_off 417,321 env steps/s, the MI term's cost 34.7% (compiled in 192 s side by side; the call took 331 s)
+#             the plan session 42 ran (session 40's, validated at these sizes): the 34% schedule with mi.hold_pid (what held the
 #             ant's constraint) and MI off with the small predictor (mi_off's default 6 x 256 one no longer steps,
 #             e42174a: the 47%-vs-41-44% question), PRECOMPILE=1 TL_PRECOMPILE=300 TL_BENCH=100 BENCH_PARTS=ours
 #             BENCH_ARGS='--ours-chunks 6' BENCH_VARIANTS='mi_off:mi.enabled=false|mi_off_small:mi.enabled=false;
@@ -87,6 +90,9 @@
 # .gpu_resume && cat .../ant.tgz* | tar xz -C .gpu_resume`: the tgz may come in parts; drop the
 # time-limited members' evaluation.npz / params.npz to save carry space), then RESUME=.gpu_resume with carry [".whl", ".gpu_resume"]: the job
 # starts from DIR/runs/JOB, and the same sweep command resumes it.
+# Carry limit (session 44): the 64 MiB a call carries holds the wheels (36.0 MB), the tracked tree (17.0 MB)
+# and about 14 MB more: a 5-member pusher sweep's checkpoints are 23.3 MB (4.66 MB a member), so only a sweep
+# of <= 2 members can be carried back (drop trajectories.mcap and params.npz too: a resumed run rewrites them).
 #   descent   backend_mi_descent.py on session 7's u-revealing pusher (RESUME or .gpu_resume, carried;
 #             DESCENT_RUN= another run dir) for DESCENT_BACKENDS (default mjx,generalized), 1024 envs,
 #             1024 evaluation episodes, 40 iterations, TL_DESCENT (560 s; $OUT/descent.json rewritten after every evaluation)
