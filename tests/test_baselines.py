@@ -78,7 +78,6 @@ def test_mirl_without_regularisation_finds_the_unconstrained_optimum():
         assert float(m["return"]) > 9.9 and float(np.mean(m["mi_per_t"])) > 1.37
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44); DPQL stays in it via the dpql-compare smoke run
 def test_dpql_without_noise_finds_the_unconstrained_optimum():
     cfg = vpn_cfg(**{"dpql.episodes": 1500})
     env = make_env(cfg.env)

@@ -5,7 +5,6 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from mipriv.envs import Env
 from mipriv.envs.customer import CustomerEnv
@@ -34,7 +33,6 @@ def test_customer_env_samples_its_own_density():
     assert np.all(np.isneginf(np.asarray(jax.vmap(env.transition_log_prob)(s0, a, flipped))))
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44); the customer run stays in it via test_customer_budget_sweep_runs
 def test_per_timestep_lambdas_control_the_mi(tmp_path):
     run_dir = tmp_path / "customer"
     proc = mipriv("run", "customer", "seeds=1", "eval.episodes=8192", "model_free.enabled=false", "progress=false",

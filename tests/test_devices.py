@@ -18,7 +18,7 @@ def _losses(run_dir):
     return {(r["arm"], r["seed"], r["iteration"]): float(r["loss_policy"]) for r in rows}
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44); the device-count errors stay in it
+@pytest.mark.slow  # out of the default suite for its time (session 44): sharding members over several devices is checked here only; the device-count errors stay in it
 def test_members_on_four_devices_match_one_device(tmp_path):
     """6 members (padded to 8) over 4 devices: the same per-member losses as on one device, up
     to floating-point reduction order, and the padding copies are never reported."""

@@ -7,7 +7,6 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from mipriv.algorithms.score_pg import rollout
 from mipriv.algorithms.model_free_pg import log_marginal
@@ -132,7 +131,6 @@ def test_exact_trajectory_mi_is_the_initial_state_mi_when_u_is_shielded():
     assert abs(mi_copy - np.log(2)) < 1e-3
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44); the model-free estimators' exact-gradient checks stay in it
 def test_customer_model_free_arms_run(tmp_path):
     """Smoke: the model-free arms train as RUN/model_free, report I(u; tau_a, tau_x) three ways
     (exact-likelihood >= the floor), and draw their figure."""

@@ -120,7 +120,7 @@ def test_early_stopping_keeps_an_overfitting_predictor_near_zero_where_u_is_not_
         fit_predictor(jax.random.PRNGKey(0), train[0][:1], train[1], train[2][:1], validation=0.25, **fit)
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44); early stopping stays in it via the overfitting-predictor test
+@pytest.mark.slow  # out of the default suite for its time (session 44); early stopping stays in it (test_early_stopping_keeps_an_overfitting_predictor_...), the initial parameters as its first candidate are checked here only
 def test_early_stopped_estimate_starts_from_the_no_information_floor():
     """Long action sequences (T = 100, 8-dim: the ant's evaluation) that carry nothing about u, few
     episodes: the early-stopped held-out estimate is ~0, never the -0.1 to -0.2 nats that a randomly

@@ -137,7 +137,6 @@ def test_interrupted_run_checkpoints_its_last_logged_chunk_and_resumes_to_identi
     assert (run_dir / "metrics.csv").read_text() == (uninterrupted / "metrics.csv").read_text()
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44); a killed run's resume stays in it (sigkilled / interrupted / time-limited)
 def test_killed_sweep_resumes_and_then_skips_finished_members(tmp_path):
     args = ["sweep", "vpn", "--eps", "0,1.4", "--seeds", "1", "train.epochs=1200", "checkpoint_every=200",
             "eval.episodes=512", "progress=false"]

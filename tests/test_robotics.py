@@ -258,7 +258,7 @@ def _held_full_mi(state):
     return np.asarray(_held_evaluator()(state.policy_params, _held_members().key)["mi_per_t"]).mean(-1)
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 42); the held path stays in it via the hold_pid tests
+@pytest.mark.slow  # out of the default suite for its time (session 42); the held path stays in it via test_hold_pid_skips_a_dropped_unroll_...[8]
 @pytest.mark.xdist_group("toy_held_runs")
 def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
     """mi.hold with mi.every = n: the unroll's d I / d phi, times lambda, is added on the n - 1 steps
@@ -284,7 +284,7 @@ def test_held_mi_gradient_acts_on_the_steps_between_unrolls():
         assert nll[True, pe][0] < 0.15, (pe, nll)  # lambda = 0: the training predictor has learned u
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 42); the held path stays in it via the hold_pid tests
+@pytest.mark.slow  # out of the default suite for its time (session 42); the held path stays in it via test_hold_pid_skips_a_dropped_unroll_...[8]
 @pytest.mark.xdist_group("toy_held_runs")
 def test_mi_every_beyond_one_iteration_unrolls_every_few_iterations_and_holds_across_them():
     """mi.every = 2 x the gradient steps per iteration: the k-step unroll and the PID step run on every
@@ -377,7 +377,8 @@ def _assert_pid_matches_by_hand(cfg, state0, state, readings, eps):
 
 
 @pytest.mark.slow  # out of the default suite for its time (session 44: two runs, 105 s there); mi.hold_pid and
-# mi.every beyond one iteration stay in it via test_hold_pid_skips_a_dropped_unroll_...[8] (its by-hand PID check)
+# mi.every beyond one iteration stay in it via test_hold_pid_skips_a_dropped_unroll_...[8] (its by-hand PID check);
+# the held run without mi.hold_pid (one PID step per unroll) and an eps = inf member's lambda = 0 are checked here only
 @pytest.mark.parametrize("every", [4, 8])  # 4 gradient steps per iteration: one unroll per 1 / 2 iterations
 def test_hold_pid_runs_algorithm_4_after_every_held_step_with_the_held_measurement(every):
     """mi.hold_pid: after an unroll's step the PID (Algorithm 4) also steps after each of the held
@@ -691,7 +692,7 @@ def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_pat
     assert attach_final_update(fresh, tmp_path / "tabular.csv", 1.0) == [] and "final_update" not in fresh
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44): ppo.lr_final is opt-in
+@pytest.mark.slow  # out of the default suite for its time (session 44): ppo.lr_final (opt-in) is checked in -m slow only
 def test_lr_final_anneals_adamws_step_linearly_over_the_runs_gradient_steps():
     """ppo.lr_final: AdamW's step on a constant gradient (Adam's normalised update = the step size)
     falls linearly from train.lr at the first of epochs x steps-per-iteration gradient steps to lr_final

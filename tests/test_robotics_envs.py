@@ -65,7 +65,7 @@ def test_mjx_solver_options_are_reverse_differentiable():
     assert int(MultiPusher(backend="generalized").sys.opt.iterations) == 20  # the XML's own setting
 
 
-@pytest.mark.parametrize("cls, backend", [  # one in the default suite, the rest -m slow for its time (session 44)
+@pytest.mark.parametrize("cls, backend", [  # generalized-MultiPusher in the default suite; the rest -m slow only, for its time (session 44)
     pytest.param(TurningAnt, "generalized", marks=pytest.mark.slow), (MultiPusher, "generalized"),
     pytest.param(TurningAnt, "positional", marks=pytest.mark.slow),
     pytest.param(MultiPusher, "positional", marks=pytest.mark.slow)])
@@ -206,7 +206,7 @@ def test_rotation_barrier_leaves_the_pusher_physics_unchanged():
     np.testing.assert_allclose(with_barrier, without, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44): env.inline_cholesky is the fallback where the LAPACK slicing cannot be installed
+@pytest.mark.slow  # out of the default suite for its time (session 44): env.inline_cholesky (the fallback where the LAPACK slicing cannot be installed) is checked in -m slow only
 def test_inline_cholesky_matches_jax_scipy_values_triangles_and_gradients():
     """mipriv/envs/mjx_compat.py's cho_factor / cho_solve (no LAPACK custom call) against jax.scipy.linalg:
     the factor reads the same triangle (junk in the other one is ignored), solves with vector and matrix
@@ -341,7 +341,6 @@ def test_turning_ant_gradients_and_reward_axis():
     assert EpisodeEnv(env, 100).obs_size == 28
 
 
-@pytest.mark.slow  # out of the default suite for its time (session 44): env.ball_layout=split is opt-in
 def test_ball_layouts_draw_brax_pusher_positions_on_shared_or_split_sides():
     """ball_position: Brax's Pusher region ([-0.3, 0) x [-0.2, 0.2], at least 0.17 from the goal) over
     both sides (shared) or one side of the second offset (split); the split pusher's reset puts ball 0
