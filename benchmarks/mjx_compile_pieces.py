@@ -1,0 +1,85 @@
+"""Where the MJX smokes' compile time goes: trace (jaxpr + lowering) and XLA compile seconds of the
+physics pieces that an MI-PPO training program holds, for the turning-ant or the multi-pusher.
+
+The CI's two MJX smokes (``tests/test_robotics_cli.py``) are most of the default suite's time; each is
+one training chunk holding three copies of the physics (the rollout step, and the k-step unroll forward
+and backward), plus init and evaluation programs. This prints, per piece, the seconds spent tracing
+and compiling it alone, at XLA:CPU level 0 as in the test suite (``XLA_FLAGS`` from the caller
+otherwise):
+
+- ``step``: one vmapped ``EpisodeEnv.step`` of N envs (the rollout's physics);
+- ``unroll_fwd``: the k-step unroll of ``estimators.reparameterized.unroll_batch`` (values only);
+- ``unroll_grad``: its reverse-mode gradient with respect to a linear policy (the MI term's d I / d phi).
+
+    python benchmarks/mjx_compile_pieces.py --env pusher [--k 2] [--envs 4] [--pieces step,unroll_fwd,unroll_grad]
+
+Each piece is a fresh ``jax.jit``, so nothing is shared between them (run with no persistent
+compilation cache). Measured in session 45 (2 cores, jax 0.10.2, mujoco-mjx 3.x; benchmarks/RESULTS.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
+PIECES = ("step", "unroll_fwd", "unroll_grad")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", choices=("ant", "pusher"), default="pusher")
+    p.add_argument("--k", type=int, default=2, help="unroll length (the smoke's mi.k)")
+    p.add_argument("--envs", type=int, default=4, help="vmapped envs / unrolls (the smoke's ppo.num_envs)")
+    p.add_argument("--pieces", default=",".join(PIECES))
+    args = p.parse_args(argv)
+    pieces = args.pieces.split(",")
+    bad = [x for x in pieces if x not in PIECES]
+    if bad or args.k < 1 or args.envs < 1:
+        print(f"bench: error: pieces must be among {PIECES}, --k and --envs >= 1", file=sys.stderr)
+        return 2
+
+    import jax
+    import jax.numpy as jnp
+    from omegaconf import OmegaConf
+
+    from mipriv.envs.robotics import make_robotics_env
+    from mipriv.estimators.reparameterized import unroll_batch
+
+    env = make_robotics_env(OmegaConf.create({"kind": args.env, "backend": "mjx", "horizon": 10, "rotation_barrier": None,
+                                              "inline_cholesky": None, "ball_layout": "shared"}))
+    key = jax.random.PRNGKey(0)
+    n = args.envs
+    states = jax.vmap(env.reset)(jax.random.split(key, n), jnp.zeros(n, jnp.int32))
+    actions = jnp.zeros((n, env.action_size))
+    w = jnp.zeros((env.obs_size, env.action_size))
+
+    def policy(w):
+        return lambda obs, zeta: jnp.tanh(obs @ w + zeta)
+
+    def unrolled(w, s):
+        a, _, mask = unroll_batch(env.env, policy(w), s.env, s.t, args.k, env.horizon, key)
+        return jnp.sum(a**2 * mask[..., None])
+
+    programs = {"step": (lambda s, a: jax.vmap(env.step)(s, a), (states, actions)),
+                "unroll_fwd": (unrolled, (w, states)),
+                "unroll_grad": (jax.grad(unrolled), (w, states))}
+    print(f"{args.env}, {n} envs, k = {args.k}, XLA_FLAGS={os.environ['XLA_FLAGS']!r}, jax {jax.__version__}")
+    print(f"{'piece':<12} {'trace s':>8} {'compile s':>10}")
+    for name in pieces:
+        fn, inputs = programs[name]
+        t0 = time.perf_counter()
+        lowered = jax.jit(fn).lower(*inputs)
+        t1 = time.perf_counter()
+        lowered.compile()
+        t2 = time.perf_counter()
+        print(f"{name:<12} {t1 - t0:8.1f} {t2 - t1:10.1f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
