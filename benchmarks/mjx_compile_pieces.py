@@ -1,20 +1,23 @@
 """Where the MJX smokes' compile time goes: trace (jaxpr + lowering) and XLA compile seconds of the
 physics pieces that an MI-PPO training program holds, for the turning-ant or the multi-pusher.
 
-The CI's two MJX smokes (``tests/test_robotics_cli.py``) are most of the default suite's time; each is
-one training chunk holding three copies of the physics (the rollout step, and the k-step unroll forward
-and backward), plus init and evaluation programs. This prints, per piece, the seconds spent tracing
-and compiling it alone, at XLA:CPU level 0 as in the test suite (``XLA_FLAGS`` from the caller
-otherwise):
+The CI's two MJX smokes (``tests/test_robotics_cli.py``) are the default suite's two longest tests;
+each is one training chunk holding three copies of the physics (the rollout step, and the k-step
+unroll forward and backward), plus init and evaluation programs. This prints, per piece, the seconds
+spent tracing and compiling it alone, at XLA:CPU level 0 as in the test suite (``XLA_FLAGS`` from the
+caller otherwise):
 
-- ``step``: one vmapped ``EpisodeEnv.step`` of N envs (the rollout's physics);
-- ``unroll_fwd``: the k-step unroll of ``estimators.reparameterized.unroll_batch`` (values only);
+- ``step``: one vmapped ``EpisodeEnv.step`` of ``--envs`` envs (the rollout's physics);
+- ``unroll_fwd``: the k-step unroll of ``estimators.reparameterized.unroll_batch`` from ``--rollouts``
+  start states (values only);
 - ``unroll_grad``: its reverse-mode gradient with respect to a linear policy (the MI term's d I / d phi).
 
-    python benchmarks/mjx_compile_pieces.py --env pusher [--k 2] [--envs 4] [--pieces step,unroll_fwd,unroll_grad]
+    python benchmarks/mjx_compile_pieces.py --env pusher [--k 2] [--envs 4] [--rollouts 2] [--pieces step,unroll_fwd,unroll_grad]
 
-Each piece is a fresh ``jax.jit``, so nothing is shared between them (run with no persistent
-compilation cache). Measured in session 45 (2 cores, jax 0.10.2, mujoco-mjx 3.x; benchmarks/RESULTS.md).
+Each piece is a fresh ``jax.jit``, compiled with the persistent compilation cache off (a cached
+program would time its loading); a trivial program is compiled first, so the first piece does not
+pay JAX's one-time start-up. Measured in session 45 (2 cores, jax 0.10.2, brax 0.14.2, mujoco-mjx
+4.2.0; benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -34,18 +37,24 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", choices=("ant", "pusher"), default="pusher")
     p.add_argument("--k", type=int, default=2, help="unroll length (the smoke's mi.k)")
-    p.add_argument("--envs", type=int, default=4, help="vmapped envs / unrolls (the smoke's ppo.num_envs)")
+    p.add_argument("--envs", type=int, default=4, help="vmapped envs of the step (the smoke's ppo.num_envs)")
+    p.add_argument("--rollouts", type=int, default=2, help="start states of the unroll (the smoke's mi.rollouts)")
     p.add_argument("--pieces", default=",".join(PIECES))
     args = p.parse_args(argv)
     pieces = args.pieces.split(",")
     bad = [x for x in pieces if x not in PIECES]
-    if bad or args.k < 1 or args.envs < 1:
-        print(f"bench: error: pieces must be among {PIECES}, --k and --envs >= 1", file=sys.stderr)
-        return 2
+    if bad:
+        p.error(f"unknown pieces {bad}; choose from {', '.join(PIECES)}")
+    for name in ("k", "envs", "rollouts"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
 
     import jax
     import jax.numpy as jnp
     from omegaconf import OmegaConf
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    jax.jit(lambda x: x + 1).lower(jnp.zeros(())).compile()  # JAX's one-time start-up, outside the timings
 
     from mipriv.envs.robotics import make_robotics_env
     from mipriv.estimators.reparameterized import unroll_batch
@@ -53,9 +62,11 @@ def main(argv=None) -> int:
     env = make_robotics_env(OmegaConf.create({"kind": args.env, "backend": "mjx", "horizon": 10, "rotation_barrier": None,
                                               "inline_cholesky": None, "ball_layout": "shared"}))
     key = jax.random.PRNGKey(0)
-    n = args.envs
-    states = jax.vmap(env.reset)(jax.random.split(key, n), jnp.zeros(n, jnp.int32))
-    actions = jnp.zeros((n, env.action_size))
+    def reset(n):
+        return jax.vmap(env.reset)(jax.random.split(key, n), jnp.zeros(n, jnp.int32))
+
+    states, starts = reset(args.envs), reset(args.rollouts)
+    actions = jnp.zeros((args.envs, env.action_size))
     w = jnp.zeros((env.obs_size, env.action_size))
 
     def policy(w):
@@ -66,9 +77,10 @@ def main(argv=None) -> int:
         return jnp.sum(a**2 * mask[..., None])
 
     programs = {"step": (lambda s, a: jax.vmap(env.step)(s, a), (states, actions)),
-                "unroll_fwd": (unrolled, (w, states)),
-                "unroll_grad": (jax.grad(unrolled), (w, states))}
-    print(f"{args.env}, {n} envs, k = {args.k}, XLA_FLAGS={os.environ['XLA_FLAGS']!r}, jax {jax.__version__}")
+                "unroll_fwd": (unrolled, (w, starts)),
+                "unroll_grad": (jax.grad(unrolled), (w, starts))}
+    print(f"{args.env}: step of {args.envs} envs, unroll of {args.rollouts} start states, k = {args.k}, "
+          f"XLA_FLAGS={os.environ['XLA_FLAGS']!r}, jax {jax.__version__}")
     print(f"{'piece':<12} {'trace s':>8} {'compile s':>10}")
     for name in pieces:
         fn, inputs = programs[name]

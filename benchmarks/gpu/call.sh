@@ -61,6 +61,10 @@
 #             compiled 1.5-2.2x slower than earlier ones); next: every64_hp alone or with one more, TL_PRECOMPILE=400
 #             session 44 (H200) ran it with TL_PRECOMPILE=380 TL_BENCH=90 TL_BENCH_TOTAL=540: every64_hp 272,510 vs
 #             mi_off 417,321 env steps/s, the MI term's cost 34.7% (compiled in 192 s side by side; the call took 331 s)
+#             session 45 planned the issue's whole table with it, brax.training beside every64_hp on one card (not run: no
+#             machine this session): PRECOMPILE=1 TL_PRECOMPILE=360 TL_BENCH=90 TL_BENCH_TOTAL=570 BRAX_STEPS=4000000
+#             BENCH_PARTS=ours,brax,env BENCH_ARGS='--ours-chunks 6' BENCH_VARIANTS='mi_off:...|every64_hp:...' (up to
+#             570 s of bench plus the wheel install: near the 600 s call limit; lower TL_BENCH_TOTAL if it must fit with more)
 #             the plan session 42 ran (session 40's, validated at these sizes): the 34% schedule with mi.hold_pid (what held the
 #             ant's constraint) and MI off with the small predictor (mi_off's default 6 x 256 one no longer steps,
 #             e42174a: the 47%-vs-41-44% question), PRECOMPILE=1 TL_PRECOMPILE=300 TL_BENCH=100 BENCH_PARTS=ours
