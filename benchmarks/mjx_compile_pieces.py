@@ -12,7 +12,10 @@ caller otherwise):
   start states (values only);
 - ``unroll_grad``: its reverse-mode gradient with respect to a linear policy (the MI term's d I / d phi).
 
-    python benchmarks/mjx_compile_pieces.py --env pusher [--k 2] [--envs 4] [--rollouts 2] [--pieces step,unroll_fwd,unroll_grad]
+    python benchmarks/mjx_compile_pieces.py --env pusher [--k K] [--envs N] [--rollouts R] [--pieces step,unroll_fwd,unroll_grad]
+
+The env (``env.*``) and the default sizes are the smoke's own (``+preset=robotics_smoke``: ``mi.k``,
+``ppo.num_envs``, ``mi.rollouts``); the flags override them.
 
 Each piece is a fresh ``jax.jit``, compiled with the persistent compilation cache off (a cached
 program would time its loading); a trivial program is compiled first, so the first piece does not
@@ -36,9 +39,9 @@ PIECES = ("step", "unroll_fwd", "unroll_grad")
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", choices=("ant", "pusher"), default="pusher")
-    p.add_argument("--k", type=int, default=2, help="unroll length (the smoke's mi.k)")
-    p.add_argument("--envs", type=int, default=4, help="vmapped envs of the step (the smoke's ppo.num_envs)")
-    p.add_argument("--rollouts", type=int, default=2, help="start states of the unroll (the smoke's mi.rollouts)")
+    p.add_argument("--k", type=int, help="unroll length (default: the smoke's mi.k)")
+    p.add_argument("--envs", type=int, help="vmapped envs of the step (default: the smoke's ppo.num_envs)")
+    p.add_argument("--rollouts", type=int, help="start states of the unroll (default: the smoke's mi.rollouts)")
     p.add_argument("--pieces", default=",".join(PIECES))
     args = p.parse_args(argv)
     pieces = args.pieces.split(",")
@@ -46,12 +49,18 @@ def main(argv=None) -> int:
     if bad:
         p.error(f"unknown pieces {bad}; choose from {', '.join(PIECES)}")
     for name in ("k", "envs", "rollouts"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
 
     import jax
     import jax.numpy as jnp
-    from omegaconf import OmegaConf
+
+    from mipriv.cli import compose_config
+
+    cfg, _, _ = compose_config(args.env, ["+preset=robotics_smoke"])
+    k = int(cfg.mi.k) if args.k is None else args.k
+    n_envs = int(cfg.ppo.num_envs) if args.envs is None else args.envs
+    n_starts = int(cfg.mi.rollouts) if args.rollouts is None else args.rollouts
 
     jax.config.update("jax_enable_compilation_cache", False)
     jax.jit(lambda x: x + 1).lower(jnp.zeros(())).compile()  # JAX's one-time start-up, outside the timings
@@ -59,27 +68,27 @@ def main(argv=None) -> int:
     from mipriv.envs.robotics import make_robotics_env
     from mipriv.estimators.reparameterized import unroll_batch
 
-    env = make_robotics_env(OmegaConf.create({"kind": args.env, "backend": "mjx", "horizon": 10, "rotation_barrier": None,
-                                              "inline_cholesky": None, "ball_layout": "shared"}))
+    env = make_robotics_env(cfg.env)
     key = jax.random.PRNGKey(0)
+
     def reset(n):
         return jax.vmap(env.reset)(jax.random.split(key, n), jnp.zeros(n, jnp.int32))
 
-    states, starts = reset(args.envs), reset(args.rollouts)
-    actions = jnp.zeros((args.envs, env.action_size))
+    states, starts = reset(n_envs), reset(n_starts)
+    actions = jnp.zeros((n_envs, env.action_size))
     w = jnp.zeros((env.obs_size, env.action_size))
 
     def policy(w):
         return lambda obs, zeta: jnp.tanh(obs @ w + zeta)
 
     def unrolled(w, s):
-        a, _, mask = unroll_batch(env.env, policy(w), s.env, s.t, args.k, env.horizon, key)
+        a, _, mask = unroll_batch(env.env, policy(w), s.env, s.t, k, env.horizon, key)
         return jnp.sum(a**2 * mask[..., None])
 
     programs = {"step": (lambda s, a: jax.vmap(env.step)(s, a), (states, actions)),
                 "unroll_fwd": (unrolled, (w, starts)),
                 "unroll_grad": (jax.grad(unrolled), (w, starts))}
-    print(f"{args.env}: step of {args.envs} envs, unroll of {args.rollouts} start states, k = {args.k}, "
+    print(f"{args.env} ({cfg.env.backend}): step of {n_envs} envs, unroll of {n_starts} start states, k = {k}, "
           f"XLA_FLAGS={os.environ['XLA_FLAGS']!r}, jax {jax.__version__}")
     print(f"{'piece':<12} {'trace s':>8} {'compile s':>10}")
     for name in pieces:
