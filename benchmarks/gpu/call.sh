@@ -32,6 +32,9 @@
 #             517 s of wall time; unconstrained pushes the active ball only, eps 0.001 full MI 0.068 / 0.087, MI not monotone in eps
 #             session 44 (H200), seed=2 TL_PUSHER=460: 330 iterations in 513 s of wall time, eps 0.001 full MI 0.226;
 #             three seeds: full MI flat in eps (0.13-0.18 mean), 0.692 unconstrained (RESULTS.md)
+#             session 46 (H200), EPS=0.001,0.01 CKPT=1 TL_PUSHER=450 seed=0, then resumed (RESUME=.gpu_resume,
+#             11 MB once trajectories.mcap / params.npz are dropped; carry [".whl", ".gpu_resume"]) TL_PUSHER=420:
+#             510 then 1160 iterations (1.86 it/s for 2 members); full MI 0.116 / 0.223 -> 0.048 / 0.067, but pushing less
 #             ppo.lr_final=X anneals the learning rate over train.epochs iterations (3000 here: give it
 #             train.epochs=N for the iterations that will run, or the line barely falls; session 25)
 #   ant       mipriv sweep ant, same settings (Figure 4 data), TL_ANT; session 39: EXTRA='seed=1' (370 s: 305
@@ -61,6 +64,8 @@
 #             compiled 1.5-2.2x slower than earlier ones); next: every64_hp alone or with one more, TL_PRECOMPILE=400
 #             session 44 (H200) ran it with TL_PRECOMPILE=380 TL_BENCH=90 TL_BENCH_TOTAL=540: every64_hp 272,510 vs
 #             mi_off 417,321 env steps/s, the MI term's cost 34.7% (compiled in 192 s side by side; the call took 331 s)
+#             session 46 (H200) ran session 45's plan below with TL_BENCH_TOTAL=560: the issue's whole table in one call
+#             (468 s): mi_off 418,218 = 1.52x brax.training's 275,520; every64_hp 293,319 (MI cost 29.9%); env 1.74M / 0.95M
 #             session 45 planned the issue's whole table with it, brax.training beside every64_hp on one card (not run: no
 #             machine this session): PRECOMPILE=1 TL_PRECOMPILE=360 TL_BENCH=90 TL_BENCH_TOTAL=570 BRAX_STEPS=4000000
 #             BENCH_PARTS=ours,brax,env BENCH_ARGS='--ours-chunks 6' BENCH_VARIANTS='mi_off:...|every64_hp:...' (up to
