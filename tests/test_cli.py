@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import site
@@ -26,11 +27,88 @@ SMOKE = [
 ]
 
 
-def mipriv(*args, cwd=None, env_extra=None, timeout=600):
-    env = dict(os.environ, **(env_extra or {}))
-    return subprocess.run(
-        [sys.executable, "-m", "mipriv", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout
-    )
+def mipriv(*args, cwd=None, env_extra=None, timeout=600, subprocess_run=False):
+    """``mipriv ARGS`` as a user runs it: exit status, stdout and stderr as a CompletedProcess.
+
+    In this process (``mipriv.cli.main``, what ``python -m mipriv`` runs) unless the call needs a
+    process of its own: ``env_extra`` (XLA flags or a device count, which JAX reads once per process),
+    a ``launcher`` override (importing submitit runs ``logging.config.dictConfig``, which closes every
+    logging handler of the process, pytest's among them), or ``subprocess_run=True``. ``timeout``
+    applies to a subprocess only. A subprocess's JAX start-up is ~3 s of CPU (~4-5 s under the suite's
+    load), and the suite makes ~60 of these calls."""
+    if env_extra or subprocess_run or any("launcher" in str(a) for a in args):
+        env = dict(os.environ, **(env_extra or {}))
+        return subprocess.run(
+            [sys.executable, "-m", "mipriv", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout
+        )
+    return _main_in_process([str(a) for a in args], cwd)
+
+
+class _FdText(io.TextIOBase):
+    """``sys.stdout`` / ``sys.stderr`` during an in-process call: each write goes straight to file
+    descriptor ``fd``, wherever it points at the time. Never closed: code may keep the stream it found
+    at import time (a ``logging.StreamHandler`` made during a call holds ``sys.stderr``), and after the
+    call its writes go to wherever fd 2 points then (pytest's capture)."""
+
+    encoding = "utf-8"
+
+    def __init__(self, fd: int):
+        super().__init__()
+        self._fd = fd
+
+    def writable(self) -> bool:
+        return True
+
+    def isatty(self) -> bool:
+        return False
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def write(self, text: str) -> int:
+        data = text.encode("utf-8", errors="replace")
+        while data:
+            data = data[os.write(self._fd, data):]
+        return len(text)
+
+
+_FD_STREAMS = (_FdText(1), _FdText(2))
+
+
+def _main_in_process(argv: list[str], cwd) -> subprocess.CompletedProcess:
+    """``main(argv)`` with what a subprocess would isolate put back afterwards: the working directory
+    and the SIGTERM handler (``main`` installs its own). Output is captured at file descriptors 1 and 2,
+    with ``sys.stdout`` / ``sys.stderr`` writing to them unbuffered, so that what is written below
+    Python (XLA, C++ logging) is in ``stdout`` / ``stderr`` too, in order, as from a subprocess."""
+    import signal
+    import tempfile
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved_fds, saved_streams = (os.dup(1), os.dup(2)), (sys.stdout, sys.stderr)
+    saved_term, saved_cwd = signal.getsignal(signal.SIGTERM), os.getcwd()
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        try:
+            os.dup2(out.fileno(), 1)
+            os.dup2(err.fileno(), 2)
+            sys.stdout, sys.stderr = _FD_STREAMS
+            if cwd is not None:
+                os.chdir(cwd)
+            try:
+                code = main(argv)
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        finally:
+            sys.stdout, sys.stderr = saved_streams
+            for fd, saved in zip((1, 2), saved_fds):
+                os.dup2(saved, fd)
+                os.close(saved)
+            os.chdir(saved_cwd)
+            signal.signal(signal.SIGTERM, saved_term)
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = (f.read().decode("utf-8", errors="replace") for f in (out, err))
+    return subprocess.CompletedProcess(["mipriv", *argv], code, stdout, stderr)
 
 
 @pytest.fixture(scope="module")

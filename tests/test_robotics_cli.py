@@ -120,7 +120,7 @@ def test_pusher_run_smoke_on_cpu(tmp_path):
     unroll dropped), and the run writes the output contract. XLA's CPU codegen runs at optimisation
     level 0, as in the whole suite (tests/xla_flags.py: compiled in 129 s instead of 203 s on 2 cores)."""
     run_dir = tmp_path / "pusher"
-    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}")
+    proc = mipriv("run", "pusher", *SMOKE, f"hydra.run.dir={run_dir}", subprocess_run=True)  # as a user runs it; its compile memory leaves with it
     assert proc.returncode == 0, proc.stderr[-3000:]
     results, _ = _check_smoke_run(run_dir, "pusher", (2, 10, 6))  # ball 0, ball 1, fingertip xy per step
     for name, arm in results["arms"].items():
@@ -132,7 +132,7 @@ def test_ant_run_smoke_on_cpu(tmp_path):
     the MI term through k = 2 reverse-mode MJX steps of the turning-ant, the output contract, torso xy
     per logged step. (The gradient-norm curve, plot, audit and report: the -m slow test below.)"""
     run_dir = tmp_path / "ant"
-    proc = mipriv("run", "ant", *SMOKE, f"hydra.run.dir={run_dir}")
+    proc = mipriv("run", "ant", *SMOKE, f"hydra.run.dir={run_dir}", subprocess_run=True)  # as a user runs it; its compile memory leaves with it
     assert proc.returncode == 0, proc.stderr[-3000:]
     _check_smoke_run(run_dir, "ant", (2, 10, 2))
 
