@@ -1,7 +1,8 @@
 """Test-session settings: one persistent JAX compilation cache for the whole session.
 
-Many tests start ``python -m mipriv`` subprocesses that compile the same programs (a VPN run, its
-resumed continuation, a sweep and its reference); with a shared on-disk cache each program is
+Many tests run ``mipriv`` (in the worker, or as a ``python -m mipriv`` subprocess: tests/test_cli.py's
+``mipriv``) on the same programs (a VPN run, its resumed continuation, a sweep and its reference);
+with a shared on-disk cache each program is
 compiled once per session (a small VPN run: 13.7 s cold vs 5.4 s warm on the 2-core CI machine).
 The cache lives in a fresh temporary directory, removed at the end, so nothing leaks between
 sessions and results are unaffected (a cached executable is the same compiled program).

@@ -34,14 +34,14 @@ def mipriv(*args, cwd=None, env_extra=None, timeout=600, subprocess_run=False):
     process of its own: ``env_extra`` (XLA flags or a device count, which JAX reads once per process),
     a ``launcher`` override (importing submitit runs ``logging.config.dictConfig``, which closes every
     logging handler of the process, pytest's among them), or ``subprocess_run=True``. ``timeout``
-    applies to a subprocess only. A subprocess's JAX start-up is ~3 s of CPU (~4-5 s under the suite's
-    load), and the suite makes ~60 of these calls."""
+    applies to both (in this process: a stack dump and the end of the worker). A subprocess's JAX
+    start-up is ~3 s of CPU (~4-5 s under the suite's load), and the suite makes ~60 of these calls."""
     if env_extra or subprocess_run or any("launcher" in str(a) for a in args):
         env = dict(os.environ, **(env_extra or {}))
         return subprocess.run(
             [sys.executable, "-m", "mipriv", *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout
         )
-    return _main_in_process([str(a) for a in args], cwd)
+    return _main_in_process([str(a) for a in args], cwd, timeout)
 
 
 class _FdText(io.TextIOBase):
@@ -75,39 +75,67 @@ class _FdText(io.TextIOBase):
 _FD_STREAMS = (_FdText(1), _FdText(2))
 
 
-def _main_in_process(argv: list[str], cwd) -> subprocess.CompletedProcess:
+def _main_in_process(argv: list[str], cwd, timeout: float) -> subprocess.CompletedProcess:
     """``main(argv)`` with what a subprocess would isolate put back afterwards: the working directory
     and the SIGTERM handler (``main`` installs its own). Output is captured at file descriptors 1 and 2,
     with ``sys.stdout`` / ``sys.stderr`` writing to them unbuffered, so that what is written below
-    Python (XLA, C++ logging) is in ``stdout`` / ``stderr`` too, in order, as from a subprocess."""
+    Python (XLA, C++ logging) is in ``stdout`` / ``stderr`` too, in order, as from a subprocess; so are
+    Python warnings (shown as a fresh process would, not recorded by pytest) and WARNING log records
+    (Python's last-resort handler in a process without logging set up). A call that runs past
+    ``timeout`` dumps every thread's stack and ends the worker (``faulthandler``), as a hung subprocess
+    would have failed its test. An exception escaping ``main`` (``MIPRIV_DEBUG=1``) is raised after
+    its output has been written to the real stderr."""
+    import faulthandler
+    import logging
     import signal
     import tempfile
+    import warnings
 
     sys.stdout.flush()
     sys.stderr.flush()
     saved_fds, saved_streams = (os.dup(1), os.dup(2)), (sys.stdout, sys.stderr)
     saved_term, saved_cwd = signal.getsignal(signal.SIGTERM), os.getcwd()
+    log_handler = logging.StreamHandler(_FD_STREAMS[1])
+    log_handler.setLevel(logging.WARNING)
+    escaped = None
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        faulthandler.dump_traceback_later(timeout, exit=True, file=saved_fds[1])
         try:
             os.dup2(out.fileno(), 1)
             os.dup2(err.fileno(), 2)
             sys.stdout, sys.stderr = _FD_STREAMS
+            logging.getLogger().addHandler(log_handler)
             if cwd is not None:
                 os.chdir(cwd)
-            try:
-                code = main(argv)
-            except SystemExit as e:
-                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: \
+                    sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+                try:
+                    code = main(argv)
+                except SystemExit as e:  # as the interpreter exits with it
+                    code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+                    if not isinstance(e.code, int) and e.code is not None:
+                        print(e.code, file=sys.stderr)
+        except BaseException as e:
+            escaped = e
         finally:
+            faulthandler.cancel_dump_traceback_later()
+            logging.getLogger().removeHandler(log_handler)
             sys.stdout, sys.stderr = saved_streams
             for fd, saved in zip((1, 2), saved_fds):
                 os.dup2(saved, fd)
                 os.close(saved)
             os.chdir(saved_cwd)
-            signal.signal(signal.SIGTERM, saved_term)
+            if saved_term is not None:  # None: a handler not set from Python, which cannot be put back
+                signal.signal(signal.SIGTERM, saved_term)
         out.seek(0)
         err.seek(0)
         stdout, stderr = (f.read().decode("utf-8", errors="replace") for f in (out, err))
+    if escaped is not None:
+        sys.stdout.write(stdout)
+        sys.stderr.write(stderr)
+        raise escaped
     return subprocess.CompletedProcess(["mipriv", *argv], code, stdout, stderr)
 
 
@@ -176,7 +204,8 @@ def test_mcap_and_rrd_read_back(smoke_run):
 def test_same_seed_same_results(smoke_run, tmp_path):
     run_dir, _ = smoke_run
     again = tmp_path / "again"
-    proc = mipriv("run", "vpn", *SMOKE, f"hydra.run.dir={again}")
+    # in a process of its own: the same results from another process (hash seed, caches) too
+    proc = mipriv("run", "vpn", *SMOKE, f"hydra.run.dir={again}", subprocess_run=True)
     assert proc.returncode == 0, proc.stderr
     assert (again / "results.json").read_text() == (run_dir / "results.json").read_text()
 

@@ -143,7 +143,7 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
     cores, session 19), then `mipriv plot ant`, `audit` and `report`. In -m slow; the plain run is in
     the default suite (above)."""
     run_dir = tmp_path / "ant"
-    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}")
+    proc = mipriv("run", "ant", *SMOKE, "mi.grad_norm_ks=[1,2]", f"hydra.run.dir={run_dir}", subprocess_run=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     _, rows = _check_smoke_run(run_dir, "ant", (2, 10, 2))  # torso xy per step
     assert "lam" in rows[0]
@@ -171,7 +171,7 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
 @pytest.mark.slow
 def test_pusher_sweep_with_unconstrained_member(tmp_path):
     root = tmp_path / "sweep"
-    proc = mipriv("sweep", "pusher", "--eps", "0.01,inf", *SMOKE, f"hydra.sweep.dir={root}")
+    proc = mipriv("sweep", "pusher", "--eps", "0.01,inf", *SMOKE, f"hydra.sweep.dir={root}", subprocess_run=True)
     assert proc.returncode == 0, proc.stderr
     for member in ("eps=0.01_seed=0", "eps=inf_seed=0"):  # each member's own "final_update" (sweep.py)
         res = json.loads((root / member / "results.json").read_text())
