@@ -18,12 +18,19 @@ import shutil
 import tempfile
 
 _CACHE = None
+REAL_STDERR_FD = None  # this process's stderr outside pytest's capture (tests/test_cli.py's watchdog)
 
 
 def pytest_configure(config):
     """XLA level 0 (unless the caller's XLA_FLAGS choose a level); make (or, in an xdist worker or
-    under a caller's JAX_COMPILATION_CACHE_DIR, join) the cache."""
-    global _CACHE
+    under a caller's JAX_COMPILATION_CACHE_DIR, join) the cache; keep a copy of the real stderr."""
+    global _CACHE, REAL_STDERR_FD
+    capture = config.pluginmanager.getplugin("capturemanager")
+    if capture is not None:  # under -p no:capture fd 2 is the real stderr already
+        with capture.global_and_fixture_disabled():
+            REAL_STDERR_FD = os.dup(2)
+    else:
+        REAL_STDERR_FD = os.dup(2)
     from tests.xla_flags import with_level0
 
     os.environ["XLA_FLAGS"] = with_level0(os.environ.get("XLA_FLAGS", ""))  # before any JAX backend starts

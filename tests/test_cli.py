@@ -34,8 +34,9 @@ def mipriv(*args, cwd=None, env_extra=None, timeout=600, subprocess_run=False):
     process of its own: ``env_extra`` (XLA flags or a device count, which JAX reads once per process),
     a ``launcher`` override (importing submitit runs ``logging.config.dictConfig``, which closes every
     logging handler of the process, pytest's among them), or ``subprocess_run=True``. ``timeout``
-    applies to both (in this process: a stack dump and the end of the worker). A subprocess's JAX
-    start-up is ~3 s of CPU (~4-5 s under the suite's load), and the suite makes ~60 of these calls."""
+    applies to both (in this process: the call's output and stacks on the real stderr, then the end of
+    the worker: :func:`_arm_watchdog`). A subprocess's JAX start-up is ~3 s of CPU (~4-5 s under the
+    suite's load), and the suite makes ~60 of these calls."""
     if env_extra or subprocess_run or any("launcher" in str(a) for a in args):
         env = dict(os.environ, **(env_extra or {}))
         return subprocess.run(
@@ -75,32 +76,88 @@ class _FdText(io.TextIOBase):
 _FD_STREAMS = (_FdText(1), _FdText(2))
 
 
-def _main_in_process(argv: list[str], cwd, timeout: float) -> subprocess.CompletedProcess:
+# Python's own warning filters in a fresh process of a release build (the `warnings` docs, "Default
+# Warning Filter"); -W / PYTHONWARNINGS (sys.warnoptions) go on top, as the interpreter puts them.
+_FRESH_PROCESS_FILTERS = (
+    ("default", DeprecationWarning, "__main__"),
+    ("ignore", DeprecationWarning, ""),
+    ("ignore", PendingDeprecationWarning, ""),
+    ("ignore", ImportWarning, ""),
+    ("ignore", ResourceWarning, ""),
+)
+
+
+def _fresh_process_warnings() -> None:
+    """Inside ``warnings.catch_warnings()``: the filters of a fresh ``python -m mipriv`` (not pytest's),
+    with each warning written to ``sys.stderr`` as the interpreter writes it."""
+    import warnings
+
+    warnings.resetwarnings()
+    for action, category, module in _FRESH_PROCESS_FILTERS:
+        warnings.filterwarnings(action, category=category, module=module, append=True)
+    warnings._processoptions(sys.warnoptions)  # what the interpreter does with -W / PYTHONWARNINGS
+    warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: \
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
+def _arm_watchdog(timeout: float, argv: list[str], captured, real_stderr: int):
+    """Past ``timeout`` s: write the call's output so far and every thread's stack to the worker's real
+    stderr and end the worker (xdist reports it as crashed in that test), as a hung subprocess would
+    have failed its test. A Python timer, so that the output can be written; ``faulthandler``'s C
+    watchdog a minute later in case the timer never gets the GIL. Returns the timer (``cancel()``)."""
+    import faulthandler
+    import threading
+
+    def fire():
+        os.write(real_stderr, f"\n`mipriv {' '.join(argv)}` still running after {timeout:g} s in the test "
+                              f"process (tests/test_cli.py's mipriv timeout); its output so far:\n".encode())
+        for f in captured:
+            size = os.fstat(f.fileno()).st_size
+            os.write(real_stderr, os.pread(f.fileno(), min(size, 20_000), max(0, size - 20_000)))
+        faulthandler.dump_traceback(file=real_stderr, all_threads=True)
+        os._exit(1)
+
+    timer = threading.Timer(timeout, fire)
+    timer.daemon = True
+    timer.start()
+    faulthandler.dump_traceback_later(timeout + 60, exit=True, file=real_stderr)
+    return timer
+
+
+def _main_in_process(argv: list[str], cwd, timeout: float | None) -> subprocess.CompletedProcess:
     """``main(argv)`` with what a subprocess would isolate put back afterwards: the working directory
     and the SIGTERM handler (``main`` installs its own). Output is captured at file descriptors 1 and 2,
     with ``sys.stdout`` / ``sys.stderr`` writing to them unbuffered, so that what is written below
     Python (XLA, C++ logging) is in ``stdout`` / ``stderr`` too, in order, as from a subprocess; so are
-    Python warnings (shown as a fresh process would, not recorded by pytest) and WARNING log records
-    (Python's last-resort handler in a process without logging set up). A call that runs past
-    ``timeout`` dumps every thread's stack and ends the worker (``faulthandler``), as a hung subprocess
-    would have failed its test. An exception escaping ``main`` (``MIPRIV_DEBUG=1``) is raised after
-    its output has been written to the real stderr."""
+    Python warnings (under a fresh process's filters, not pytest's) and WARNING log records (Python's
+    last-resort handler in a process without logging set up). An exception escaping ``main``
+    (``MIPRIV_DEBUG=1``) is a traceback on stderr and exit status 1, as from ``python -m mipriv``; a
+    ``KeyboardInterrupt`` outside ``main`` is raised after the call's output has been written out. A call
+    that runs past ``timeout`` ends the worker with its output and stacks on the real stderr
+    (:func:`_arm_watchdog`)."""
+    import ctypes
     import faulthandler
     import logging
     import signal
     import tempfile
+    import traceback
     import warnings
+
+    from tests import conftest
 
     sys.stdout.flush()
     sys.stderr.flush()
-    saved_fds, saved_streams = (os.dup(1), os.dup(2)), (sys.stdout, sys.stderr)
+    saved_streams = (sys.stdout, sys.stderr)
     saved_term, saved_cwd = signal.getsignal(signal.SIGTERM), os.getcwd()
     log_handler = logging.StreamHandler(_FD_STREAMS[1])
     log_handler.setLevel(logging.WARNING)
-    escaped = None
+    escaped, timer = None, None
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
-        faulthandler.dump_traceback_later(timeout, exit=True, file=saved_fds[1])
+        saved_fds = (os.dup(1), os.dup(2))
         try:
+            if timeout is not None:  # conftest's copy of the real stderr: fd 2 is pytest's capture here
+                real_stderr = conftest.REAL_STDERR_FD if conftest.REAL_STDERR_FD is not None else saved_fds[1]
+                timer = _arm_watchdog(timeout, argv, (out, err), real_stderr)
             os.dup2(out.fileno(), 1)
             os.dup2(err.fileno(), 2)
             sys.stdout, sys.stderr = _FD_STREAMS
@@ -108,19 +165,26 @@ def _main_in_process(argv: list[str], cwd, timeout: float) -> subprocess.Complet
             if cwd is not None:
                 os.chdir(cwd)
             with warnings.catch_warnings():
-                warnings.simplefilter("default")
-                warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: \
-                    sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+                _fresh_process_warnings()
                 try:
                     code = main(argv)
                 except SystemExit as e:  # as the interpreter exits with it
                     code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
                     if not isinstance(e.code, int) and e.code is not None:
                         print(e.code, file=sys.stderr)
+                except Exception:  # as the interpreter reports an uncaught exception
+                    traceback.print_exc()
+                    code = 1
         except BaseException as e:
             escaped = e
         finally:
-            faulthandler.cancel_dump_traceback_later()
+            if timer is not None:
+                timer.cancel()
+                faulthandler.cancel_dump_traceback_later()
+            try:
+                ctypes.CDLL(None).fflush(None)  # C stdio buffers, into the capture files
+            except (OSError, AttributeError):
+                pass
             logging.getLogger().removeHandler(log_handler)
             sys.stdout, sys.stderr = saved_streams
             for fd, saved in zip((1, 2), saved_fds):
@@ -136,7 +200,34 @@ def _main_in_process(argv: list[str], cwd, timeout: float) -> subprocess.Complet
         sys.stdout.write(stdout)
         sys.stderr.write(stderr)
         raise escaped
-    return subprocess.CompletedProcess(["mipriv", *argv], code, stdout, stderr)
+    return subprocess.CompletedProcess(["mipriv", *argv], code & 0xFF, stdout, stderr)
+
+
+def test_in_process_calls_report_as_python_m_mipriv_would(monkeypatch, tmp_path):
+    """The helper itself (what the CLI tests' exit codes and stderr rest on): an exception escaping
+    ``main`` is a traceback and status 1; Python's default filters, not pytest's, decide which warnings
+    show (a DeprecationWarning outside ``__main__`` does not); C-level output written below Python is
+    captured; status is masked to 8 bits; the working directory comes back."""
+    import ctypes
+    import warnings
+
+    def failing(argv):
+        warnings.warn("deprecated here", DeprecationWarning)
+        warnings.warn("shown to the user", UserWarning)
+        print("to stdout")
+        ctypes.CDLL(None).printf(b"from C")  # in C stdio's buffer (unless PYTHONUNBUFFERED)
+        raise ValueError("boom")
+
+    here = os.getcwd()
+    monkeypatch.setattr(sys.modules[__name__], "main", failing)
+    proc = mipriv("anything", cwd=tmp_path)
+    assert proc.returncode == 1
+    assert proc.stdout == "to stdout\nfrom C"
+    assert "Traceback (most recent call last)" in proc.stderr and proc.stderr.rstrip().endswith("ValueError: boom")
+    assert "UserWarning: shown to the user" in proc.stderr and "deprecated here" not in proc.stderr
+    assert os.getcwd() == here
+    monkeypatch.setattr(sys.modules[__name__], "main", lambda argv: 256 + 3)
+    assert mipriv("anything").returncode == 3
 
 
 @pytest.fixture(scope="module")
