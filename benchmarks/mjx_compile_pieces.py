@@ -30,8 +30,10 @@ import os
 import sys
 import time
 
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository root
+from tests.xla_flags import with_level0  # noqa: E402  (the suite's level 0, the same flag)
+
+os.environ["XLA_FLAGS"] = with_level0(os.environ.get("XLA_FLAGS", ""))
 
 PIECES = ("step", "unroll_fwd", "unroll_grad")
 

@@ -13,6 +13,7 @@ default suite 774 s, against 1,040-1,060 s at the default level in session 20)."
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -25,11 +26,8 @@ def pytest_configure(config):
     """XLA level 0 (unless the caller's XLA_FLAGS choose a level); make (or, in an xdist worker or
     under a caller's JAX_COMPILATION_CACHE_DIR, join) the cache; keep a copy of the real stderr."""
     global _CACHE, REAL_STDERR_FD
-    capture = config.pluginmanager.getplugin("capturemanager")
-    if capture is not None:  # under -p no:capture fd 2 is the real stderr already
-        with capture.global_and_fixture_disabled():
-            REAL_STDERR_FD = os.dup(2)
-    else:
+    capture = config.pluginmanager.getplugin("capturemanager")  # None under -p no:capture: fd 2 is real
+    with capture.global_and_fixture_disabled() if capture is not None else contextlib.nullcontext():
         REAL_STDERR_FD = os.dup(2)
     from tests.xla_flags import with_level0
 

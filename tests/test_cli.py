@@ -169,9 +169,11 @@ def _main_in_process(argv: list[str], cwd, timeout: float | None) -> subprocess.
                 try:
                     code = main(argv)
                 except SystemExit as e:  # as the interpreter exits with it
-                    code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-                    if not isinstance(e.code, int) and e.code is not None:
+                    if e.code is None or isinstance(e.code, int):
+                        code = e.code or 0
+                    else:  # a message: printed, status 1
                         print(e.code, file=sys.stderr)
+                        code = 1
                 except Exception:  # as the interpreter reports an uncaught exception
                     traceback.print_exc()
                     code = 1
