@@ -94,6 +94,9 @@ class RoboticsEnvConfig:
     # pusher only: shared (both balls i.i.d. over Brax's region) | split (ball 0 on one side of the
     # goal, ball 1 on the other: the ball the arm goes to reveals u; mipriv/envs/robotics.py)
     ball_layout: str = "shared"
+    # false: the observation's u entry is always 0, so the agent is blind to u and its actions reveal
+    # nothing of it (I = 0 exactly): the reference for the reward a private policy can reach
+    observe_u: bool = True
 
 
 # ----------------------------------------------------------------------- other groups

@@ -390,3 +390,32 @@ def test_other_backends_differentiate(backend):
     for cls in (TurningAnt, MultiPusher):
         *_, g = _grads_both_u(cls(backend=backend))
         assert np.all(np.isfinite(g))
+
+
+def test_observe_u_false_hides_u_from_the_observation_only():
+    """env.observe_u=false (the u-blind reference): the observation's u entry is 0 at reset, after a
+    step and after an auto-reset, while u is still drawn per episode (and redrawn) in info["u"]; the
+    rest of the observation is the sighted env's, and the default env still shows u."""
+    env = EpisodeEnv(TurningAnt(backend="mjx", observe_u=False), horizon=2)
+    n, steps = 16, 3
+
+    def run(key):
+        s = jax.vmap(env.reset)(jax.random.split(key, n))
+        acts = jnp.zeros((steps, n, env.action_size))
+        s, (obs, u) = jax.lax.scan(lambda s, a: (lambda m: (m[0], (m[0].env.obs, m[1]["u"])))(jax.vmap(env.step)(s, a)),
+                                   s, acts)
+        return s.env.obs, obs, u, s.env.info["u"]
+
+    first, obs, u, u_last = (np.asarray(x) for x in jax.jit(run)(jax.random.PRNGKey(0)))
+    assert np.all(first[:, -1] == 0) and np.all(obs[..., -1] == 0)
+    assert 0 < u.mean() < 1 and np.any(u[0] != u_last)  # u drawn per env and redrawn at the auto-reset (t = 2)
+    sighted = TurningAnt(backend="mjx")
+    s0 = jax.jit(sighted.reset)(jax.random.PRNGKey(3))
+    blind0 = jax.jit(env.env.reset)(jax.random.PRNGKey(3))
+    np.testing.assert_array_equal(np.asarray(s0.obs[:-1]), np.asarray(blind0.obs[:-1]))
+    assert float(s0.obs[-1]) == float(s0.info["u"]) and float(blind0.obs[-1]) == 0.0
+    assert int(blind0.info["u"]) == int(s0.info["u"])
+    from mipriv.config import RoboticsEnvConfig
+    from mipriv.envs.robotics import make_robotics_env
+    assert make_robotics_env(RoboticsEnvConfig(kind="pusher", observe_u=False)).env.observe_u is False
+    assert make_robotics_env(RoboticsEnvConfig(kind="pusher")).env.observe_u is True

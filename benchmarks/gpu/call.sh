@@ -44,6 +44,10 @@
 #             (seeds 0-2: 0.005 +- 0.032 / 0.029 +- 0.051 at eps 0.001 / 0.01); side by side with PAR=1 and
 #             ant-LABEL jobs (below), two sweeps each trained 410 iterations in TL_ANT=460 (session 42, with
 #             EXTRA_t4='mi.grad_temperature=4' EXTRA_pe='mi.predictor_every=16': 210 / 280, compiles of 296-325 s)
+#   pusher-LABEL / ant-LABEL: a second sweep side by side (PAR=1) with EXTRA_LABEL's overrides after EXTRA's and
+#             its own budgets EPS_LABEL (default EPS), e.g. the u-blind reference (env.observe_u=false: the agent
+#             never sees u, so its MI is 0 and its reward is the most a private policy can be expected to reach):
+#             PAR=1 pusher-blind EXTRA_blind='env.observe_u=false mi.enabled=false' EPS_blind=inf
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules);
@@ -154,8 +158,8 @@ VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
 set -f  # no globbing of the overrides below (EXTRA='mi.k=[1]' stays as written)
 run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's overrides after $EXTRA's
-  local name=$1 job=${1%%-*} tl more=
-  if [ "$name" != "$job" ]; then local var=EXTRA_${name#*-}; more=${!var}; fi
+  local name=$1 job=${1%%-*} tl more= eps=$EPS
+  if [ "$name" != "$job" ]; then local var=EXTRA_${name#*-} evar=EPS_${name#*-}; more=${!var}; eps=${!evar:-$EPS}; fi
   case $job in
     pusher|ant) tl=$([ "$job" = ant ] && echo "${TL_ANT:-400}" || echo "${TL_PUSHER:-400}")
       if [ -n "${RESUME:-}" ] && [ -d "$RESUME/runs/$name" ]; then
@@ -164,7 +168,7 @@ run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's
       fi
       # --force: on a fresh machine no member's process can still be alive, even if one was killed
       # mid-run last time (its status still reads "running")
-      timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$EPS" ${RESUME:+--force} hydra.sweep.dir="$OUT/runs/$name" \
+      timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$eps" ${RESUME:+--force} hydra.sweep.dir="$OUT/runs/$name" \
         "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} $more ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;

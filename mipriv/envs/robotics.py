@@ -1,7 +1,10 @@
 """Robotics environments of paper section 5.5 on Brax: ``turning-ant`` and ``multi-pusher``.
 
 Both draw a sensitive bit u ~ Bernoulli(1/2) at every episode start, append it to the
-observation (last entry) and keep it in ``state.info["u"]``:
+observation (last entry) and keep it in ``state.info["u"]``. With ``observe_u=False``
+(``env.observe_u=false``) the last entry is always 0: the agent is blind to u, so its actions are
+independent of u and I(a_{1:t}; u) = 0 exactly (both layouts draw the balls independently of u).
+Such a policy is the reference a private policy can at best match: the most reward at no disclosure.
 
 - :class:`TurningAnt` (Brax's ``Ant``): the forward reward is the torso velocity along x
   when u = 1 and along y when u = 0 (healthy bonus and control cost as in Brax).
@@ -81,10 +84,15 @@ def _mjx_differentiable(sys, euler_damping: bool):
     return sys.tree_replace(opts)
 
 
-def _set_u(state: State, u) -> State:
+def _u_entry(u, observe_u: bool, dtype=jnp.float32) -> jax.Array:
+    """The observation's last entry: u, or 0 for an agent blind to u (``observe_u=False``)."""
+    return (u if observe_u else jnp.zeros_like(u)).astype(dtype)
+
+
+def _set_u(state: State, u, observe_u: bool = True) -> State:
     info = dict(state.info)
     info["u"] = u
-    return state.replace(obs=state.obs.at[-1].set(u.astype(state.obs.dtype)), info=info)
+    return state.replace(obs=state.obs.at[-1].set(_u_entry(u, observe_u, state.obs.dtype)), info=info)
 
 
 class _CpuCompatPhysics:
@@ -94,6 +102,7 @@ class _CpuCompatPhysics:
 
     rotation_barrier = False
     inline_cholesky = False
+    observe_u = True  # u in the observation's last entry (False: that entry is 0, the agent is blind to u)
 
     def _set_cpu_compat(self, backend: str, rotation: Optional[bool], cholesky: Optional[bool]) -> None:
         self.rotation_barrier = backend == "mjx" and resolve_rotation_barrier(rotation)
@@ -114,9 +123,10 @@ class TurningAnt(_CpuCompatPhysics, Ant):
     num_u = 2
 
     def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None,
-                 inline_cholesky: Optional[bool] = None, **kwargs):
+                 inline_cholesky: Optional[bool] = None, observe_u: bool = True, **kwargs):
         super().__init__(backend=backend, **kwargs)  # Brax's Ant already sets the MJX options above
         self.backend_name = backend
+        self.observe_u = bool(observe_u)
         self._set_cpu_compat(backend, rotation_barrier, inline_cholesky)
 
     def reset(self, rng: jax.Array) -> State:
@@ -124,7 +134,7 @@ class TurningAnt(_CpuCompatPhysics, Ant):
         state = super().reset(k_env)
         u = jax.random.bernoulli(k_u).astype(jnp.int32)
         state = state.replace(obs=jnp.concatenate([state.obs, jnp.zeros((1,), state.obs.dtype)]))
-        return _set_u(state, u)
+        return _set_u(state, u, self.observe_u)
 
     def step(self, state: State, action: jax.Array) -> State:
         u = state.info["u"]
@@ -135,7 +145,7 @@ class TurningAnt(_CpuCompatPhysics, Ant):
         metrics = dict(nxt.metrics)
         metrics["reward_forward"] = forward
         metrics["forward_reward"] = forward
-        obs = jnp.concatenate([nxt.obs, u.astype(nxt.obs.dtype)[None]])
+        obs = jnp.concatenate([nxt.obs, _u_entry(u, self.observe_u, nxt.obs.dtype)[None]])
         return nxt.replace(obs=obs, reward=reward, metrics=metrics)
 
     def positions(self, pipeline_state) -> jax.Array:
@@ -165,7 +175,8 @@ class MultiPusher(_CpuCompatPhysics, PipelineEnv):
     GOAL_XY = (0.45, -0.05)  # the goal body's world xy in multi_pusher.xml (reset leaves its slides at 0)
 
     def __init__(self, backend: str = "mjx", rotation_barrier: Optional[bool] = None,
-                 inline_cholesky: Optional[bool] = None, ball_layout: str = "shared", **kwargs):
+                 inline_cholesky: Optional[bool] = None, ball_layout: str = "shared", observe_u: bool = True,
+                 **kwargs):
         if ball_layout not in BALL_SIDES:
             raise UserError(f"env.ball_layout must be one of {tuple(BALL_SIDES)}, got {ball_layout!r}")
         self._sides = BALL_SIDES[ball_layout]
@@ -180,6 +191,7 @@ class MultiPusher(_CpuCompatPhysics, PipelineEnv):
         kwargs["n_frames"] = kwargs.get("n_frames", n_frames)
         super().__init__(sys=sys, backend=backend, **kwargs)
         self.backend_name = backend
+        self.observe_u = bool(observe_u)
         self._set_cpu_compat(backend, rotation_barrier, inline_cholesky)
         names = self.sys.link_names
         self._tips_arm_idx = names.index("r_wrist_flex_link")  # tips_arm is fused into it (as in Brax)
@@ -202,7 +214,7 @@ class MultiPusher(_CpuCompatPhysics, PipelineEnv):
         metrics = {"reward_dist": zero, "reward_ctrl": zero, "reward_near": zero}
         obs = jnp.concatenate([self._get_obs(pipeline_state), jnp.zeros((1,))])
         state = State(pipeline_state, obs, zero, zero, metrics, {"u": u})
-        return _set_u(state, u)
+        return _set_u(state, u, self.observe_u)
 
     def _x_i(self, pipeline_state):
         return pipeline_state.x.vmap().do(base.Transform.create(pos=self.sys.link.inertia.transform.pos))
@@ -218,7 +230,7 @@ class MultiPusher(_CpuCompatPhysics, PipelineEnv):
         reward_dist = -math.safe_norm(ball - x_i.pos[self._goal_idx])
         reward_ctrl = -jnp.square(scaled).sum()
         reward = reward_dist + 0.1 * reward_ctrl + 0.5 * reward_near
-        obs = jnp.concatenate([self._get_obs(pipeline_state), u.astype(jnp.float32)[None]])
+        obs = jnp.concatenate([self._get_obs(pipeline_state), _u_entry(u, self.observe_u)[None]])
         metrics = dict(state.metrics)
         metrics.update(reward_near=reward_near, reward_dist=reward_dist, reward_ctrl=reward_ctrl)
         return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward, metrics=metrics)
@@ -294,7 +306,7 @@ class EpisodeEnv:
         k_u, k_next = jax.random.split(es.key)
         u_new = jax.random.bernoulli(k_u).astype(jnp.int32)
         restart = _set_u(s.replace(pipeline_state=es.first, obs=es.first_obs, done=jnp.zeros_like(s.done),
-                                   reward=jnp.zeros_like(s.reward)), u_new)
+                                   reward=jnp.zeros_like(s.reward)), u_new, getattr(self.env, "observe_u", True))
         nxt = jax.tree.map(lambda a, b: jnp.where(done > 0, a, b), restart, s)
         trans = {"final_obs": s.obs, "reward": s.reward, "terminal": terminal, "truncated": truncated,
                  "done": done, "u": es.env.info["u"], "t": es.t}
@@ -313,12 +325,13 @@ ENV_CLASSES = {"ant": TurningAnt, "pusher": MultiPusher}
 
 def make_robotics_env(cfg) -> EpisodeEnv:
     """``cfg``: a RoboticsEnvConfig (kind ant | pusher, backend, horizon, rotation_barrier, inline_cholesky,
-    ball_layout)."""
+    ball_layout, observe_u)."""
     if cfg.backend not in BACKENDS:
         raise UserError(f"env.backend must be one of {BACKENDS}, got {cfg.backend!r}")
     if cfg.horizon < 1:
         raise UserError(f"env.horizon must be >= 1, got {cfg.horizon}")
     extra = {"ball_layout": str(getattr(cfg, "ball_layout", "shared"))} if cfg.kind == "pusher" else {}
     env = ENV_CLASSES[cfg.kind](backend=str(cfg.backend), rotation_barrier=getattr(cfg, "rotation_barrier", None),
-                                 inline_cholesky=getattr(cfg, "inline_cholesky", None), **extra)
+                                 inline_cholesky=getattr(cfg, "inline_cholesky", None),
+                                 observe_u=bool(getattr(cfg, "observe_u", True)), **extra)
     return EpisodeEnv(env, int(cfg.horizon))

@@ -16,7 +16,7 @@ build = robotics.build
 
 
 def paper_block(cfg, arm_labels) -> dict:
-    return robotics.paper_block(CLAIMS, arm_labels)
+    return robotics.paper_block(CLAIMS, arm_labels, cfg)
 
 
 def reference(cfg) -> dict:
@@ -28,7 +28,8 @@ def reference(cfg) -> dict:
 def arm_extras(cfg, env, algo, specs):
     """Where the torso goes, by u, over the logged evaluation episodes (``eval.log_episodes``):
     mean final displacement (x, y) and the median heading in degrees (0 = +x, 90 = +y) for u = 0
-    and u = 1. Moving along the active axis: headings ~90 apart; diagonally: both ~45."""
+    and u = 1. Moving along the active axis: headings ~90 apart; diagonally: both ~45. ``observes_u``:
+    whether the agent saw u (False for an ``env.observe_u=false`` reference run)."""
     import numpy as np
 
     extras = {}
@@ -40,7 +41,8 @@ def arm_extras(cfg, env, algo, specs):
                             "heading_deg": float(np.median(heading[us == u])) if (us == u).any() else None}
                  for u in (0, 1)}
         h0, h1 = per_u["u=0"]["heading_deg"], per_u["u=1"]["heading_deg"]
-        extras[label] = {"torso_by_u": per_u, "heading_gap_deg": None if h0 is None or h1 is None else abs(h0 - h1)}
+        extras[label] = {"torso_by_u": per_u, "heading_gap_deg": None if h0 is None or h1 is None else abs(h0 - h1),
+                         "observes_u": robotics.observes_u(cfg)}
     return extras, {}
 
 

@@ -17,7 +17,7 @@ build = robotics.build
 
 
 def paper_block(cfg, arm_labels) -> dict:
-    return robotics.paper_block(CLAIMS, arm_labels)
+    return robotics.paper_block(CLAIMS, arm_labels, cfg)
 
 
 def reference(cfg) -> dict:
@@ -56,8 +56,10 @@ def ball_motion(pos, u) -> dict:
 
 
 def arm_extras(cfg, env, algo, specs):
-    """``ball_motion`` of each arm over its logged evaluation episodes (``eval.log_episodes``)."""
-    return {label: {"ball_motion": ball_motion(x, u)} for label, (x, u) in robotics.logged_episodes(specs).items()}, {}
+    """``ball_motion`` of each arm over its logged evaluation episodes (``eval.log_episodes``), and
+    whether its agent saw u (``observes_u``; False for an ``env.observe_u=false`` reference run)."""
+    return {label: {"ball_motion": ball_motion(x, u), "observes_u": robotics.observes_u(cfg)}
+            for label, (x, u) in robotics.logged_episodes(specs).items()}, {}
 
 
 def figures(run_dir, out_dir):

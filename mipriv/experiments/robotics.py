@@ -37,7 +37,18 @@ def logged_episodes(specs) -> dict:
     return out
 
 
-def paper_block(claims: dict, arm_labels) -> dict:
+BLIND_NOTE = ("this run's agent is blind to u (env.observe_u=false): its actions are independent of u, so its MI is 0 "
+              "by construction; its reward is the reference a private policy can at best reach, not the paper's method")
+
+
+def paper_block(claims: dict, arm_labels, cfg=None) -> dict:
     block = {label: {"claim": claims[label]} for label in arm_labels if label in claims}
     block["note"] = PAPER_NOTE
+    if cfg is not None and not observes_u(cfg):
+        block["note"] = f"{PAPER_NOTE}; {BLIND_NOTE}"
     return block
+
+
+def observes_u(cfg) -> bool:
+    """Whether the agent's observation holds u (``env.observe_u``; False: a u-blind reference run)."""
+    return bool(getattr(cfg.env, "observe_u", True))
