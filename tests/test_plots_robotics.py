@@ -92,3 +92,55 @@ def test_plot_sweep_without_any_episodes_draws_figure_4_only(tmp_path, capsys):
     assert "robotics_mi_reward_ant.png" in names and "ant_qualitative.png" not in names
     err = capsys.readouterr().err
     assert "no panel for eps unconstr." in err and "no panel for eps 0.01" in err and "ant_qualitative: not drawn" in err
+
+
+def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys):
+    """`mipriv plot pusher --runs DIR` with a budget sweep and a newer u-blind sweep (env.observe_u=false)
+    under DIR: the figures are the budget sweep's (into its figures/), and Figure 4 gets the blind
+    policies' mean reward / MI as a reference (blind_reference); a folder of blind runs alone still plots."""
+    import os
+
+    from mipriv.plots import experiment_figures, observes_u, plot_command
+    from mipriv.plots.robotics import blind_reference
+    from mipriv.experiments import load_experiment
+
+    sweep = tmp_path / "runs" / "pusher"
+    for eps, reward, mi in ((0.01, -30.0, 0.2), (math.inf, -20.0, 0.69)):
+        d = _member(sweep, eps, 0, reward, mi, episodes=False)
+        res = json.loads((d / "results.json").read_text())
+        res["experiment"] = "pusher"
+        (d / "results.json").write_text(json.dumps(res))
+    (sweep / "sweep.json").write_text("{}")
+    blind_dirs = []
+    for seed, reward in ((0, -26.0), (1, -28.0)):
+        d = _member(tmp_path / "runs" / "blind", math.inf, seed, reward, 0.01, episodes=False)
+        res = json.loads((d / "results.json").read_text())
+        res["experiment"] = "pusher"
+        res["arms"]["eps=inf"]["observes_u"] = False
+        (d / "results.json").write_text(json.dumps(res))
+        os.utime(d / "results.json", (2e9, 2e9))  # newer than the budget sweep
+        blind_dirs.append(d)
+    assert not observes_u(blind_dirs[0]) and observes_u(sweep / "eps=inf_seed=0")
+    ref = blind_reference(blind_dirs)
+    assert ref == {"reward": pytest.approx(-27.0), "mi": pytest.approx(0.01), "policies": 2}
+    assert blind_reference([]) is None
+
+    seen = {}
+    module = load_experiment("pusher")
+
+    class Spy:
+        NAME = "pusher"
+
+        @staticmethod
+        def figures(run_dir, out_dir, references=()):
+            seen.update(run=run_dir, refs=sorted(references))
+            return module.figures(run_dir, out_dir, references)
+
+    from mipriv.plots import completed_runs
+    experiment_figures(Spy, completed_runs(tmp_path / "runs", "pusher"), tmp_path / "figs")
+    assert seen["run"].parent == sweep and seen["refs"] == sorted(blind_dirs)
+    assert plot_command("pusher", tmp_path / "runs") == 0
+    assert (sweep / "figures" / "robotics_mi_reward_pusher.png").stat().st_size > 0
+    assert not (tmp_path / "runs" / "blind" / "figures").exists()
+    experiment_figures(Spy, completed_runs(tmp_path / "runs" / "blind", "pusher"), tmp_path / "figs2")
+    assert seen["run"].parent == tmp_path / "runs" / "blind" and len(seen["refs"]) == 1

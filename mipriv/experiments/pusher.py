@@ -62,7 +62,8 @@ def arm_extras(cfg, env, algo, specs):
             for label, (x, u) in robotics.logged_episodes(specs).items()}, {}
 
 
-def figures(run_dir, out_dir):
+def figures(run_dir, out_dir, references=()):
+    """``references``: u-blind reference runs (``env.observe_u=false``) for Figure 4's line."""
     from mipriv.plots.robotics import plot_robotics
 
-    return plot_robotics(run_dir, out_dir, NAME)
+    return plot_robotics(run_dir, out_dir, NAME, references)

@@ -5,7 +5,9 @@
   (``mipriv sweep EXP --eps ...,inf``; the run given must be one of its members, as
   ``mipriv plot EXP --runs SWEEP_DIR`` picks), or from the arms of one run. For ant the
   "optimal private reward" line: the unconstrained policy's reward with its forward progress
-  scaled by 1/sqrt(2) (moving diagonally at the same speed).
+  scaled by 1/sqrt(2) (moving diagonally at the same speed). With u-blind reference runs
+  (``env.observe_u=false`` under the same ``--runs``): their measured reward (MI 0 by construction),
+  the most a private policy can be expected to reach, and their measured MI (the estimator's floor).
 - ``EXP_qualitative`` (Figure 3): ant, top-down torso paths coloured by u; pusher, the two
   balls' paths (active ball solid) and the fingertip, unconstrained vs the tightest budget.
 - ``grad_norm_horizon_EXP`` (appendix "Control of Variance"): the MI-term gradient norm during
@@ -97,7 +99,17 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
     return lines
 
 
-def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
+def blind_reference(references) -> dict | None:
+    """Mean reward / full-trajectory MI over the arms of u-blind reference runs (``env.observe_u=false``;
+    each arm a trained policy: one per seed), or None without any."""
+    arms = [arm for r in references for arm in json.loads((Path(r) / "results.json").read_text())["arms"].values()]
+    if not arms:
+        return None
+    return {"reward": float(np.mean([a["reward_mean"] for a in arms])), "mi": float(np.mean([a["mi_mean"] for a in arms])),
+            "policies": len(arms)}
+
+
+def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=()) -> list[Path]:
     plt, results, _ = figure_inputs(run_dir, out_dir, evaluation=False)
     members = sweep_members(results, Path(run_dir))
     by_eps: dict = {}
@@ -124,6 +136,12 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
                 continue
             axes[1].axhline(ref["value"], color=color, ls="--", label=f"optimal private reward, seed {ref['seed']}")
             axes[1].plot(*zip(*ref["rewards"]), color=color, ls=":", marker=".", label=f"reward, seed {ref['seed']}")
+    blind = blind_reference(references)
+    if blind is not None:
+        n = f" (mean of {blind['policies']})" if blind["policies"] > 1 else ""
+        axes[1].axhline(blind["reward"], color="tab:purple", ls="-.", label=f"u-blind policy{n}: MI 0 by construction")
+        axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
+        axes[0].legend(fontsize=8)
     axes[1].legend(fontsize=8)
     for ax in axes:
         ax.set_xticks(x, [_label_of(e) for e in order])
@@ -232,6 +250,8 @@ def plot_grad_norm(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
     return save_figure(fig, out_dir, f"grad_norm_horizon_{experiment}")
 
 
-def plot_robotics(run_dir: Path, out_dir: Path, experiment: str) -> list[Path]:
-    return [*plot_mi_reward(run_dir, out_dir, experiment), *plot_qualitative(run_dir, out_dir, experiment),
+def plot_robotics(run_dir: Path, out_dir: Path, experiment: str, references=()) -> list[Path]:
+    """Figure 4, the qualitative figure and the gradient-norm figure of ``run_dir`` (a sweep member or
+    a run); ``references``: u-blind reference runs for Figure 4's line (:func:`blind_reference`)."""
+    return [*plot_mi_reward(run_dir, out_dir, experiment, references), *plot_qualitative(run_dir, out_dir, experiment),
             *plot_grad_norm(run_dir, out_dir, experiment)]
