@@ -51,4 +51,4 @@ def paper_block(claims: dict, arm_labels, cfg=None) -> dict:
 
 def observes_u(cfg) -> bool:
     """Whether the agent's observation holds u (``env.observe_u``; False: a u-blind reference run)."""
-    return bool(getattr(cfg.env, "observe_u", True))
+    return bool(getattr(getattr(cfg, "env", None), "observe_u", True))
