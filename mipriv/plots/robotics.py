@@ -171,13 +171,13 @@ def plot_qualitative(run_dir: Path, out_dir: Path, experiment: str) -> list[Path
     panels = []  # (title, paths [E, T, P], u [E]): unconstrained, then the tightest budget
     loaded: dict = {}  # member dir -> _paths (a non-sweep run's arms share one evaluation.npz)
     for want in [math.inf] + finite[:1]:
-        for eps, label, _, mdir in members:  # the first member of that budget with its episodes
+        for eps, label, arm, mdir in members:  # the first member of that budget with its episodes
             if eps == want and mdir not in loaded:
                 loaded[mdir] = _paths(mdir)
             paths = loaded[mdir] if eps == want else None
             if paths is not None and label in paths:
                 x, u = paths[label]
-                title = f"{label} (eps {_label_of(eps)})"
+                title = f"{label} (eps {_label_of(eps)})" + ("" if arm.get("observes_u", True) else ", u-blind (env.observe_u=false)")
                 if experiment == "pusher":  # the claim in numbers: does the inactive ball move too?
                     from mipriv.experiments.pusher import ball_motion
 
