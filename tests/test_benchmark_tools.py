@@ -120,3 +120,37 @@ def test_spearman_and_kl_spikes_rank_the_big_moves_against_the_mi_gradient(tmp_p
     assert "approx_kl > 0.1: 2 iteration(s)" in out and "| 1 | 0.2 | 3 |" in out and "| 5 | 0.5 | 12 |" in out
     with pytest.raises(SystemExit, match="--spikes must be > 0"):
         run_curve.main([str(run), "--spikes", "0"])
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_privacy_frontier_measures_runs_against_the_blind_to_unconstrained_coin_flip(tmp_path, capsys):
+    """benchmarks/privacy_frontier.py: the chord from the u-blind policy (0, R_b) to the unconstrained one
+    (I_f, R_f) is what a private coin flip between them earns; a run's margin is its reward minus the
+    chord's at its MI (clipped at the ends), and a --blind run that saw u is refused."""
+    pf = _load("privacy_frontier")
+    blind, free = (0.0, -30.0), (0.7, -20.0)
+    assert pf.chord_margin((0.35, -25.0), blind, free) == pytest.approx(0.0)  # on the chord: a coin flip, p = 1/2
+    assert pf.chord_margin((0.07, -28.0), blind, free) == pytest.approx(1.0)
+    assert pf.chord_margin((-0.01, -31.0), blind, free) == pytest.approx(-1.0)  # below 0: against R_b
+    assert pf.chord_margin((0.9, -21.0), blind, free) == pytest.approx(-1.0)  # past I_f: against R_f
+
+    def run(name, reward, mi, observes_u=True):
+        d = tmp_path / name
+        d.mkdir()
+        arm = {"reward_mean": reward, "mi_mean": mi, **({} if observes_u else {"observes_u": False})}
+        (d / "results.json").write_text(json.dumps({"arms": {"a": arm}, "training": {"iterations": 300}}))
+        return str(d)
+
+    b, f, c = run("blind", -30.0, 0.0, observes_u=False), run("free", -20.0, 0.7), run("c", -28.0, 0.07)
+    out = tmp_path / "frontier.json"
+    assert pf.main(["--blind", b, "--free", f, "--runs", c, "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["runs"]
+    assert row["chord_margin"] == pytest.approx(1.0) and row["iterations"] == 300
+    assert pf.main(["--blind", f, "--free", f]) == 2  # a sighted run given as the blind reference
+    assert "saw u" in capsys.readouterr().err
