@@ -100,7 +100,7 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     policies' mean reward / MI as a reference (blind_reference); a folder of blind runs alone still plots."""
     import os
 
-    from mipriv.plots import experiment_figures, observes_u, plot_command
+    from mipriv.plots import experiment_figures, plot_command, run_observes_u
     from mipriv.plots.robotics import blind_reference
     from mipriv.experiments import load_experiment
 
@@ -120,7 +120,7 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
         (d / "results.json").write_text(json.dumps(res))
         os.utime(d / "results.json", (2e9, 2e9))  # newer than the budget sweep
         blind_dirs.append(d)
-    assert not observes_u(blind_dirs[0]) and observes_u(sweep / "eps=inf_seed=0")
+    assert not run_observes_u(blind_dirs[0]) and run_observes_u(sweep / "eps=inf_seed=0")
     ref = blind_reference(blind_dirs)
     assert ref == {"reward": pytest.approx(-27.0), "mi": pytest.approx(0.01), "policies": 2}
     assert blind_reference([]) is None
