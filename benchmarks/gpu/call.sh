@@ -48,6 +48,8 @@
 #             its own budgets EPS_LABEL (default EPS), e.g. the u-blind reference (env.observe_u=false: the agent
 #             never sees u, so its MI is 0 and its reward is the most a private policy can be expected to reach):
 #             PAR=1 pusher-blind EXTRA_blind='env.observe_u=false mi.enabled=false' EPS_blind=inf
+#             (session 48, CPU, split, the pusher's own sizes: blind reward -28.4 / -29.9 at 300 iterations on seeds 0 / 1,
+#             -26.3 at 600 on seed 0, both balls moved alike; the planned GPU call is in RESULTS.md, session 48)
 #   gradnorm  the ant experiment (unconstrained + eps 0.01) logging |dI_k/dphi| for k = 1, 5, 10, 20
 #             (appendix gradient-norm figure), TL_GRAD
 #   bench     bench_robotics.py: env stepping + our PPO with the MI term off / on (three MI schedules);
