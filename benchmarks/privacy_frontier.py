@@ -22,6 +22,9 @@ import json
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for a source checkout
+from mipriv.plots import run_observes_u  # noqa: E402  (the one test of a u-blind run)
+
 
 def arms_of(run: Path) -> list[dict]:
     """[{"run", "arm", "reward", "mi", "iterations", "observes_u"}] of a run directory's arms."""
@@ -54,30 +57,30 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     p.add_argument("--title", default="reward vs full-trajectory MI")
     args = p.parse_args(argv)
-    try:
-        blind_rows = [r for run in args.blind for r in arms_of(Path(run))]
-        free_rows = [r for run in args.free for r in arms_of(Path(run))]
-        runs = [(Path(run), r) for run in args.runs for r in arms_of(Path(run))]
-    except (OSError, KeyError, json.JSONDecodeError) as e:
-        print(f"privacy_frontier: cannot read a run's results.json: {e}", file=sys.stderr)
-        return 2
-    if any(r["observes_u"] for r in blind_rows):
-        print("privacy_frontier: a --blind run saw u (its arms lack observes_u: false)", file=sys.stderr)
-        return 2
     labels = args.labels or [Path(r).name for r in args.runs]
     if len(labels) != len(args.runs):
         print("privacy_frontier: give one --labels entry per --runs entry", file=sys.stderr)
         return 2
-    label_of = dict(zip(map(str, map(Path, args.runs)), labels))
+    try:
+        blind_rows = [r for run in args.blind for r in arms_of(Path(run))]
+        free_rows = [r for run in args.free for r in arms_of(Path(run))]
+        runs = [(label, r) for run, label in zip(args.runs, labels) for r in arms_of(Path(run))]
+        sighted = [run for run in args.blind if run_observes_u(Path(run))]
+    except (OSError, KeyError, json.JSONDecodeError) as e:
+        print(f"privacy_frontier: cannot read a run's results.json: {e}", file=sys.stderr)
+        return 2
+    if sighted:
+        print(f"privacy_frontier: --blind run {sighted[0]} saw u (its arms lack observes_u: false)", file=sys.stderr)
+        return 2
     blind, free = mean_point(blind_rows), mean_point(free_rows)
     rows = []
     print(f"blind (n={len(blind_rows)}): MI {blind[0]:.3f}, reward {blind[1]:.2f}; "
           f"unconstrained (n={len(free_rows)}): MI {free[0]:.3f}, reward {free[1]:.2f}")
     print(f"{'run':<48} {'iters':>5} {'full MI':>8} {'reward':>8} {'vs chord':>9}")
-    for run, r in runs:
+    for label, r in runs:
         m = chord_margin((r["mi"], r["reward"]), blind, free)
-        rows.append({**r, "label": label_of[str(run)], "chord_margin": m})
-        print(f"{label_of[str(run)][:48]:<48} {str(r['iterations'] or '-'):>5} {r['mi']:8.3f} {r['reward']:8.2f} {m:+9.2f}")
+        rows.append({**r, "label": label, "chord_margin": m})
+        print(f"{label[:48]:<48} {str(r['iterations'] or '-'):>5} {r['mi']:8.3f} {r['reward']:8.2f} {m:+9.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps({"blind": blind_rows, "free": free_rows, "runs": rows}, indent=1))
     if args.out:

@@ -100,7 +100,7 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     policies' mean reward / MI as a reference (blind_reference); a folder of blind runs alone still plots."""
     import os
 
-    from mipriv.plots import experiment_figures, plot_command, run_observes_u
+    from mipriv.plots import experiment_figures, figure_runs, plot_command, run_observes_u
     from mipriv.plots.robotics import blind_reference
     from mipriv.experiments import load_experiment
 
@@ -137,10 +137,10 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
             return module.figures(run_dir, out_dir, references)
 
     from mipriv.plots import completed_runs
-    experiment_figures(Spy, completed_runs(tmp_path / "runs", "pusher"), tmp_path / "figs")
+    experiment_figures(Spy, *figure_runs(completed_runs(tmp_path / "runs", "pusher")), tmp_path / "figs")
     assert seen["run"].parent == sweep and seen["refs"] == sorted(blind_dirs)
     assert plot_command("pusher", tmp_path / "runs") == 0
     assert (sweep / "figures" / "robotics_mi_reward_pusher.png").stat().st_size > 0
     assert not (tmp_path / "runs" / "blind" / "figures").exists()
-    experiment_figures(Spy, completed_runs(tmp_path / "runs" / "blind", "pusher"), tmp_path / "figs2")
+    experiment_figures(Spy, *figure_runs(completed_runs(tmp_path / "runs" / "blind", "pusher")), tmp_path / "figs2")
     assert seen["run"].parent == tmp_path / "runs" / "blind" and len(seen["refs"]) == 1

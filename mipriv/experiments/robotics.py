@@ -44,7 +44,7 @@ BLIND_NOTE = ("this run's agent is blind to u (env.observe_u=false): its actions
 def paper_block(claims: dict, arm_labels, cfg=None) -> dict:
     block = {label: {"claim": claims[label]} for label in arm_labels if label in claims}
     block["note"] = PAPER_NOTE
-    if cfg is not None and not observes_u(cfg):
+    if not observes_u(cfg):
         block["note"] = f"{PAPER_NOTE}; {BLIND_NOTE}"
     return block
 
