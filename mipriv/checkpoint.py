@@ -119,6 +119,33 @@ def load_checkpoint_leaf(run_dir: Path, leaf_path: str):
         return np.asarray(data[f"leaf_{paths.index(leaf_path):05d}"])
 
 
+def load_checkpoint_member_part(run_dir: Path, template, prefix: str, member: int = 0):
+    """Member ``member`` of the checkpoint's subtree at ``prefix`` (a top-level field's keystr, e.g.
+    ``.policy_params``), with the structure, shapes and dtypes of ``template`` (one member's, unstacked):
+    what ``train.init_from`` starts a new run with. A missing or corrupted checkpoint, or one whose
+    subtree differs from ``template``, raises UserError (one line)."""
+    marker, path = _verified_checkpoint(run_dir, f"{run_dir} has no complete checkpoint")
+    stored = {leaf["path"]: i for i, leaf in enumerate(marker["leaves"])}
+    leaves_with_paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+    expected = [prefix + jax.tree_util.keystr(p) for p, _ in leaves_with_paths]
+    have = [p for p in stored if p.startswith(prefix)]
+    if sorted(have) != sorted(expected):
+        raise UserError(f"checkpoint {path} does not match this run's {prefix.lstrip('.')} "
+                        f"({structure_difference(have, expected)})")
+    leaves = []
+    with np.load(path, allow_pickle=False) as data:
+        for want, (p, ref) in zip(expected, leaves_with_paths):
+            arr = data[f"leaf_{stored[want]:05d}"]
+            if arr.ndim == 0 or not 0 <= member < arr.shape[0]:
+                raise UserError(f"checkpoint {path} has no member {member} at {want}")
+            arr = arr[member]
+            if arr.shape != np.shape(ref) or arr.dtype != np.asarray(ref).dtype:
+                raise UserError(f"checkpoint {path} does not match this run's configuration at {want} "
+                                f"(shape {list(arr.shape)} there, {list(np.shape(ref))} here)")
+            leaves.append(arr)
+    return jax.tree_util.tree_unflatten(treedef, leaves), int(marker["iteration"]), marker.get("meta", {})
+
+
 def checkpoint_members(run_dir: Path) -> list[str]:
     """Labels ("LABEL seed S") of the members stacked in the run's checkpoint ("member i" when its
     meta does not name them); UserError when there is no readable checkpoint marker."""

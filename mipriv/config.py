@@ -124,6 +124,10 @@ class TrainConfig:
     # chunk ends past it, the run checkpoints, evaluates and writes its results for the iterations done
     # (results.json "training" says how many); `mipriv run --resume` / the sweep continue it
     time_limit_s: float = 0.0
+    # a run directory whose checkpointed policy and value networks (its first member's) start every
+    # member of this run, in place of a random init (MI-PPO; e.g. a u-blind run, env.observe_u=false,
+    # which then starts acting exactly as it did: mipriv.algorithms.mi_ppo.MIPPO.warm_start)
+    init_from: Optional[str] = None
 
 
 @dataclass

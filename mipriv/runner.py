@@ -39,10 +39,12 @@ from omegaconf import OmegaConf
 
 from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError, warn
-from mipriv.checkpoint import checkpoint_iteration, checkpoint_leaf_paths, load_checkpoint, save_checkpoint, write_npz_atomic
+from mipriv.checkpoint import (checkpoint_iteration, checkpoint_leaf_paths, checkpoint_members, load_checkpoint,
+                               load_checkpoint_member_part, save_checkpoint, write_npz_atomic)
 from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
+INIT_FROM = "init_from.json"  # train.init_from: the networks a run started from (mipriv.runner.warm_start)
 # what an arm's policy and its "mi_mean" are, unless the algorithm says otherwise (METHOD / MI_QUANTITY)
 DEFAULT_METHOD = "ours (model-based MI policy gradient)"
 DEFAULT_MI_QUANTITY = "mean I(a_t;u_t)"
@@ -323,6 +325,37 @@ def restore_first_member(run_dir, cfg, algo, keep_env: bool):
     return first(state), first(members), arm.get("label") or name, int(iteration)
 
 
+def warm_start(state, cfg, algo):
+    """``train.init_from=RUN``: ``state`` (the members' stacked initial state) with the fields that
+    ``algo.warm_start_fields`` names (MI-PPO's policy and value networks) taken from the first member
+    of RUN's checkpoint, through ``algo.warm_start`` (which adapts a u-blind source), for every member.
+    Returns (state, {"run", "member", "iteration", "observes_u"}) for results.json; UserError (one
+    line) for a source that is not a checkpointed run of the same experiment and network sizes."""
+    src = Path(str(cfg.train.init_from))
+    if not hasattr(algo, "warm_start"):
+        raise UserError(f"train.init_from: {cfg.name} ({type(algo).__name__}) cannot start from another run's networks")
+    if not (src / "config.yaml").is_file():
+        raise UserError(f"train.init_from={src}: not a run directory (no config.yaml)")
+    try:
+        src_cfg = OmegaConf.load(src / "config.yaml")
+    except Exception as e:
+        raise UserError(f"train.init_from={src}: config.yaml cannot be read: {type(e).__name__}") from None
+    if str(src_cfg.get("name")) != str(cfg.name):
+        raise UserError(f"train.init_from={src} is a {src_cfg.get('name')!r} run, not {cfg.name!r}")
+    if checkpoint_iteration(src) is None:
+        raise UserError(f"train.init_from={src} has no complete checkpoint (run it with checkpoint_every > 0)")
+    first = lambda tree: jax.tree.map(lambda x: x[0], tree)
+    parts, iteration = {}, None
+    for f in algo.warm_start_fields:
+        parts[f], iteration, _ = load_checkpoint_member_part(src, first(getattr(state, f)), f".{f}", 0)
+    observes_u = bool(src_cfg.get("env", {}).get("observe_u", True))
+    started = algo.warm_start(parts, observes_u)
+    n = np.asarray(state.iteration).shape[0]
+    stacked = {f: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n, *np.shape(x))), v) for f, v in started.items()}
+    info = {"run": str(src), "member": checkpoint_members(src)[0], "iteration": iteration, "observes_u": observes_u}
+    return state.replace(**stacked), info
+
+
 def missing_late_fields(run_dir, algo) -> tuple:
     """The state fields added to ``algo``'s state after some checkpoints were written
     (``algo.late_fields``, e.g. MI-PPO's held MI gradient) that ``run_dir``'s checkpoint lacks: a
@@ -420,6 +453,17 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
 
     t0 = time.time()
     state = init(members)
+    started_from = None
+    if cfg.train.get("init_from") and any(out.resume_iteration is None for out in outs):
+        state, started_from = warm_start(state, cfg, algo)  # (resumed members are restored below)
+        blind = "" if started_from["observes_u"] else " (u-blind: its weights on u zeroed)"
+        print(f"[{name}] train.init_from: policy and value of {started_from['run']}'s {started_from['member']} "
+              f"at iteration {started_from['iteration']}{blind}", file=sys.stderr, flush=True)
+        for out in outs:  # what a resume of this run reports (the source may be gone by then)
+            write_json_atomic(out.dir / INIT_FROM, started_from)
+    elif cfg.train.get("init_from"):
+        recorded = outs[0].dir / INIT_FROM
+        started_from = json.loads(recorded.read_text()) if recorded.is_file() else {"run": str(cfg.train.init_from)}
     for out in outs:
         if out.resume_iteration is not None:
             mine = _gather(state, index[id(out)])
@@ -530,13 +574,17 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
         spec.out.mcap.log_trajectories(spec.label, spec.seed, ev["trajectories"], algo.epochs)
         spec.out.rerun.log_trajectories(spec.label, spec.seed, ev["trajectories"])
     return {"compile_s": compile_s, "train_s": train_s, "eval_s": eval_s, "devices": len(devices),
-            "iterations": int(np.min(np.asarray(state.iteration))), "epochs": int(algo.epochs), "time_limited": stopped}
+            "iterations": int(np.min(np.asarray(state.iteration))), "epochs": int(algo.epochs), "time_limited": stopped,
+            "init_from": started_from}
 
 
 def training_block(timing: dict) -> dict:
     """results.json "training": how much of ``train.epochs`` the reported policies trained for."""
-    return {"iterations": timing["iterations"], "epochs": timing["epochs"],
-            "stopped_by": "train.time_limit_s" if timing["time_limited"] else None}
+    block = {"iterations": timing["iterations"], "epochs": timing["epochs"],
+             "stopped_by": "train.time_limit_s" if timing["time_limited"] else None}
+    if timing.get("init_from"):  # train.init_from: the networks it started from
+        block["init_from"] = timing["init_from"]
+    return block
 
 
 def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, last: int = 10) -> dict | None:

@@ -1024,3 +1024,72 @@ def test_evaluation_episodes_in_slices_match_one_program():
     assert not np.allclose(np.asarray(seq[0][0]), np.asarray(seq[0][1]))  # two members, two policies
     for a, b in zip(jax.tree.leaves(seq), jax.tree.leaves(vec)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+
+
+def test_init_from_a_u_blind_run_starts_acting_exactly_as_it_did_then_learns_to_use_u(tmp_path):
+    """train.init_from (mipriv.runner.warm_start, MIPPO.warm_start): a sighted run started from a u-blind
+    run's checkpoint has the blind policy's and value's outputs on every observation, whatever its u
+    entry (the first layers' u weights zeroed, the normaliser's u statistics Bernoulli(1/2)'s: the blind
+    run's variance there is ~0, which would otherwise turn u = 1 into an input of 10); the predictor,
+    optimiser, PID and iteration are the fresh run's; training then moves the u weights off zero.
+    Sources it cannot use are refused in one line."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.checkpoint import save_checkpoint
+    from mipriv.errors import UserError
+    from mipriv.runner import checkpointed_part, warm_start
+
+    members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(), toy_member(eps=0.01, dual_lr=0.1))
+    cfg = toy_config(**{"mi.enabled": False})
+    blind = MIPPO(EpisodeEnv(ToyTurning(observe_u=False), 8), cfg)
+    trained = jax.jit(jax.vmap(blind.run_chunk))(jax.jit(jax.vmap(blind.init))(members), members)[0]
+    assert float(trained.policy_params["norm"]["var"][0, -1]) < 1e-6  # the u entry was always 0
+    src = tmp_path / "blind"
+    src.mkdir()
+    save_checkpoint(src, checkpointed_part(trained, ("env_state",)), 3, {"members": [
+        {"label": "unconstrained", "seed": 0}, {"label": "other", "seed": 1}]})
+    OmegaConf.save(OmegaConf.merge(cfg, {"env": {"observe_u": False}}), src / "config.yaml")
+
+    sighted = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"train.init_from": str(src)}))
+    fresh = jax.jit(jax.vmap(sighted.init))(members)
+    state, info = warm_start(fresh, sighted.cfg, sighted)
+    assert info == {"run": str(src), "member": "unconstrained seed 0", "iteration": 3, "observes_u": False}
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, 5))
+    with_u = lambda u: obs.at[:, -1].set(u)
+    take = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
+    ref_p, ref_v = take(trained.policy_params, 0), take(trained.critic_params, 0)
+    expect = blind.dist(ref_p["net"], ref_p["norm"], with_u(0.0))
+    for i in range(2):  # every member starts from the source's first
+        p, v = take(state.policy_params, i), take(state.critic_params, i)
+        for u in (0.0, 1.0):
+            for got, want in zip(sighted.dist(p["net"], p["norm"], with_u(u)), expect):
+                np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(np.asarray(sighted.value(v, p["norm"], with_u(u))),
+                                       np.asarray(blind.value(ref_v, ref_p["norm"], with_u(0.0))), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(p["norm"]["mean"][-1]), 0.5)
+        np.testing.assert_allclose(np.asarray(p["norm"]["var"][-1]), 0.25)
+        np.testing.assert_array_equal(np.asarray(p["norm"]["mean"][:-1]), np.asarray(ref_p["norm"]["mean"][:-1]))
+    for a, b in zip(jax.tree.leaves(state.replace(policy_params=None, critic_params=None)),
+                    jax.tree.leaves(fresh.replace(policy_params=None, critic_params=None)), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # without the zeroing, u = 1 would reach the blind net as a clipped input of 10
+    assert np.asarray(trained.policy_params["net"]["params"]["Dense_0"]["kernel"][0, -1]).any()
+    after = jax.jit(jax.vmap(sighted.run_chunk))(state, members)[0]
+    assert np.abs(np.asarray(after.policy_params["net"]["params"]["Dense_0"]["kernel"][:, -1])).min() > 0
+
+    # a sighted source into a sighted run: copied unchanged
+    OmegaConf.save(cfg, src / "config.yaml")
+    same, info = warm_start(fresh, sighted.cfg, sighted)
+    assert info["observes_u"] is True
+    np.testing.assert_array_equal(np.asarray(same.policy_params["norm"]["var"][1]),
+                                  np.asarray(trained.policy_params["norm"]["var"][0]))
+    with pytest.raises(UserError, match="source run saw u and this one is u-blind"):
+        warm_start(fresh, sighted.cfg, MIPPO(EpisodeEnv(ToyTurning(observe_u=False), 8), sighted.cfg))
+    bigger = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"train.init_from": str(src), "ppo.hidden": [32]}))
+    with pytest.raises(UserError, match=r"does not match this run's configuration at \.policy_params.*shape"):
+        warm_start(jax.jit(jax.vmap(bigger.init))(members), bigger.cfg, bigger)
+    for where, message in ((tmp_path / "nowhere", "not a run directory"), (tmp_path, "not a run directory")):
+        with pytest.raises(UserError, match=message):
+            warm_start(fresh, toy_config(**{"train.init_from": str(where)}), sighted)
+    OmegaConf.save(OmegaConf.merge(cfg, {"name": "pusher"}), src / "config.yaml")
+    with pytest.raises(UserError, match="is a 'pusher' run, not 'ant'"):
+        warm_start(fresh, sighted.cfg, sighted)

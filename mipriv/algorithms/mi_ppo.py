@@ -62,6 +62,7 @@ import jaxlib
 import optax
 
 from mipriv.algorithms.score_pg import global_norm, scan_iterations
+from mipriv.errors import UserError
 from mipriv.estimators.predictor import (CausalTransformerPredictor, FittedPredictor, fit_predictor, heldout_mi,
                                         predictor_nll, reading_mi_per_t)
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, with_prefix
@@ -338,6 +339,34 @@ class MIPPO:
             mi_held=jax.tree.map(jnp.zeros_like, net),
             mi_last={"mi": jnp.zeros(()), "grad_norm": jnp.zeros(())},
         )
+
+    # ------------------------------------------------------------ warm start
+    warm_start_fields = ("policy_params", "critic_params")
+
+    def warm_start(self, parts: dict, source_observes_u: bool) -> dict:
+        """``train.init_from``: the policy (with its observation normaliser) and value networks of
+        another run, ``parts`` = {"policy_params", "critic_params"} (one member's), as this run's
+        start; the predictor, optimiser, PID and environments start afresh.
+
+        From a u-blind run (``env.observe_u=false``: the observation's last entry was always 0, so its
+        first layers' weights on it never trained and its normaliser's variance there is ~0) into one
+        that sees u: those weights are zeroed and the normaliser's u statistics set to u ~ Bernoulli(1/2)'s
+        (mean 1/2, variance 1/4, as EpisodeEnv draws it), so the started policy and value act exactly as
+        the blind ones did on every observation (I(a; u) = 0 at the start) and u enters only as training
+        moves those weights off zero: a constrained run then starts on the private side of its budget.
+        """
+        sees_u = bool(getattr(self.env.env, "observe_u", True))
+        policy, critic = parts["policy_params"], parts["critic_params"]
+        if source_observes_u and not sees_u:
+            raise UserError("train.init_from: the source run saw u and this one is u-blind "
+                            "(env.observe_u=false): its policy would act as for u = 0 in every episode")
+        if source_observes_u == sees_u:
+            return {"policy_params": policy, "critic_params": critic}
+        norm = dict(policy["norm"])
+        norm["mean"] = jnp.asarray(norm["mean"]).at[-1].set(0.5)
+        norm["var"] = jnp.asarray(norm["var"]).at[-1].set(0.25)
+        return {"policy_params": {"net": zero_last_input(policy["net"]), "norm": norm},
+                "critic_params": zero_last_input(critic)}
 
     # ----------------------------------------------------------------- rollout
     def collect(self, params, vparams, env_state, key):
@@ -767,6 +796,15 @@ class MIPPO:
                 "forward": fwd[:keep],  # ant: the forward reward term (velocity along the active axis)
             },
         }
+
+
+def zero_last_input(params: dict) -> dict:
+    """A SwishMLP's parameters with its first layer's weights on the last input entry (u) zeroed."""
+    layers = dict(params["params"])
+    first = dict(layers["Dense_0"])
+    first["kernel"] = jnp.asarray(first["kernel"]).at[-1].set(0.0)
+    layers["Dense_0"] = first
+    return {**params, "params": layers}
 
 
 def clip_global_norm(tree, norm, max_norm: float):

@@ -27,8 +27,9 @@ class ToyTurning:
     observation_size = 5
     dt = 0.1
 
-    def __init__(self, fall: float = 1e9):
+    def __init__(self, fall: float = 1e9, observe_u: bool = True):
         self.fall = fall
+        self.observe_u = bool(observe_u)  # False: the last observation entry is 0 (env.observe_u)
 
     def reset(self, rng, start=None):
         k_u, k_p = jax.random.split(rng)
@@ -38,7 +39,7 @@ class ToyTurning:
         return State(ps, self._obs(ps, u), jnp.zeros(()), jnp.zeros(()), {"reward_forward": jnp.zeros(())}, {"u": u})
 
     def _obs(self, ps, u):
-        return jnp.concatenate([ps["pos"], ps["vel"], u.astype(jnp.float32)[None]])
+        return jnp.concatenate([ps["pos"], ps["vel"], (u if self.observe_u else 0 * u).astype(jnp.float32)[None]])
 
     def step(self, s, a):
         u = s.info["u"]
