@@ -101,7 +101,7 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     import os
 
     from mipriv.plots import experiment_figures, figure_runs, plot_command, run_observes_u
-    from mipriv.plots.robotics import blind_reference
+    from mipriv.plots.robotics import blind_reference, iterations_text
     from mipriv.experiments import load_experiment
 
     sweep = tmp_path / "runs" / "pusher"
@@ -117,12 +117,14 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
         res = json.loads((d / "results.json").read_text())
         res["experiment"] = "pusher"
         res["arms"]["eps=inf"]["observes_u"] = False
+        res["training"] = {"iterations": 300 * (seed + 1), "epochs": 600, "stopped_by": None}
         (d / "results.json").write_text(json.dumps(res))
         os.utime(d / "results.json", (2e9, 2e9))  # newer than the budget sweep
         blind_dirs.append(d)
     assert not run_observes_u(blind_dirs[0]) and run_observes_u(sweep / "eps=inf_seed=0")
     ref = blind_reference(blind_dirs)
-    assert ref == {"reward": pytest.approx(-27.0), "mi": pytest.approx(0.01), "policies": 2}
+    assert ref == {"reward": pytest.approx(-27.0), "mi": pytest.approx(0.01), "policies": 2, "iterations": [300, 600]}
+    assert iterations_text(ref["iterations"]) == ", 300-600 iterations" and iterations_text([]) == ""
     assert blind_reference([]) is None
 
     seen = {}

@@ -102,11 +102,21 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
 def blind_reference(references) -> dict | None:
     """Mean reward / full-trajectory MI over the arms of u-blind reference runs (``env.observe_u=false``;
     each arm a trained policy: one per seed), or None without any."""
-    arms = [arm for r in references for arm in json.loads((Path(r) / "results.json").read_text())["arms"].values()]
+    results = [json.loads((Path(r) / "results.json").read_text()) for r in references]
+    arms = [arm for res in results for arm in res["arms"].values()]
     if not arms:
         return None
+    iterations = sorted({int(res["training"]["iterations"]) for res in results if res.get("training")})
     return {"reward": float(np.mean([a["reward_mean"] for a in arms])), "mi": float(np.mean([a["mi_mean"] for a in arms])),
-            "policies": len(arms)}
+            "policies": len(arms), "iterations": iterations}
+
+
+def iterations_text(iterations: list) -> str:
+    """", 305 iterations" / ", 300-600 iterations" for a legend; "" when unknown."""
+    if not iterations:
+        return ""
+    span = f"{iterations[0]}" if len(iterations) == 1 else f"{iterations[0]}-{iterations[-1]}"
+    return f", {span} iterations"
 
 
 def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=()) -> list[Path]:
@@ -139,7 +149,9 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
     blind = blind_reference(references)
     if blind is not None:
         n = f" (mean of {blind['policies']})" if blind["policies"] > 1 else ""
-        axes[1].axhline(blind["reward"], color="tab:purple", ls="-.", label=f"u-blind policy{n}: MI 0 by construction")
+        trained = iterations_text(blind["iterations"])  # compare at like lengths: a blind run trained longer earns more
+        axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
+                        label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
         axes[0].legend(fontsize=8)
     axes[1].legend(fontsize=8)
