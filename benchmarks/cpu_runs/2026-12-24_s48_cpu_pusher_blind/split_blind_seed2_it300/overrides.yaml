@@ -1,0 +1,11 @@
+- mi.enabled=false
+- ~arms.constrained
+- env.ball_layout=split
+- env.observe_u=false
+- seed=2
+- train.epochs=300
+- train.time_limit_s=6000
+- train.log_every=10
+- checkpoint_every=50
+- eval.episodes=1024
+- hydra.run.dir=/work/cpu_blind/split_blind_seed2_it300
