@@ -164,7 +164,9 @@ class LagrangeConfig:
 
     dual_lr: float = 0.05  # step size of projected dual ascent on lambda (0.5 over-shoots: eps=0 seeds then stall at 6.25)
     dual_every: int = 1  # iterations between dual steps
-    lam_init: float = 0.0  # initial lambda of budget (eps) arms
+    # initial lambda of budget (eps) arms: every member of a sweep, and each budget arm of a run whose
+    # arms.NAME.lam is left at 0 (an arm's own non-zero lam wins)
+    lam_init: float = 0.0
     lam_max: float = 100.0  # cap for dual ascent
     # estimate of I(a_t;u_t) the dual step compares to eps: plug-in on the batch,
     # with the Miller-Madow bias correction (plugin_mm) or without (plugin); with the
@@ -511,6 +513,8 @@ def selected_arms(cfg) -> Dict[str, dict]:
         label = arm.label or key
         lam = _vector(arm.lam, horizon, f"arms.{key}.lam")
         eps = None if arm.eps is None else _vector(arm.eps, horizon, f"arms.{key}.eps")
+        if eps is not None and not any(lam) and cfg.lagrange.lam_init:  # as a sweep's members start
+            lam = [float(cfg.lagrange.lam_init)] * horizon
         arms[label] = {"key": key, "lam": lam, "eps": eps}
     return arms
 

@@ -849,6 +849,10 @@ def results_table(results: dict) -> str:
     elif training.get("stopped_by"):
         lines.append(f"PARTIAL: trained {training['iterations']} of {training['epochs']} iterations "
                      f"(stopped by {training['stopped_by']})")
+    start = training.get("init_from")
+    if start:  # train.init_from: these iterations came after the source's
+        at = f" ({start['member']}, iteration {start['iteration']})" if "iteration" in start else ""
+        lines.append(f"STARTED FROM: {start['run']}{at}" + ("" if start.get("observes_u", True) else ", a u-blind policy"))
     for text in (results.get("final_update") or {}).get("warnings", []):
         lines.append(f"WARNING: {text}")
     if any("mi_per_t_training_predictor" in a for a in results["arms"].values()):

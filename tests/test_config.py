@@ -79,3 +79,14 @@ def test_validation_rejects_bad_values(override, fragment, experiment):
 def test_robotics_predictor_precision_accepts_the_named_precisions():
     for name in ("default", "high", "highest"):
         validate(compose_config("ant", [f"mi.predictor_precision={name}"])[0])
+
+
+def test_lagrange_lam_init_starts_a_runs_budget_arms_as_it_starts_a_sweeps_members():
+    """`mipriv run EXP lagrange.lam_init=X`: budget (eps) arms left at lam 0 start at X (it used to be
+    read by sweeps only, so a run ignored it silently); fixed-lambda arms and an arm's own lam are kept."""
+    cfg, _, _ = compose_config("pusher", ["lagrange.lam_init=10"])
+    arms = selected_arms(cfg)
+    assert arms["constrained"]["lam"] == [10.0] * 100 and arms["unconstrained"]["lam"] == [0.0] * 100
+    cfg, _, _ = compose_config("pusher", ["lagrange.lam_init=10", "arms.constrained.lam=[2.0]"])
+    assert selected_arms(cfg)["constrained"]["lam"] == [2.0] * 100
+    assert selected_arms(compose_config("pusher", [])[0])["constrained"]["lam"] == [0.0] * 100

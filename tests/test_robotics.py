@@ -1036,7 +1036,7 @@ def test_init_from_a_u_blind_run_starts_acting_exactly_as_it_did_then_learns_to_
     from mipriv.algorithms.mi_ppo import MIPPO
     from mipriv.checkpoint import save_checkpoint
     from mipriv.errors import UserError
-    from mipriv.runner import checkpointed_part, warm_start
+    from mipriv.runner import checkpointed_part, training_block, warm_start
 
     members = jax.tree.map(lambda *m: jnp.stack(m), toy_member(), toy_member(eps=0.01, dual_lr=0.1))
     cfg = toy_config(**{"mi.enabled": False})
@@ -1053,6 +1053,8 @@ def test_init_from_a_u_blind_run_starts_acting_exactly_as_it_did_then_learns_to_
     fresh = jax.jit(jax.vmap(sighted.init))(members)
     state, info = warm_start(fresh, sighted.cfg, sighted)
     assert info == {"run": str(src), "member": "unconstrained seed 0", "iteration": 3, "observes_u": False}
+    assert training_block({"iterations": 2, "epochs": 2, "time_limited": False, "init_from": info})["init_from"] == info
+    assert "init_from" not in training_block({"iterations": 2, "epochs": 2, "time_limited": False, "init_from": None})
     obs = jax.random.normal(jax.random.PRNGKey(1), (64, 5))
     with_u = lambda u: obs.at[:, -1].set(u)
     take = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
