@@ -117,6 +117,10 @@ def _setup(experiment: str, overrides: list[str]):
     cfg, run_dir, sweep_dir = compose_config(experiment, overrides)
     validate(cfg)
     env, algo = module.build(cfg)
+    if cfg.train.get("init_from"):  # a bad source fails here, before a run directory is made
+        from mipriv.runner import init_source
+
+        init_source(cfg, algo)
     return module, cfg, env, algo, run_dir, sweep_dir
 
 

@@ -325,12 +325,10 @@ def restore_first_member(run_dir, cfg, algo, keep_env: bool):
     return first(state), first(members), arm.get("label") or name, int(iteration)
 
 
-def warm_start(state, cfg, algo):
-    """``train.init_from=RUN``: ``state`` (the members' stacked initial state) with the fields that
-    ``algo.warm_start_fields`` names (MI-PPO's policy and value networks) taken from the first member
-    of RUN's checkpoint, through ``algo.warm_start`` (which adapts a u-blind source), for every member.
-    Returns (state, {"run", "member", "iteration", "observes_u"}) for results.json; UserError (one
-    line) for a source that is not a checkpointed run of the same experiment and network sizes."""
+def init_source(cfg, algo):
+    """``train.init_from``'s run directory and its config, checked (before anything is built or
+    trained): UserError (one line) unless it is a checkpointed run of the same experiment and ``algo``
+    can start from it."""
     src = Path(str(cfg.train.init_from))
     if not hasattr(algo, "warm_start"):
         raise UserError(f"train.init_from: {cfg.name} ({type(algo).__name__}) cannot start from another run's networks")
@@ -344,6 +342,16 @@ def warm_start(state, cfg, algo):
         raise UserError(f"train.init_from={src} is a {src_cfg.get('name')!r} run, not {cfg.name!r}")
     if checkpoint_iteration(src) is None:
         raise UserError(f"train.init_from={src} has no complete checkpoint (run it with checkpoint_every > 0)")
+    return src, src_cfg
+
+
+def warm_start(state, cfg, algo):
+    """``train.init_from=RUN``: ``state`` (the members' stacked initial state) with the fields that
+    ``algo.warm_start_fields`` names (MI-PPO's policy and value networks) taken from the first member
+    of RUN's checkpoint, through ``algo.warm_start`` (which adapts a u-blind source), for every member.
+    Returns (state, {"run", "member", "iteration", "observes_u"}) for results.json; UserError (one
+    line) for a source that is not a checkpointed run of the same experiment and network sizes."""
+    src, src_cfg = init_source(cfg, algo)
     first = lambda tree: jax.tree.map(lambda x: x[0], tree)
     parts, iteration = {}, None
     for f in algo.warm_start_fields:

@@ -74,6 +74,7 @@ def _check_smoke_run(run_dir, experiment, traj_shape):
     ("ppo.final_kl_warn=0", "ppo.final_kl_warn must be > 0 or null"),
     ("env.ball_layout=split", "env.ball_layout must be 'shared' or 'split' (the multi-pusher only)"),
     ("mi.term=entropy", "mi.term must be 'likelihood' (Algorithm 3) or 'posterior_kl'"),
+    ("train.init_from=/nonexistent/run", "train.init_from=/nonexistent/run: not a run directory"),
 ])
 def test_bad_robotics_overrides_fail_in_one_line(tmp_path, capsys, override, message):
     from mipriv.cli import main
@@ -166,6 +167,13 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
     for name in before["arms"]:
         np.testing.assert_allclose(after["arms"][name]["mi_per_t_training_predictor"],
                                    before["arms"][name]["mi_per_t_training_predictor"], atol=1e-5)
+    # a run started from this one's networks (train.init_from) says so in results.json and its table
+    warm = tmp_path / "warm"
+    proc = mipriv("run", "ant", *SMOKE, f"train.init_from={run_dir}", f"hydra.run.dir={warm}", subprocess_run=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    start = json.loads((warm / "results.json").read_text())["training"]["init_from"]
+    assert start == {"run": str(run_dir), "member": "unconstrained seed 0", "iteration": 2, "observes_u": True}
+    assert f"STARTED FROM: {run_dir} (unconstrained seed 0, iteration 2)" in proc.stdout
 
 
 @pytest.mark.slow
