@@ -55,10 +55,14 @@ class PIDState(NamedTuple):
     lam: jax.Array  # float [...] current multiplier, >= 0
 
 
-def init_pid(lam0) -> PIDState:
-    """PID state with multiplier ``lam0`` (clipped at 0) and no accumulated error."""
+def init_pid(lam0, ki=None) -> PIDState:
+    """PID state with multiplier ``lam0`` (clipped at 0) and no accumulated error; with the integral
+    gain ``ki`` (> 0), the integral starts at lam0 / ki instead of 0, so that lambda stays at lam0 while
+    I = eps. Algorithm 4's lambda is not state (each update recomputes it from the integral), so a
+    starting multiplier (``lagrange.lam_init``) otherwise lasts one update only."""
     lam0 = jnp.maximum(jnp.asarray(lam0, jnp.float32), 0.0)
-    return PIDState(integral=jnp.zeros_like(lam0), prev_error=jnp.zeros_like(lam0), lam=lam0)
+    integral = jnp.zeros_like(lam0) if not ki else lam0 / jnp.float32(ki)
+    return PIDState(integral=integral, prev_error=jnp.zeros_like(lam0), lam=lam0)
 
 
 def pid_update(state: PIDState, measurement, eps, kp=1.0, ki=0.1, kd=0.001) -> PIDState:

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mipriv.lagrange import init_pid, pid_hold, pid_update
 
@@ -93,3 +94,18 @@ def test_hold_repeats_the_last_measurement():
     # worked: I = 0.3 then held twice at eps 0.05: sigma = 0.25 x 3, lambda = 0.25 + 0.1 x 0.75
     pid = pid_hold(pid_hold(pid_update(init_pid(0.0), 0.3, eps)))
     np.testing.assert_allclose([float(pid.integral), float(pid.lam)], [0.75, 0.325], rtol=1e-6)
+
+
+def test_a_starting_lambda_lives_in_the_integral_so_it_outlasts_the_first_update():
+    """init_pid(lam0, ki): Algorithm 4 recomputes lambda from the integral at every update, so a starting
+    multiplier (lagrange.lam_init) held in ``lam`` alone is gone after one update at I = eps; with the
+    integral at lam0 / ki it stays lam0 there, and moves with the error from there on."""
+    assert float(pid_update(init_pid(10.0), 0.01, 0.01).lam) == 0.0  # the integral at 0: lambda lost
+    state = init_pid(10.0, ki=0.1)
+    assert float(state.integral) == pytest.approx(100.0) and float(state.lam) == 10.0
+    for _ in range(3):
+        state = pid_update(state, 0.01, 0.01, ki=0.1)
+    assert float(state.lam) == pytest.approx(10.0, rel=1e-6)
+    above = pid_update(state, 0.51, 0.01, ki=0.1)
+    assert float(above.lam) == pytest.approx(0.5 + 0.1 * 100.5 + 0.001 * 0.5, rel=1e-5)
+    assert float(init_pid(0.0, ki=0.1).integral) == 0.0 and float(init_pid(3.0, ki=0.0).integral) == 0.0

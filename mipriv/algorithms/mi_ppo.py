@@ -332,7 +332,7 @@ class MIPPO:
             critic_params=vparams,
             predictor_params=psi,
             opt_state=self.tx.init(self.optimized({"policy": net, "value": vparams, "predictor": psi})),
-            lagrange=init_pid(member.lam0[0]),
+            lagrange=init_pid(member.lam0[0], float(self.cfg.mi.ki)),  # lambda holds lam0 until I leaves eps
             env_state=env_state,
             key=key,
             iteration=jnp.asarray(0, jnp.int32),
