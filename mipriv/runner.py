@@ -464,7 +464,7 @@ def train_members(algo, cfg, specs: list[MemberSpec], name: str) -> dict:
     started_from = None
     if cfg.train.get("init_from") and any(out.resume_iteration is None for out in outs):
         state, started_from = warm_start(state, cfg, algo)  # (resumed members are restored below)
-        blind = "" if started_from["observes_u"] else " (u-blind: its weights on u zeroed)"
+        blind = "" if started_from["observes_u"] else ", a u-blind policy"
         print(f"[{name}] train.init_from: policy and value of {started_from['run']}'s {started_from['member']} "
               f"at iteration {started_from['iteration']}{blind}", file=sys.stderr, flush=True)
         for out in outs:  # what a resume of this run reports (the source may be gone by then)
