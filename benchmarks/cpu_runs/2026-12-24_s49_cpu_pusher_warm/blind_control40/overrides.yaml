@@ -1,0 +1,12 @@
+- mi.enabled=false
+- ~arms.constrained
+- env.ball_layout=split
+- env.observe_u=false
+- ppo.target_kl=0.1
+- seed=0
+- train.init_from=/work/cpu_blind/split_blind_it300
+- train.epochs=40
+- train.log_every=5
+- checkpoint_every=10
+- eval.episodes=512
+- hydra.run.dir=/work/cpu_blind/blind_control40
