@@ -355,7 +355,7 @@ class MIPPO:
         the blind ones did on every observation (I(a; u) = 0 at the start) and u enters only as training
         moves those weights off zero: a constrained run then starts on the private side of its budget.
         """
-        sees_u = bool(getattr(self.env.env, "observe_u", True))
+        sees_u = self.env.observe_u
         policy, critic = parts["policy_params"], parts["critic_params"]
         if source_observes_u and not sees_u:
             raise UserError("train.init_from: the source run saw u and this one is u-blind "
@@ -598,10 +598,9 @@ class MIPPO:
                 ig, kg = x
                 # mi.hold_pid: whether the held gradient is a good unroll's (with mi_cycle > 1 a dropped
                 # unroll falls back to the last good one, whose measurement the PID state still holds.
-                # Before any good unroll the held gradient is zero and the held steps set lambda to 0
-                # (init_pid's delta = 0): only with lagrange.lam_init > 0 does that differ, the first
-                # good unroll's step then scaling its gradient by 0, not lam0; its PID update is the
-                # same, Algorithm 4 not reading the previous lambda)
+                # Before any good unroll the held gradient is zero and the held steps keep lambda at lam0:
+                # init_pid's delta is 0 and its integral lam0 / k_i, so Algorithm 4's lambda = k_i x
+                # integral = lam0, which the first good unroll's step then scales its gradient by)
                 held_ok = jnp.asarray(True)
                 if unroll:
                     c, out, g_mi = grad_step(c, (ig[0], kg[0]), True)

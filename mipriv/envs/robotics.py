@@ -279,6 +279,12 @@ class EpisodeEnv:
         self.dt = float(env.dt)
         self.action_size = int(env.action_size)
 
+    @property
+    def observe_u(self) -> bool:
+        """Whether the wrapped env puts u in the observation (``env.observe_u``; envs without the
+        attribute do)."""
+        return bool(getattr(self.env, "observe_u", True))
+
     def with_history(self) -> "EpisodeEnv":
         """The same env, its states recording the episode's actions."""
         other = copy.copy(self)
@@ -306,7 +312,7 @@ class EpisodeEnv:
         k_u, k_next = jax.random.split(es.key)
         u_new = jax.random.bernoulli(k_u).astype(jnp.int32)
         restart = _set_u(s.replace(pipeline_state=es.first, obs=es.first_obs, done=jnp.zeros_like(s.done),
-                                   reward=jnp.zeros_like(s.reward)), u_new, getattr(self.env, "observe_u", True))
+                                   reward=jnp.zeros_like(s.reward)), u_new, self.observe_u)
         nxt = jax.tree.map(lambda a, b: jnp.where(done > 0, a, b), restart, s)
         trans = {"final_obs": s.obs, "reward": s.reward, "terminal": terminal, "truncated": truncated,
                  "done": done, "u": es.env.info["u"], "t": es.t}
