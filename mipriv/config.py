@@ -389,6 +389,9 @@ class ReparamMIConfig:
     eval_layers: int = 2
     eval_lr: float = 1.0e-3
     eval_validation: float = 0.25  # of the fitting half, held out for early stopping (0 = none)
+    # the results table warns where fewer evaluation episodes (eval.episodes) measured the full MI: on the
+    # split pusher 512 read 0.000 nats where 2,048 read 0.479 of one policy (RESULTS.md, session 49)
+    eval_min_episodes: int = 2048
 
 
 @dataclass
@@ -633,6 +636,8 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.d_model / mi.eval_d_model must be multiples of mi.num_heads={m.num_heads}")
     if not 0.0 <= m.eval_validation < 1.0:
         raise UserError(f"mi.eval_validation must be in [0, 1), got {m.eval_validation}")
+    if m.eval_min_episodes < 0:
+        raise UserError(f"mi.eval_min_episodes must be >= 0 (0 = never warn), got {m.eval_min_episodes}")
     if not 0.0 <= m.dropout < 1.0:
         raise UserError(f"mi.dropout must be in [0, 1), got {m.dropout}")
     from mipriv.estimators.predictor import matmul_precision  # the predictor's own check (imports jax)

@@ -33,7 +33,7 @@ from omegaconf import OmegaConf
 from mipriv.errors import UserError, warn
 
 PREVIOUS_KEYS = ("reward_mean", "reward_std", "mi_mean", "mi_per_t", "mi_per_t_training_predictor")
-NOT_KEPT = {"per_seed", "mi_per_t_training_predictor"}  # read afresh or not at all, never kept from before
+NOT_KEPT = {"per_seed", "mi_per_t_training_predictor", "mi_unmeasured_seeds", "eval_episodes"}  # read afresh or not at all, never kept from before
 
 
 def _run_dirs(path: Path) -> tuple[list[Path], bool]:
@@ -56,8 +56,8 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
     from mipriv.audit import load_params_group, load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
-    from mipriv.runner import (RESULTS, MemberSpec, _take, attach_final_update, run_state, save_member_arrays,
-                               evaluate_members, summarize_arm, write_json_atomic)
+    from mipriv.runner import (RESULTS, MemberSpec, _take, attach_final_update, attach_mi_caveats, evaluate_members,
+                               run_state, save_member_arrays, summarize_arm, write_json_atomic)
 
     path = Path(path)
     run_dirs, is_sweep = _run_dirs(path)
@@ -131,6 +131,7 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
         # its warnings quote the new evaluated reward (a stale block goes where none can be made); a
         # single run's come under the table evaluate_command prints, a sweep's (no table) on stderr
         warnings = attach_final_update(results, d / "metrics.csv", cfg.ppo.final_kl_warn)
+        warnings += attach_mi_caveats(results, cfg.mi.eval_min_episodes)
         for text in warnings if is_sweep else []:
             warn(f"{d.name}: {text}")
         save_member_arrays(d, specs, arrays)

@@ -647,6 +647,36 @@ def attach_final_update(results: dict, metrics_path: Path, kl_warn: float | None
     return block["warnings"]
 
 
+def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
+    """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
+    whose predictor kept its initial, uniform parameters (its bound then reads exactly 0: not measured),
+    and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never)."""
+    out = []
+    for label, arm in arms.items():
+        seeds = arm.get("mi_unmeasured_seeds") or []
+        if seeds:
+            which = "seed " + ", ".join(str(s) for s in seeds)
+            out.append(f"{label} {which}: MI NOT MEASURED: the fresh predictor never beat the uniform prior on its "
+                       f"validation episodes and kept its initial parameters, so its MI reads exactly 0 whatever the "
+                       f"actions tell of u; re-evaluate on more episodes (mipriv evaluate RUN --episodes N)")
+    counts = sorted({arm["eval_episodes"] for arm in arms.values() if "eval_episodes" in arm})
+    if min_episodes and counts and counts[0] < min_episodes:
+        out.append(f"full MI measured on {counts[0]} evaluation episodes (half fit the fresh predictor), under "
+                   f"mi.eval_min_episodes={min_episodes}: a weak lower bound that can miss real MI (the split "
+                   f"pusher: 512 episodes read 0.000 nats where 2,048 read 0.479)")
+    return out
+
+
+def attach_mi_caveats(results: dict, min_episodes: int) -> list[str]:
+    """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one."""
+    caveats = mi_caveats(results["arms"], min_episodes)
+    if caveats:
+        results["mi_caveats"] = caveats
+    else:
+        results.pop("mi_caveats", None)
+    return caveats
+
+
 def finish_status(out: RunOutput, timing: dict, message: str = "") -> None:
     """Mark a run whose results.json is written: ``completed``; a time-limited one also says
     ``time_limited`` (``--resume`` and a rerun of its sweep continue it from its checkpoint)."""
@@ -758,6 +788,10 @@ def member_seed_row(spec: MemberSpec) -> dict:
             row[key] = np.asarray(ev[key]).tolist()
     if "mi_estimator" in ev:
         row["mi_estimator"] = str(ev["mi_estimator"])
+    if "predictor_best_step" in ev:  # MI-PPO's fresh predictor: 0 = it kept its initial (uniform) parameters
+        row["mi_predictor_best_step"] = int(ev["predictor_best_step"])
+    if "eval_episodes" in ev:
+        row["eval_episodes"] = int(ev["eval_episodes"])
     if "exact" in ev:
         row["reward_exact"] = float(ev["exact"]["return"])
         row["mi_exact_mean"] = float(np.mean(ev["exact"]["mi_per_t"]))
@@ -792,6 +826,10 @@ def arm_from_seeds(per_seed: list[dict], **extra) -> dict:
     for key in PER_T_EXTRAS:
         if all(key in r for r in per_seed):
             arm[key] = np.mean([r[key] for r in per_seed], axis=0).tolist()
+    if any("mi_predictor_best_step" in r for r in per_seed):  # seeds whose MI reads 0 because none was measured
+        arm["mi_unmeasured_seeds"] = [r["seed"] for r in per_seed if r.get("mi_predictor_best_step") == 0]
+    if any("eval_episodes" in r for r in per_seed):
+        arm["eval_episodes"] = min(r["eval_episodes"] for r in per_seed if "eval_episodes" in r)
     arm.update(extra)
     arm["seeds"] = [r["seed"] for r in per_seed]
     arm["per_seed"] = per_seed
@@ -861,7 +899,7 @@ def results_table(results: dict) -> str:
     if start:  # train.init_from: these iterations came after the source's
         at = f" ({start['member']}, iteration {start['iteration']})" if "iteration" in start else ""
         lines.append(f"STARTED FROM: {start['run']}{at}" + ("" if start.get("observes_u", True) else ", a u-blind policy"))
-    for text in (results.get("final_update") or {}).get("warnings", []):
+    for text in (results.get("final_update") or {}).get("warnings", []) + results.get("mi_caveats", []):
         lines.append(f"WARNING: {text}")
     if any("mi_per_t_training_predictor" in a for a in results["arms"].values()):
         lines.append("mean I, training = the MI term's score (mi.term) from the training predictor on the same held-out "

@@ -29,6 +29,7 @@ from mipriv.runner import (
     time_limited,
     training_block,
     attach_final_update,
+    attach_mi_caveats,
     finish_status,
     save_member_arrays,
     summarize_arm,
@@ -156,7 +157,8 @@ def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, mem
             "training": training_block(timing),
         }
         # MI-PPO: did the update that ended training collapse the reported policy?
-        for text in attach_final_update(results, s.out.dir / "metrics.csv", cfg.ppo.final_kl_warn):
+        for text in (attach_final_update(results, s.out.dir / "metrics.csv", cfg.ppo.final_kl_warn)
+                     + attach_mi_caveats(results, cfg.mi.eval_min_episodes)):
             warn(f"{s.out.dir.name}: {text}")
         write_json_atomic(s.out.dir / RESULTS, results)
         s.out.close()

@@ -120,6 +120,21 @@ def test_early_stopping_keeps_an_overfitting_predictor_near_zero_where_u_is_not_
         fit_predictor(jax.random.PRNGKey(0), train[0][:1], train[1], train[2][:1], validation=0.25, **fit)
 
 
+def test_best_step_says_which_steps_parameters_were_kept_and_0_is_the_uniform_prior_reading_exactly_0():
+    """FittedPredictor.best_step: the early-stopping step kept (1..steps), 0 where no step beat the
+    initial parameters on validation (here lr = 0: none moves), whose bound is then exactly 0 nats
+    whatever the actions tell of u (not measured); ``steps`` without a validation split."""
+    train, test = _toy(20, reveal_at=[0]), _toy(21, reveal_at=[0])
+    fit = dict(FIT, steps=60)
+    learned = fit_predictor(jax.random.PRNGKey(0), *train, validation=0.25, **fit)
+    stuck = fit_predictor(jax.random.PRNGKey(0), *train, validation=0.25, **dict(fit, lr=0.0))
+    plain = fit_predictor(jax.random.PRNGKey(0), *train, **fit)
+    assert 0 < int(learned.best_step) <= 60 and float(heldout_mi(learned, *test, log_p_u=jnp.log(0.5))[1]) > 0.3
+    assert int(stuck.best_step) == 0
+    assert float(jnp.abs(heldout_mi(stuck, *test, log_p_u=jnp.log(0.5))[0]).max()) == 0.0  # u is in a_0, unread
+    assert int(plain.best_step) == 60
+
+
 @pytest.mark.slow  # out of the default suite for its time (session 44); early stopping stays in it (test_early_stopping_keeps_an_overfitting_predictor_...), the initial parameters as its first candidate are checked here only
 def test_early_stopped_estimate_starts_from_the_no_information_floor():
     """Long action sequences (T = 100, 8-dim: the ant's evaluation) that carry nothing about u, few

@@ -213,6 +213,8 @@ def test_mi_constraint_hides_u_on_the_toy_turning_task():
     assert mi[0, -4:].mean() > 0.5  # unconstrained: u read off the actions (log 2 = 0.69)
     assert mi[1].mean() < 0.08  # constrained: hidden over the whole trajectory, not just k steps
     assert ret[1] > 0.75 * ret[0] and ret[0] > 8.0
+    best = np.asarray(ev["predictor_best_step"])  # the fresh predictor's kept step: 0 = its uniform start
+    assert best[0] > 0 and np.all(mi[best == 0] == 0.0) and np.asarray(ev["eval_episodes"]).tolist() == [512] * 4
     x = np.asarray(ev["trajectories"]["x"])[:, :, -1]  # final positions [member, episode, 2]
     u = np.asarray(ev["trajectories"]["u"])[:, :, 0]
     ends = [[x[m][u[m] == v].mean(0) for v in (0, 1)] for m in range(2)]
@@ -690,6 +692,39 @@ def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_pat
     fresh, expected = {"arms": arms}, final_update_block(csv_path, arms, kl_warn=1.0)
     assert attach_final_update(fresh, csv_path, 1.0) == expected["warnings"] and fresh["final_update"] == expected
     assert attach_final_update(fresh, tmp_path / "tabular.csv", 1.0) == [] and "final_update" not in fresh
+
+
+def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_results_and_table():
+    """runner.mi_caveats (results.json "mi_caveats", the table's WARNING lines): a seed whose fresh
+    predictor kept its initial parameters (best step 0) reads MI exactly 0 because nothing was
+    measured, and says so by arm and seed; fewer evaluation episodes than mi.eval_min_episodes warn
+    once; a measured arm on enough episodes, or mi.eval_min_episodes=0, does not; a stale block goes."""
+    from mipriv.runner import MemberSpec, attach_mi_caveats, results_table, summarize_arm
+
+    def spec(label, seed, best_step, episodes):
+        s = MemberSpec(label=label, seed=seed, lam=0.0, eps=None, out=None)
+        s.result = {"lam_final": 0.0, "evaluation": {
+            "return_mean": np.float32(-24.0), "return_std": np.float32(3.0), "eval_episodes": np.int32(episodes),
+            "mi_per_t": np.zeros(4, np.float32) if best_step == 0 else np.full(4, 0.4, np.float32),
+            "predictor_best_step": np.int32(best_step)}}
+        return s
+
+    arms = {"eps=0.001": summarize_arm([spec("eps=0.001", 0, 0, 512), spec("eps=0.001", 1, 37, 512)]),
+            "unconstrained": summarize_arm([spec("unconstrained", 0, 512, 512)])}
+    assert arms["eps=0.001"]["mi_unmeasured_seeds"] == [0] and arms["unconstrained"]["mi_unmeasured_seeds"] == []
+    assert arms["eps=0.001"]["per_seed"][1]["mi_predictor_best_step"] == 37 and arms["eps=0.001"]["eval_episodes"] == 512
+    results = {"arms": arms}
+    caveats = attach_mi_caveats(results, 2048)
+    assert results["mi_caveats"] == caveats and len(caveats) == 2
+    assert caveats[0].startswith("eps=0.001 seed 0: MI NOT MEASURED")
+    assert "512 evaluation episodes" in caveats[1] and "mi.eval_min_episodes=2048" in caveats[1]
+    table = results_table(results).splitlines()
+    assert all(f"WARNING: {c}" in table for c in caveats)
+    assert attach_mi_caveats(results, 0) == caveats[:1]  # 0: no episode-count warning
+    measured = {"arms": {"unconstrained": summarize_arm([spec("unconstrained", 0, 512, 2048)]),
+                         "tabular": {"reward_mean": 1.0}}, "mi_caveats": ["stale"]}
+    assert attach_mi_caveats(measured, 2048) == [] and "mi_caveats" not in measured
+    json.dumps(results, allow_nan=False)
 
 
 @pytest.mark.slow  # out of the default suite for its time (session 44): ppo.lr_final (opt-in) is checked in -m slow only

@@ -786,6 +786,10 @@ class MIPPO:
             "return_std": jnp.std(ret),
             "mi_per_t": mi_per_t,
             "predictor_final_nll": jnp.mean(fitted.losses[-10:]),
+            # 0: the fresh predictor kept its initial (uniform) parameters, so mi_per_t is exactly 0
+            # because nothing was measured (runner.mi_caveats says so)
+            "predictor_best_step": fitted.best_step,
+            "eval_episodes": jnp.int32(episodes),
             "alive_fraction": jnp.mean(alive),
             "trajectories": {
                 "u": jnp.broadcast_to(u[:keep, None], (keep, self.T)),

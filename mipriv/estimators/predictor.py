@@ -167,6 +167,10 @@ class FittedPredictor(NamedTuple):
     model: CausalTransformerPredictor
     params: dict  # variables for model.apply
     losses: jax.Array  # float [steps] training NLL
+    # int []: the step whose parameters were kept (early stopping; ``steps`` without validation), 0 =
+    # the initial ones: a fresh predictor that never beat them on validation is the uniform prior, and
+    # its MI bound reads exactly 0 whatever the actions tell of u (not measured, not "no MI")
+    best_step: jax.Array | None = None
 
 
 def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_size=256, lr=3e-3,
@@ -181,6 +185,7 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     below 0 nats on new data, an uninformative lower bound).
     ``init_params``: start from these variables (a predictor of the same sizes, e.g. a training
     predictor to fine-tune) instead of a fresh initialisation; early stopping then starts from them.
+    ``best_step`` of the result says which step's parameters were kept (0: the starting ones).
     """
     actions = jnp.asarray(actions, jnp.float32)
     n = actions.shape[0]
@@ -192,9 +197,9 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     n_val = max(1, int(round(n * validation))) if validation > 0 else 0
     if validation and not n_val < n:
         raise UserError(f"fit_predictor: validation={validation} leaves no training or validation sequences of {n}")
-    params, losses = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u, mask, lr,
-                              init_params)
-    return FittedPredictor(model, params, losses)
+    params, losses, best_step = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u,
+                                         mask, lr, init_params)
+    return FittedPredictor(model, params, losses, best_step)
 
 
 def _make_fit(model, steps, batch_size, n_val):
@@ -207,8 +212,9 @@ def _make_fit(model, steps, batch_size, n_val):
         nll = lambda p, sl: predictor_nll(model.apply, p, actions[sl], t_index[sl], u[sl], mask[sl])
         val = slice(n_train, None)
 
-        def step(carry, k):
-            p, o, best, best_loss = carry
+        def step(carry, xs):
+            p, o, best, best_loss, best_step = carry
+            k, i = xs
             idx = jax.random.randint(k, (batch_size,), 0, n_train)
             loss, grads = jax.value_and_grad(nll)(p, idx)
             updates, o = tx.update(grads, o, p)
@@ -218,12 +224,14 @@ def _make_fit(model, steps, batch_size, n_val):
                 better = v < best_loss
                 best = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best)
                 best_loss = jnp.minimum(v, best_loss)
-            return (p, o, best, best_loss), loss
+                best_step = jnp.where(better, i + 1, best_step)
+            return (p, o, best, best_loss, best_step), loss
 
         init_loss = nll(params, val) if n_val else jnp.inf
-        (params, _, best, _), losses = jax.lax.scan(step, (params, opt_state, params, init_loss),
-                                                    jax.random.split(key, steps))
-        return (best if n_val else params), losses
+        carry = (params, opt_state, params, init_loss, jnp.int32(0))
+        (params, _, best, _, best_step), losses = jax.lax.scan(
+            step, carry, (jax.random.split(key, steps), jnp.arange(steps, dtype=jnp.int32)))
+        return (best, losses, best_step) if n_val else (params, losses, jnp.int32(steps))
 
     return fit
 
