@@ -647,11 +647,14 @@ def attach_final_update(results: dict, metrics_path: Path, kl_warn: float | None
     return block["warnings"]
 
 
-def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
+def mi_caveats(arms: dict, min_episodes: int, u_blind: bool = False) -> list[str]:
     """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
     whose predictor kept its initial, uniform parameters (its bound then reads exactly 0: not measured),
-    and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never)."""
+    and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
+    None for ``u_blind`` policies (env.observe_u=false): their MI is 0 by construction."""
     out = []
+    if u_blind:
+        return out
     for label, arm in arms.items():
         seeds = arm.get("mi_unmeasured_seeds") or []
         if seeds:
@@ -667,9 +670,10 @@ def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
     return out
 
 
-def attach_mi_caveats(results: dict, min_episodes: int) -> list[str]:
-    """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one."""
-    caveats = mi_caveats(results["arms"], min_episodes)
+def attach_mi_caveats(results: dict, min_episodes: int, env=None) -> list[str]:
+    """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one;
+    ``env``: the run's, read for ``observe_u`` (an env without it shows u)."""
+    caveats = mi_caveats(results["arms"], min_episodes, u_blind=not getattr(env, "observe_u", True))
     if caveats:
         results["mi_caveats"] = caveats
     else:

@@ -698,7 +698,8 @@ def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_r
     """runner.mi_caveats (results.json "mi_caveats", the table's WARNING lines): a seed whose fresh
     predictor kept its initial parameters (best step 0) reads MI exactly 0 because nothing was
     measured, and says so by arm and seed; fewer evaluation episodes than mi.eval_min_episodes warn
-    once; a measured arm on enough episodes, or mi.eval_min_episodes=0, does not; a stale block goes."""
+    once; a measured arm on enough episodes, mi.eval_min_episodes=0 or a u-blind env does not; a stale
+    block goes."""
     from mipriv.runner import MemberSpec, attach_mi_caveats, results_table, summarize_arm
 
     def spec(label, seed, best_step, episodes):
@@ -721,6 +722,8 @@ def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_r
     table = results_table(results).splitlines()
     assert all(f"WARNING: {c}" in table for c in caveats)
     assert attach_mi_caveats(results, 0) == caveats[:1]  # 0: no episode-count warning
+    blind = type("BlindEnv", (), {"observe_u": False})()  # env.observe_u=false: MI 0 by construction
+    assert attach_mi_caveats(results, 2048, blind) == [] and "mi_caveats" not in results
     measured = {"arms": {"unconstrained": summarize_arm([spec("unconstrained", 0, 512, 2048)]),
                          "tabular": {"reward_mean": 1.0}}, "mi_caveats": ["stale"]}
     assert attach_mi_caveats(measured, 2048) == [] and "mi_caveats" not in measured
