@@ -273,7 +273,7 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         }
         # MI-PPO: did the update that ended training collapse the reported policy? (the table says)
         attach_final_update(results, run_dir / "metrics.csv", cfg.ppo.final_kl_warn)
-        attach_mi_caveats(results, cfg.mi.eval_min_episodes, env)  # a full MI of 0 that measured nothing, few episodes
+        attach_mi_caveats(results, cfg.mi.eval_min_episodes)  # a full MI of 0 that measured nothing, few episodes
         write_json_atomic(run_dir / RESULTS, results)
         out.close()
         finish_status(out, timing, _timing_text(timing))

@@ -647,22 +647,22 @@ def attach_final_update(results: dict, metrics_path: Path, kl_warn: float | None
     return block["warnings"]
 
 
-def mi_caveats(arms: dict, min_episodes: int, u_blind: bool = False) -> list[str]:
+def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
     """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
     whose predictor kept its initial, uniform parameters (its bound then reads exactly 0: not measured),
     and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
-    None for ``u_blind`` policies (env.observe_u=false): their MI is 0 by construction."""
+    Arms of u-blind policies (``"observes_u": false``, env.observe_u=false) are left out: their MI is 0
+    by construction."""
     out = []
-    if u_blind:
-        return out
-    for label, arm in arms.items():
+    sighted = {label: arm for label, arm in arms.items() if arm.get("observes_u", True)}
+    for label, arm in sighted.items():
         seeds = arm.get("mi_unmeasured_seeds") or []
         if seeds:
             which = "seed " + ", ".join(str(s) for s in seeds)
             out.append(f"{label} {which}: MI NOT MEASURED: the fresh predictor never beat the uniform prior on its "
                        f"validation episodes and kept its initial parameters, so its MI reads exactly 0 whatever the "
                        f"actions tell of u; re-evaluate on more episodes (mipriv evaluate RUN --episodes N)")
-    counts = sorted({arm["eval_episodes"] for arm in arms.values() if "eval_episodes" in arm})
+    counts = sorted({arm["eval_episodes"] for arm in sighted.values() if "eval_episodes" in arm})
     if min_episodes and counts and counts[0] < min_episodes:
         out.append(f"full MI measured on {counts[0]} evaluation episodes (half fit the fresh predictor), under "
                    f"mi.eval_min_episodes={min_episodes}: a weak lower bound that can miss real MI (the split "
@@ -670,10 +670,9 @@ def mi_caveats(arms: dict, min_episodes: int, u_blind: bool = False) -> list[str
     return out
 
 
-def attach_mi_caveats(results: dict, min_episodes: int, env=None) -> list[str]:
-    """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one;
-    ``env``: the run's, read for ``observe_u`` (an env without it shows u)."""
-    caveats = mi_caveats(results["arms"], min_episodes, u_blind=not getattr(env, "observe_u", True))
+def attach_mi_caveats(results: dict, min_episodes: int) -> list[str]:
+    """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one."""
+    caveats = mi_caveats(results["arms"], min_episodes)
     if caveats:
         results["mi_caveats"] = caveats
     else:

@@ -94,7 +94,9 @@ def _open_root(root: Path, grid: dict, explicit: bool) -> tuple[Path, bool]:
 def _member_row(arm: dict, eps: float, seed: int, dirname: str) -> dict:
     return {"eps": eps, "seed": seed, "reward": arm["reward_mean"], "mi_mean": arm["mi_mean"],
             "mi_max_t": float(np.max(arm["mi_per_t"])), "mi_sampled": arm["sampled"]["mi_mean"],
-            "lam_final": float(np.mean(arm["lam_final"])), "source": arm["source"], "dir": dirname}
+            "lam_final": float(np.mean(arm["lam_final"])), "source": arm["source"], "dir": dirname,
+            # MI-PPO: the fresh predictor kept its initial parameters (runner.mi_caveats): MI not measured
+            "mi_measured": not (arm.get("mi_unmeasured_seeds") and arm.get("observes_u", True))}
 
 
 def plan_members(root: Path, eps_list: list, seeds: int, seed0: int, again: bool, force: bool):
@@ -158,7 +160,7 @@ def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, mem
         }
         # MI-PPO: did the update that ended training collapse the reported policy?
         for text in (attach_final_update(results, s.out.dir / "metrics.csv", cfg.ppo.final_kl_warn)
-                     + attach_mi_caveats(results, cfg.mi.eval_min_episodes, env)):
+                     + attach_mi_caveats(results, cfg.mi.eval_min_episodes)):
             warn(f"{s.out.dir.name}: {text}")
         write_json_atomic(s.out.dir / RESULTS, results)
         s.out.close()
@@ -222,8 +224,10 @@ def summary_table(rows: list[dict], name: str, timing: dict, quantity: str = "me
         lam = np.array([r["lam_final"] for r in group])
         worst = max(r["mi_max_t"] for r in group)
         sd = lambda v: v.std(ddof=1) if v.size > 1 else 0.0
+        unmeasured = sum(not r.get("mi_measured", True) for r in group)
+        mark = f" (not measured: {unmeasured} seed(s))" if unmeasured else ""
         lines.append(
-            f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f} | {worst:.4f} | {lam.mean():.3f} |"
+            f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f}{mark} | {worst:.4f} | {lam.mean():.3f} |"
         )
     how = f"{timing['jobs']} launcher job(s)" if "jobs" in timing else "one program"
     lines += ["", f"this invocation: compile {timing['compile_s']:.1f}s, train {timing['train_s']:.1f}s, "

@@ -698,7 +698,7 @@ def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_r
     """runner.mi_caveats (results.json "mi_caveats", the table's WARNING lines): a seed whose fresh
     predictor kept its initial parameters (best step 0) reads MI exactly 0 because nothing was
     measured, and says so by arm and seed; fewer evaluation episodes than mi.eval_min_episodes warn
-    once; a measured arm on enough episodes, mi.eval_min_episodes=0 or a u-blind env does not; a stale
+    once; a measured arm on enough episodes, mi.eval_min_episodes=0 or a u-blind arm does not; a stale
     block goes."""
     from mipriv.runner import MemberSpec, attach_mi_caveats, results_table, summarize_arm
 
@@ -722,8 +722,15 @@ def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_r
     table = results_table(results).splitlines()
     assert all(f"WARNING: {c}" in table for c in caveats)
     assert attach_mi_caveats(results, 0) == caveats[:1]  # 0: no episode-count warning
-    blind = type("BlindEnv", (), {"observe_u": False})()  # env.observe_u=false: MI 0 by construction
-    assert attach_mi_caveats(results, 2048, blind) == [] and "mi_caveats" not in results
+    # a sweep's summary.md marks the budget whose MI was not measured
+    from mipriv.sweep import _member_row, summary_table
+    rows = [_member_row(arms[label], eps, 0, label) for label, eps in (("eps=0.001", 0.001), ("unconstrained", float("inf")))]
+    marked = [line for line in summary_table(rows, "pusher", {"compile_s": 0, "train_s": 0, "eval_s": 0}).splitlines()
+              if "not measured" in line]
+    assert len(marked) == 1 and marked[0].startswith("| 0.001 |") and "(not measured: 1 seed(s))" in marked[0]
+    for arm in arms.values():  # u-blind policies (env.observe_u=false): MI 0 by construction
+        arm["observes_u"] = False
+    assert attach_mi_caveats(results, 2048) == [] and "mi_caveats" not in results
     measured = {"arms": {"unconstrained": summarize_arm([spec("unconstrained", 0, 512, 2048)]),
                          "tabular": {"reward_mean": 1.0}}, "mi_caveats": ["stale"]}
     assert attach_mi_caveats(measured, 2048) == [] and "mi_caveats" not in measured

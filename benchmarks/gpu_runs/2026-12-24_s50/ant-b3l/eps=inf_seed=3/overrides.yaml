@@ -1,0 +1,9 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=300
+- seed=3
+- env.observe_u=false
+- mi.enabled=false
+- train.epochs=610
+- (sweep member eps=inf seed=3)

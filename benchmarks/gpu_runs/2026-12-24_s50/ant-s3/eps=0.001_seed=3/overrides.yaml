@@ -1,0 +1,9 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=440
+- seed=3
+- mi.every=32
+- train.log_every=10
+- mi.hold_pid=true
+- (sweep member eps=0.001 seed=3)

@@ -1,0 +1,19 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=450
+- env.ball_layout=split
+- ppo.num_envs=2048
+- ppo.num_minibatches=16
+- ppo.update_epochs=4
+- mi.every=64
+- mi.rollouts=512
+- mi.predictor_lr=1e-3
+- ppo.target_kl=0.1
+- mi.context=episode
+- mi.term=posterior_kl
+- seed=0
+- train.init_from=/work/main/.gpu_init/pblind
+- lagrange.lam_init=10
+- eval.episodes=4096
+- (sweep member eps=0.01 seed=0)
