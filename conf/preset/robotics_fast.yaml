@@ -22,4 +22,7 @@ mi:
 checkpoint_every: 50
 checkpoint_env: false
 eval:
-  episodes: 1024
+  # 2048 (1024 before session 50): on 1024 the ant's fresh predictors stopped early at steps 8-24 of
+  # 1000, and seed 3's eps 0.001 policy read full MI 0.028 there but 0.050 on 4096 episodes; under
+  # mi.eval_min_episodes (2048) runs warn that the bound is weak. ~15 s more per sweep on an H200
+  episodes: 2048
