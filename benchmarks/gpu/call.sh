@@ -44,6 +44,10 @@
 #             (seeds 0-2: 0.005 +- 0.032 / 0.029 +- 0.051 at eps 0.001 / 0.01); side by side with PAR=1 and
 #             ant-LABEL jobs (below), two sweeps each trained 410 iterations in TL_ANT=460 (session 42, with
 #             EXTRA_t4='mi.grad_temperature=4' EXTRA_pe='mi.predictor_every=16': 210 / 280, compiles of 296-325 s)
+#             session 50 (H200): EXTRA_s3='seed=3 mi.every=32 train.log_every=10 mi.hold_pid=true' EPS_s3=0.001,0.01,inf
+#             beside a blind seed: 610 iterations in TL_ANT=440 (3 members train faster than 5); give the blind
+#             job the sweep's length (train.epochs=N) only once known, or pin both with train.epochs (a
+#             compile that misses the cache, 205 s, left seed 4's sweep at 220 of 410 in TL_ANT=270)
 #   pusher-LABEL / ant-LABEL: a second sweep side by side (PAR=1) with EXTRA_LABEL's overrides after EXTRA's and
 #             its own budgets EPS_LABEL (default EPS), e.g. the u-blind reference (env.observe_u=false: the agent
 #             never sees u, so its MI is 0 and its reward is the most a private policy can be expected to reach):
@@ -105,6 +109,9 @@
 # .gpu_resume && cat .../ant.tgz* | tar xz -C .gpu_resume`: the tgz may come in parts; drop the
 # time-limited members' evaluation.npz / params.npz to save carry space), then RESUME=.gpu_resume with carry [".whl", ".gpu_resume"]: the job
 # starts from DIR/runs/JOB, and the same sweep command resumes it.
+# Carry limit (session 50): the tracked tree is 26-28 MB now, so the wheels (36.0 MB) leave ~3-5 MB to carry
+# (session 49's blind pusher checkpoint, 3.8 MB, only just fit); keep run records small (compressed .npz,
+# metrics.csv.gz), or drop the wheels a call does not need.
 # Carry limit (session 44): the 64 MiB a call carries holds the wheels (36.0 MB), the tracked tree (17.0 MB)
 # and about 14 MB more: a 5-member pusher sweep's checkpoints are 23.3 MB (4.66 MB a member), so only a sweep
 # of <= 2 members can be carried back (drop trajectories.mcap and params.npz too: a resumed run rewrites them).
