@@ -9,6 +9,7 @@ without a summary section (a run killed before it closed them).
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import re
 import warnings
@@ -53,12 +54,14 @@ def metric_rows(label: str, seed: int, metrics: dict, summary: dict | None) -> l
 
 
 def read_metric_rows(path: Path) -> list[dict]:
-    """Rows of a metrics.csv as written by :class:`MetricsCSV` (empty cells dropped)."""
+    """Rows of a metrics.csv as written by :class:`MetricsCSV` (empty cells dropped); where it is
+    missing, of its gzip ``metrics.csv.gz`` (how the run records under benchmarks/ are kept)."""
     path = Path(path)
-    if not path.exists():
+    gz = path.with_name(path.name + ".gz")
+    if not path.exists() and not gz.exists():
         return []
     rows = []
-    with open(path, newline="") as f:
+    with (open(path, newline="") if path.exists() else gzip.open(gz, "rt", newline="")) as f:
         for raw in csv.DictReader(f):
             try:
                 row = {"arm": raw["arm"], "seed": int(raw["seed"]), "iteration": int(raw["iteration"])}

@@ -346,3 +346,20 @@ def test_one_checkpoint_leaf_loads_by_path_and_is_checksum_verified(tmp_path):
         load_checkpoint_leaf(tmp_path, "['a']")
     with pytest.raises(UserError, match="no readable checkpoint"):
         load_checkpoint_leaf(tmp_path / "nowhere", "['a']")
+
+
+def test_metric_rows_read_from_the_gzip_a_kept_run_record_holds_and_a_torn_line_ends_them(tmp_path):
+    """read_metric_rows: metrics.csv's rows (empty cells dropped, a torn last line ends them); where
+    only metrics.csv.gz is there (benchmarks/ keeps records so), the same rows from it; csv first."""
+    import gzip
+
+    text = "arm,seed,iteration,return,lam\na,0,0,1.5,\na,0,1,2.5,0.1\na,0,2,oops"
+    gz = tmp_path / "metrics.csv.gz"
+    with gzip.open(gz, "wt") as f:
+        f.write(text)
+    expected = [{"arm": "a", "seed": 0, "iteration": 0, "return": 1.5},
+                {"arm": "a", "seed": 0, "iteration": 1, "return": 2.5, "lam": 0.1}]
+    assert read_metric_rows(tmp_path / "metrics.csv") == expected
+    (tmp_path / "metrics.csv").write_text("arm,seed,iteration,return\nb,1,0,3.0\n")
+    assert read_metric_rows(tmp_path / "metrics.csv") == [{"arm": "b", "seed": 1, "iteration": 0, "return": 3.0}]
+    assert read_metric_rows(tmp_path / "none.csv") == []
