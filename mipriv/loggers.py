@@ -62,13 +62,16 @@ def read_metric_rows(path: Path) -> list[dict]:
         return []
     rows = []
     with (open(path, newline="") if path.exists() else gzip.open(gz, "rt", newline="")) as f:
-        for raw in csv.DictReader(f):
-            try:
-                row = {"arm": raw["arm"], "seed": int(raw["seed"]), "iteration": int(raw["iteration"])}
-                row.update({k: float(v) for k, v in raw.items() if k not in row and v not in ("", None)})
-            except (KeyError, TypeError, ValueError):
-                break  # a torn last line of a killed run
-            rows.append(row)
+        try:
+            for raw in csv.DictReader(f):
+                try:
+                    row = {"arm": raw["arm"], "seed": int(raw["seed"]), "iteration": int(raw["iteration"])}
+                    row.update({k: float(v) for k, v in raw.items() if k not in row and v not in ("", None)})
+                except (KeyError, TypeError, ValueError):
+                    break  # a torn last line of a killed run
+                rows.append(row)
+        except (EOFError, gzip.BadGzipFile):  # a truncated gzip: the rows before its end
+            pass
     return rows
 
 

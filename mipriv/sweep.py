@@ -95,8 +95,10 @@ def _member_row(arm: dict, eps: float, seed: int, dirname: str) -> dict:
     return {"eps": eps, "seed": seed, "reward": arm["reward_mean"], "mi_mean": arm["mi_mean"],
             "mi_max_t": float(np.max(arm["mi_per_t"])), "mi_sampled": arm["sampled"]["mi_mean"],
             "lam_final": float(np.mean(arm["lam_final"])), "source": arm["source"], "dir": dirname,
-            # MI-PPO: the fresh predictor kept its initial parameters (runner.mi_caveats): MI not measured
-            "mi_measured": not (arm.get("mi_unmeasured_seeds") and arm.get("observes_u", True))}
+            # MI-PPO: False where the fresh predictor kept its initial parameters (runner.mi_caveats): MI not
+            # measured; None where the arm does not say (other algorithms, members from before the flag)
+            "mi_measured": (None if "mi_unmeasured_seeds" not in arm
+                            else not (arm["mi_unmeasured_seeds"] and arm.get("observes_u", True)))}
 
 
 def plan_members(root: Path, eps_list: list, seeds: int, seed0: int, again: bool, force: bool):
@@ -224,7 +226,7 @@ def summary_table(rows: list[dict], name: str, timing: dict, quantity: str = "me
         lam = np.array([r["lam_final"] for r in group])
         worst = max(r["mi_max_t"] for r in group)
         sd = lambda v: v.std(ddof=1) if v.size > 1 else 0.0
-        unmeasured = sum(not r.get("mi_measured", True) for r in group)
+        unmeasured = sum(r.get("mi_measured") is False for r in group)
         mark = f" (not measured: {unmeasured} seed(s))" if unmeasured else ""
         lines.append(
             f"| {eps:g} | {len(group)} | {rew.mean():.3f} ± {sd(rew):.3f} | {mi.mean():.4f} ± {sd(mi):.4f}{mark} | {worst:.4f} | {lam.mean():.3f} |"

@@ -363,3 +363,7 @@ def test_metric_rows_read_from_the_gzip_a_kept_run_record_holds_and_a_torn_line_
     (tmp_path / "metrics.csv").write_text("arm,seed,iteration,return\nb,1,0,3.0\n")
     assert read_metric_rows(tmp_path / "metrics.csv") == [{"arm": "b", "seed": 1, "iteration": 0, "return": 3.0}]
     assert read_metric_rows(tmp_path / "none.csv") == []
+    whole = gz.read_bytes()
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "metrics.csv.gz").write_bytes(whole[: len(whole) - 12])  # its end (CRC, size) cut off
+    assert read_metric_rows(tmp_path / "cut" / "metrics.csv")[:1] == expected[:1]

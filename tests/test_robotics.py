@@ -728,6 +728,10 @@ def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_r
     marked = [line for line in summary_table(rows, "pusher", {"compile_s": 0, "train_s": 0, "eval_s": 0}).splitlines()
               if "not measured" in line]
     assert len(marked) == 1 and marked[0].startswith("| 0.001 |") and "(not measured: 1 seed(s))" in marked[0]
+    older = {k: v for k, v in arms["eps=0.001"].items() if k != "mi_unmeasured_seeds"}  # a member before the flag
+    assert _member_row(older, 0.001, 0, "old")["mi_measured"] is None
+    assert "not measured" not in summary_table([_member_row(older, 0.001, 0, "old")], "pusher",
+                                               {"compile_s": 0, "train_s": 0, "eval_s": 0})
     for arm in arms.values():  # u-blind policies (env.observe_u=false): MI 0 by construction
         arm["observes_u"] = False
     assert attach_mi_caveats(results, 2048) == [] and "mi_caveats" not in results

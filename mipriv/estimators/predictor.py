@@ -221,7 +221,9 @@ def _make_fit(model, steps, batch_size, n_val):
             p = optax.apply_updates(p, updates)
             if n_val:  # keep the parameters with the lowest validation NLL (early stopping)
                 v = nll(p, val)
-                better = v < best_loss
+                # by more than rounding: a step that leaves the loss where it was (e.g. lr 0) is no
+                # better, however the compiled sums round
+                better = v < best_loss - 1e-6 * jnp.abs(best_loss)
                 best = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best)
                 best_loss = jnp.minimum(v, best_loss)
                 best_step = jnp.where(better, i + 1, best_step)

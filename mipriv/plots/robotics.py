@@ -128,7 +128,10 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
     order = sorted(by_eps)
     x = np.arange(len(order))
     stat = lambda e, key, f: f([a[key] for _, a, _ in by_eps[e]])
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.8))
+    # legends in a row of their own under the plots (inside, the lines covered the points; under the
+    # axes by an offset, they met the two-line ticks and the axis labels)
+    fig, grid = plt.subplots(2, 2, figsize=(9, 5.2), gridspec_kw={"height_ratios": [3.5, 1]})
+    axes, legend_axes = grid[0], grid[1]
     axes[0].errorbar(x, [stat(e, "mi_mean", np.mean) for e in order], yerr=[stat(e, "mi_mean", np.std) for e in order],
                      marker="o", capsize=3)
     axes[0].axhline(0.0, color="gray", lw=0.8)
@@ -153,9 +156,11 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
         axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
                         label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
-    for ax in axes:  # below the axes: inside, the lines cover the points
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
+    for ax, lax in zip(axes, legend_axes):
+        lax.axis("off")
+        handles, labels = ax.get_legend_handles_labels()
+        if handles:
+            lax.legend(handles, labels, fontsize=7, loc="upper center", frameon=False, ncol=1 if len(handles) <= 6 else 2)
     counts = [len(by_eps[e]) for e in order]
     for ax in axes:  # where budgets hold different numbers of policies, each tick says how many
         ax.set_xticks(x, [_label_of(e) + (f"\n(n={c})" if len(set(counts)) > 1 else "") for e, c in zip(order, counts)])
