@@ -647,24 +647,33 @@ def attach_final_update(results: dict, metrics_path: Path, kl_warn: float | None
     return block["warnings"]
 
 
+def unmeasured_seeds(arm: dict) -> list | None:
+    """The seeds of ``arm`` (results.json's) whose full MI was not measured: their fresh predictor kept
+    its initial, uniform parameters, so the bound reads exactly 0. [] for a u-blind arm (``"observes_u":
+    false``, env.observe_u=false: its MI is 0 by construction); None where the arm does not record it
+    (other algorithms, runs from before the record)."""
+    if "mi_unmeasured_seeds" not in arm:
+        return None
+    return list(arm["mi_unmeasured_seeds"]) if arm.get("observes_u", True) else []
+
+
 def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
     """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
-    whose predictor kept its initial, uniform parameters (its bound then reads exactly 0: not measured),
-    and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
-    Arms of u-blind policies (``"observes_u": false``, env.observe_u=false) are left out: their MI is 0
-    by construction."""
+    whose MI was not measured (:func:`unmeasured_seeds`), and evaluation on fewer than ``min_episodes``
+    episodes (``mi.eval_min_episodes``; 0 = never). u-blind arms are left out: their MI is 0 by
+    construction."""
     out = []
     sighted = {label: arm for label, arm in arms.items() if arm.get("observes_u", True)}
     for label, arm in sighted.items():
-        seeds = arm.get("mi_unmeasured_seeds") or []
+        seeds = unmeasured_seeds(arm)
         if seeds:
             which = "seed " + ", ".join(str(s) for s in seeds)
             out.append(f"{label} {which}: MI NOT MEASURED: the fresh predictor never beat the uniform prior on its "
                        f"validation episodes and kept its initial parameters, so its MI reads exactly 0 whatever the "
                        f"actions tell of u; re-evaluate on more episodes (mipriv evaluate RUN --episodes N)")
-    counts = sorted({arm["eval_episodes"] for arm in sighted.values() if "eval_episodes" in arm})
-    if min_episodes and counts and counts[0] < min_episodes:
-        out.append(f"full MI measured on {counts[0]} evaluation episodes (half fit the fresh predictor), under "
+    fewest = min((arm["eval_episodes"] for arm in sighted.values() if "eval_episodes" in arm), default=None)
+    if min_episodes and fewest is not None and fewest < min_episodes:
+        out.append(f"full MI measured on {fewest} evaluation episodes (half fit the fresh predictor), under "
                    f"mi.eval_min_episodes={min_episodes}: a weak lower bound that can miss real MI (the split "
                    f"pusher: 512 episodes read 0.000 nats where 2,048 read 0.479)")
     return out

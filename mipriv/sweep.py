@@ -28,6 +28,7 @@ from mipriv.runner import (
     run_state,
     time_limited,
     training_block,
+    unmeasured_seeds,
     attach_final_update,
     attach_mi_caveats,
     finish_status,
@@ -95,10 +96,9 @@ def _member_row(arm: dict, eps: float, seed: int, dirname: str) -> dict:
     return {"eps": eps, "seed": seed, "reward": arm["reward_mean"], "mi_mean": arm["mi_mean"],
             "mi_max_t": float(np.max(arm["mi_per_t"])), "mi_sampled": arm["sampled"]["mi_mean"],
             "lam_final": float(np.mean(arm["lam_final"])), "source": arm["source"], "dir": dirname,
-            # MI-PPO: False where the fresh predictor kept its initial parameters (runner.mi_caveats): MI not
-            # measured; None where the arm does not say (other algorithms, members from before the flag)
-            "mi_measured": (None if "mi_unmeasured_seeds" not in arm
-                            else not (arm["mi_unmeasured_seeds"] and arm.get("observes_u", True)))}
+            # MI-PPO: False where the full MI was not measured (runner.unmeasured_seeds); None where the
+            # arm does not say (other algorithms, members from before the record)
+            "mi_measured": None if (seeds := unmeasured_seeds(arm)) is None else not seeds}
 
 
 def plan_members(root: Path, eps_list: list, seeds: int, seed0: int, again: bool, force: bool):
