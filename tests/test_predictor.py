@@ -317,3 +317,34 @@ def test_fit_predictor_from_init_params_fine_tunes_those_params_instead_of_a_fre
     moved = fit_predictor(jax.random.PRNGKey(7), *_toy(4, reveal_at=[4]), **FIT, init_params=fitted.params)
     moved_t, _ = heldout_mi(moved, *_toy(5, reveal_at=[4]), log_p_u=jnp.log(0.5))
     assert np.all(np.asarray(moved_t)[4:] > LOG2 - 0.1), moved_t
+
+
+def test_readings_in_slices_equal_the_whole_batch_reading(monkeypatch):
+    """reading_mi_per_t and heldout_mi score the episodes in slices of READ_POSITIONS predictor
+    positions (map_rows; the windowed reading of 4,096 ant episodes needed 13 GB at once): with
+    slices of 2 episodes (the last one padded) they give the whole batch's values, and the
+    compiled reading's memory no longer grows with the number of episodes."""
+    import mipriv.estimators.predictor as predictor
+
+    n, T, k = 5, 8, 3
+    model = CausalTransformerPredictor(num_u=2, horizon=T, d_model=16, num_heads=2, num_layers=1)
+    actions = jax.random.normal(jax.random.PRNGKey(0), (n, T, A))
+    params = with_random_predictor_head(model.init(jax.random.PRNGKey(1), actions, jnp.arange(T)[None]), jax.random.PRNGKey(2))
+    fitted = FittedPredictor(model, params, None)
+    u, alive, log_p_u = jnp.array([0, 1, 1, 0, 1]), jnp.ones((n, T)).at[1, 5:].set(0.0), jnp.log(0.5)
+    readings = lambda: (reading_mi_per_t(fitted, actions, u, log_p_u, window=k, mask=alive),
+                        reading_mi_per_t(fitted, actions, u, log_p_u, mask=alive, term="posterior_kl"),
+                        *heldout_mi(fitted, actions, jnp.arange(T), u, log_p_u, mask=alive))
+    whole = readings()
+    monkeypatch.setattr(predictor, "READ_POSITIONS", 2 * T * k)  # 2 episodes per windowed slice, 6 per prefix one
+    calls = []
+    real_map = jax.lax.map
+    monkeypatch.setattr(jax.lax, "map", lambda f, xs: calls.append(jax.tree.leaves(xs)[0].shape[:2]) or real_map(f, xs))
+    sliced = readings()
+    assert (3, 2) in calls  # the windowed reading ran as 3 slices of 2 episodes
+    for a, b in zip(whole, sliced):
+        np.testing.assert_allclose(b, a, atol=1e-6)
+    monkeypatch.setattr(jax.lax, "map", real_map)
+    memory = lambda m: jax.jit(lambda a: reading_mi_per_t(fitted, a, jnp.zeros(m, jnp.int32), log_p_u, window=k)).lower(
+        jnp.zeros((m, T, A))).compile().memory_analysis().temp_size_in_bytes
+    assert memory(64) < 2 * memory(8)  # one slice's activations, not 8x of them

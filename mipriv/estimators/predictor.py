@@ -28,6 +28,29 @@ from mipriv.errors import UserError
 
 MATMUL_PRECISIONS = ("default", "high", "highest")
 
+# Predictor positions (sequences x their length) scored per slice by the readings below, which run
+# over the leading (sequence) axis in slices of that many under lax.map: one slice's activations
+# instead of all of them (the windowed reading of 4,096 ant episodes, 4.1M positions, needed 13 GB at
+# once; at 8,192 it could not be allocated on a 24 GB CPU machine, session 51). ~3 KB per position.
+READ_POSITIONS = 2 ** 17
+
+
+def map_rows(fn, arrays: tuple, positions_per_row: int, max_positions: int | None = None):
+    """``fn(*arrays)`` for a ``fn`` that works row by row on the arrays' leading axis, computed in
+    slices of ``max(1, max_positions // positions_per_row)`` rows (default :data:`READ_POSITIONS`)
+    under ``lax.map`` (the last slice padded with copies of the last row, dropped from the result):
+    the same values, one slice's memory. Unsliced where all rows fit one slice."""
+    n = arrays[0].shape[0]
+    max_positions = READ_POSITIONS if max_positions is None else max_positions
+    rows = max(1, int(max_positions) // max(1, int(positions_per_row)))
+    if n <= rows:
+        return fn(*arrays)
+    c = -(-n // rows)
+    pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], c * rows - n, 0)]) if c * rows > n else x
+    sliced = tuple(pad(x).reshape(c, rows, *x.shape[1:]) for x in arrays)
+    out = jax.lax.map(lambda xs: fn(*xs), sliced)
+    return jax.tree.map(lambda y: y.reshape(c * rows, *y.shape[2:])[:n], out)
+
 
 def matmul_precision(name, setting: str = "predictor precision"):
     """None (follow jax's default_matmul_precision) or a jax.lax.Precision by name: 'default' lets a
@@ -278,16 +301,24 @@ def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int |
     n, T = actions.shape[:2]
     ts = jnp.arange(T)
     m = jnp.ones((n, T), jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
+    u = jnp.asarray(u)
     log_probs = lambda a, t: predictor_log_probs(fitted.model.apply, fitted.params, a, t)
     if window is None:
-        t_index = jnp.broadcast_to(ts, (n, T))
-        scores = mi_scores(log_probs(actions, t_index), u, t_index, log_p_u, term)  # [N, T]
+        def episode_scores(a, uu):  # [rows, T]
+            t_index = jnp.broadcast_to(ts, a.shape[:2])
+            return mi_scores(log_probs(a, t_index), uu, t_index, log_p_u, term)
+        positions = T
     else:
         k = int(window)
         starts = jnp.clip(ts - k + 1, 0, T - k)  # [T] the window read at each t
-        wa, wt, wu, _ = episode_windows(actions, m, u, k, jnp.broadcast_to(starts, (n, T)))  # [N*T, k, ...]
-        per_window = mi_scores(log_probs(wa, wt), wu, wt, log_p_u, term).reshape(n, T, k)
-        scores = jnp.take_along_axis(per_window, (ts - starts)[None, :, None], axis=-1)[..., 0]  # [N, T]
+
+        def episode_scores(a, uu):  # [rows, T]: episode_windows' T windows of each episode
+            rows = a.shape[0]
+            wa, wt, wu, _ = episode_windows(a, jnp.ones(a.shape[:2]), uu, k, jnp.broadcast_to(starts, (rows, T)))
+            per_window = mi_scores(log_probs(wa, wt), wu, wt, log_p_u, term).reshape(rows, T, k)
+            return jnp.take_along_axis(per_window, (ts - starts)[None, :, None], axis=-1)[..., 0]
+        positions = T * k
+    scores = map_rows(episode_scores, (actions, u), positions)  # [N, T], in slices of READ_POSITIONS
     return jnp.sum(scores * m, 0) / jnp.maximum(jnp.sum(m, 0), 1.0)
 
 
@@ -299,7 +330,9 @@ def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None)
     full-trajectory MI averaged over t."""
     actions = jnp.asarray(actions, jnp.float32)
     t_index = jnp.broadcast_to(jnp.asarray(t_index, jnp.int32), actions.shape[:2])
-    terms = predictor_log_prob(fitted.model.apply, fitted.params, actions, t_index, u) - log_p_u
+    u = jnp.asarray(u)  # [N] or [N, K]: sliced with the actions
+    terms = map_rows(lambda a, t, uu: predictor_log_prob(fitted.model.apply, fitted.params, a, t, uu),
+                     (actions, t_index, u), actions.shape[1]) - log_p_u  # [N, K], in slices (map_rows)
     if mask is None:
         per_t = jnp.mean(terms, axis=0)
     else:
