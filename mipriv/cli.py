@@ -430,8 +430,17 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # never a raw traceback from deep inside JAX
         if os.environ.get("MIPRIV_DEBUG"):
             raise
-        return _fail(f"internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
-                     "(set MIPRIV_DEBUG=1 for the traceback)", 1)
+        return _fail(internal_error_message(e), 1)
+
+
+def internal_error_message(e: Exception) -> str:
+    """The one line for an unexpected exception; an XLA out-of-memory error says what to shrink."""
+    first = str(e).splitlines()[0] if str(e) else ""
+    if "RESOURCE_EXHAUSTED" in first:
+        return (f"out of memory: {first} (fewer sweep members per call, ppo.num_envs, eval.episodes or "
+                "`mipriv evaluate --episodes`, or eval.chunk for the evaluation's environments; "
+                "set MIPRIV_DEBUG=1 for the traceback)")
+    return f"internal error: {type(e).__name__}: {first} (set MIPRIV_DEBUG=1 for the traceback)"
 
 
 if __name__ == "__main__":

@@ -591,3 +591,15 @@ def test_mcap_logger_needs_no_compression_library(tmp_path, monkeypatch):
     logger = McapLogger(tmp_path / "t.mcap")
     logger.close()
     assert read_mcap(tmp_path / "t.mcap") == {}
+
+
+def test_an_out_of_memory_error_says_what_to_shrink():
+    """An unexpected exception is one line (its first); XLA's RESOURCE_EXHAUSTED (an evaluation of
+    8,192 ant episodes on a 24 GB CPU machine, session 51) names the sizes to lower instead."""
+    from mipriv.cli import internal_error_message
+
+    oom = internal_error_message(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 28609025136 bytes.\nat ..."))
+    assert oom.startswith("out of memory: RESOURCE_EXHAUSTED: Out of memory allocating 28609025136 bytes.")
+    assert "\n" not in oom and "eval.episodes" in oom and "ppo.num_envs" in oom and "MIPRIV_DEBUG=1" in oom
+    other = internal_error_message(ValueError("boom\nsecond line"))
+    assert other == "internal error: ValueError: boom (set MIPRIV_DEBUG=1 for the traceback)"
