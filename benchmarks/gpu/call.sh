@@ -48,6 +48,10 @@
 #             beside a blind seed: 610 iterations in TL_ANT=440 (3 members train faster than 5); give the blind
 #             job the sweep's length (train.epochs=N) only once known, or pin both with train.epochs (a
 #             compile that misses the cache, 205 s, left seed 4's sweep at 220 of 410 in TL_ANT=270)
+#             session 51 (H200): pin train.epochs=430 on every sweep and blind job, so that all seeds are one
+#             program; an ant-LABEL job with TL_ANT=240 beside the first call's other work compiles it into
+#             /tmp/jaxcache (238 s), after which two sweeps + blind runs side by side load in 86 s and train
+#             430 iterations in 230 s (calls of ~380 s, TL_ANT=450; keep the machine warm: it idles back after 30 s)
 #   pusher-LABEL / ant-LABEL: a second sweep side by side (PAR=1) with EXTRA_LABEL's overrides after EXTRA's and
 #             its own budgets EPS_LABEL (default EPS), e.g. the u-blind reference (env.observe_u=false: the agent
 #             never sees u, so its MI is 0 and its reward is the most a private policy can be expected to reach):

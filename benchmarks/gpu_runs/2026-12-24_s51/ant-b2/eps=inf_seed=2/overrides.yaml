@@ -1,0 +1,10 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=450
+- seed=2
+- env.observe_u=false
+- mi.enabled=false
+- train.epochs=430
+- eval.episodes=4096
+- (sweep member eps=inf seed=2)

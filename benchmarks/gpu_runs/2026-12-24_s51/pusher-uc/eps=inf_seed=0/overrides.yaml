@@ -1,0 +1,15 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=480
+- env.ball_layout=split
+- ppo.num_envs=2048
+- ppo.num_minibatches=16
+- ppo.update_epochs=4
+- ppo.target_kl=0.1
+- mi.enabled=false
+- seed=0
+- train.init_from=/work/main/.gpu_init/punc
+- eval.episodes=4096
+- train.epochs=1380
+- (sweep member eps=inf seed=0)
