@@ -657,11 +657,31 @@ def unmeasured_seeds(arm: dict) -> list | None:
     return list(arm["mi_unmeasured_seeds"]) if arm.get("observes_u", True) else []
 
 
+# Margin (nats) by which a constrained arm's full-trajectory MI must exceed its budget for a caveat: the
+# fresh predictor's bound read u-blind ant policies within +-0.005 on 4,096 episodes (session 51)
+MI_OVER_BUDGET_NATS = 0.02
+
+
+def over_budget(arm: dict) -> dict | None:
+    """{"eps", "mi", "training"} of a constrained MI-PPO arm (finite ``eps``, with the training
+    predictor's reading ``mi_per_t_training_predictor``) whose full-trajectory MI ``mi_mean`` exceeds
+    the mean budget by more than :data:`MI_OVER_BUDGET_NATS`; None otherwise. The budget bounds the
+    truncated MI the training predictor reads (Algorithm 3), not the full-trajectory MI."""
+    eps, reading = arm.get("eps"), arm.get("mi_per_t_training_predictor")
+    if eps is None or reading is None or arm.get("mi_mean") is None:
+        return None
+    eps, mi = float(np.mean(np.asarray(eps, float))), float(arm["mi_mean"])
+    if not np.isfinite(eps) or mi <= eps + MI_OVER_BUDGET_NATS:
+        return None
+    return {"eps": eps, "mi": mi, "training": float(np.mean(np.asarray(reading, float)))}
+
+
 def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
     """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
-    whose MI was not measured (:func:`unmeasured_seeds`), and evaluation on fewer than ``min_episodes``
-    episodes (``mi.eval_min_episodes``; 0 = never). u-blind arms are left out: their MI is 0 by
-    construction."""
+    whose MI was not measured (:func:`unmeasured_seeds`), constrained arms whose full-trajectory MI is
+    above their budget (:func:`over_budget`: whether the training predictor's reading held it or not),
+    and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
+    u-blind arms are left out: their MI is 0 by construction."""
     out = []
     sighted = {label: arm for label, arm in arms.items() if arm.get("observes_u", True)}
     for label, arm in sighted.items():
@@ -671,6 +691,16 @@ def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
             out.append(f"{label} {which}: MI NOT MEASURED: the fresh predictor never beat the uniform prior on its "
                        f"validation episodes and kept its initial parameters, so its MI reads exactly 0 whatever the "
                        f"actions tell of u; re-evaluate on more episodes (mipriv evaluate RUN --episodes N)")
+    for label, arm in sighted.items():
+        over = over_budget(arm)
+        if over is not None:
+            held = over["training"] <= over["eps"] + MI_OVER_BUDGET_NATS
+            out.append(f"{label}: full-trajectory MI {over['mi']:.3f} nats is above the budget eps={over['eps']:g}, which "
+                       f"bounds what the MI term reads; the training predictor reads these episodes at "
+                       f"{over['training']:.3f}" + (": the constraint held for what the training predictor sees "
+                                                    "(mi.k-action windows unless mi.context=episode), not for the "
+                                                    "whole trajectory" if held else ", above it too: the constraint "
+                                                    "was not held"))
     fewest = min((arm["eval_episodes"] for arm in sighted.values() if "eval_episodes" in arm), default=None)
     if min_episodes and fewest is not None and fewest < min_episodes:
         out.append(f"full MI measured on {fewest} evaluation episodes (half fit the fresh predictor), under "

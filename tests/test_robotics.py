@@ -1144,3 +1144,35 @@ def test_init_from_a_u_blind_run_starts_acting_exactly_as_it_did_then_learns_to_
     OmegaConf.save(OmegaConf.merge(cfg, {"name": "pusher"}), src / "config.yaml")
     with pytest.raises(UserError, match="is a 'pusher' run, not 'ant'"):
         warm_start(fresh, sighted.cfg, sighted)
+
+
+def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_the_training_reading_held_it():
+    """A constrained MI-PPO arm whose full-trajectory MI exceeds its budget by more than
+    MI_OVER_BUDGET_NATS gets a caveat, which tells the truncation gap (the training predictor reads
+    the same episodes at budget: session 51's ant, 0.158 at eps 0.001) from a constraint not held
+    (it reads above budget too); within the margin, unconstrained, without the training reading
+    (other algorithms) or u-blind: none."""
+    from mipriv.runner import MI_OVER_BUDGET_NATS, attach_mi_caveats, mi_caveats, results_table
+
+    def arm(eps, mi, training, observes_u=True):
+        out = {"eps": [eps] * 4, "mi_mean": mi, "observes_u": observes_u, "reward_mean": 1.0}
+        return out if training is None else {**out, "mi_per_t_training_predictor": [training] * 4}
+
+    gap = mi_caveats({"eps=0.001": arm(0.001, 0.158, 0.0)}, 0)
+    assert len(gap) == 1 and gap[0].startswith("eps=0.001: full-trajectory MI 0.158 nats is above the budget eps=0.001")
+    assert "reads these episodes at 0.000" in gap[0] and "not for the whole trajectory" in gap[0]
+    leaked = mi_caveats({"eps=0.001": arm(0.001, 0.417, 0.097)}, 0)
+    assert len(leaked) == 1 and "at 0.097, above it too: the constraint was not held" in leaked[0]
+    quiet = {"within": arm(0.01, 0.01 + MI_OVER_BUDGET_NATS * 0.9, 0.0), "unconstrained": arm(float("inf"), 0.69, 0.6),
+             "no reading": arm(0.001, 0.3, None), "blind": arm(0.001, 0.3, 0.2, observes_u=False)}
+    assert mi_caveats(quiet, 0) == []
+    from mipriv.runner import MemberSpec, summarize_arm  # through a summarized arm, as a run writes it
+
+    spec = MemberSpec(label="eps=0.001", seed=0, lam=0.0, eps=np.full(4, 0.001, np.float32), out=None)
+    spec.result = {"lam_final": 1.9, "evaluation": {
+        "return_mean": np.float32(146.6), "return_std": np.float32(59.0), "eval_episodes": np.int32(4096),
+        "mi_per_t": np.full(4, 0.158, np.float32), "predictor_best_step": np.int32(85),
+        "mi_per_t_training_predictor": np.zeros(4, np.float32)}}
+    results = {"arms": {"eps=0.001": summarize_arm([spec])}}
+    caveats = attach_mi_caveats(results, 0)
+    assert caveats == gap and f"WARNING: {gap[0]}" in results_table(results).splitlines()
