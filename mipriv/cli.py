@@ -273,7 +273,7 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         }
         # MI-PPO: did the update that ended training collapse the reported policy? (the table says)
         attach_final_update(results, run_dir / "metrics.csv", cfg.ppo.final_kl_warn)
-        attach_mi_caveats(results, cfg.mi.eval_min_episodes)  # a full MI of 0 that measured nothing, few episodes
+        attach_mi_caveats(results, cfg.mi.eval_min_episodes, float(cfg.lagrange.dual_lr) > 0)  # a full MI of 0 that measured nothing, few episodes
         write_json_atomic(run_dir / RESULTS, results)
         out.close()
         finish_status(out, timing, _timing_text(timing))
@@ -435,11 +435,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def internal_error_message(e: Exception) -> str:
     """The one line for an unexpected exception; an XLA out-of-memory error says what to shrink."""
+    from mipriv.errors import OUT_OF_MEMORY_HINT, is_out_of_memory
+
     first = str(e).splitlines()[0] if str(e) else ""
-    if "RESOURCE_EXHAUSTED" in first:
-        return (f"out of memory: {first} (fewer sweep members per call, ppo.num_envs, eval.episodes or "
-                "`mipriv evaluate --episodes`, or eval.chunk for the evaluation's environments; "
-                "set MIPRIV_DEBUG=1 for the traceback)")
+    if is_out_of_memory(e):
+        return f"out of memory: {first or type(e).__name__} ({OUT_OF_MEMORY_HINT}; set MIPRIV_DEBUG=1 for the traceback)"
     return f"internal error: {type(e).__name__}: {first} (set MIPRIV_DEBUG=1 for the traceback)"
 
 

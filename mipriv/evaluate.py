@@ -131,7 +131,7 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
         # its warnings quote the new evaluated reward (a stale block goes where none can be made); a
         # single run's come under the table evaluate_command prints, a sweep's (no table) on stderr
         warnings = attach_final_update(results, d / "metrics.csv", cfg.ppo.final_kl_warn)
-        warnings += attach_mi_caveats(results, cfg.mi.eval_min_episodes)
+        warnings += attach_mi_caveats(results, cfg.mi.eval_min_episodes, float(cfg.lagrange.dual_lr) > 0)
         for text in warnings if is_sweep else []:
             warn(f"{d.name}: {text}")
         save_member_arrays(d, specs, arrays)

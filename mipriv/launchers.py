@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from mipriv.errors import RunFailure, UserError
+from mipriv.errors import OUT_OF_MEMORY_HINT, RunFailure, UserError, is_out_of_memory
 
 
 def _executor(launcher, folder: Path):
@@ -91,7 +91,9 @@ def launch_sweep_jobs(launcher, experiment: str, overrides: list, root: Path, pe
             for key in ("compile_s", "train_s", "eval_s"):
                 timing[key] += float(t[key])
         except Exception as e:  # submitit re-raises the job's error with its traceback in the log
-            failed.append(f"job {job.job_id} (members {group}): {str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__}")
+            last = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+            oom = f" (out of memory: {OUT_OF_MEMORY_HINT})" if is_out_of_memory(e) else ""
+            failed.append(f"job {job.job_id} (members {group}): {last}{oom}")
     if failed:
         raise RunFailure(f"{len(failed)} of {len(jobs)} sweep job(s) failed; rerun the sweep to resume them. First: {failed[0]}")
     print(f"[{experiment}] {len(jobs)} job(s) done in {time.time() - t0:.1f}s", file=sys.stderr)

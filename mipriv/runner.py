@@ -662,25 +662,43 @@ def unmeasured_seeds(arm: dict) -> list | None:
 MI_OVER_BUDGET_NATS = 0.02
 
 
-def over_budget(arm: dict) -> dict | None:
-    """{"eps", "mi", "training"} of a constrained MI-PPO arm (finite ``eps``, with the training
-    predictor's reading ``mi_per_t_training_predictor``) whose full-trajectory MI ``mi_mean`` exceeds
-    the mean budget by more than :data:`MI_OVER_BUDGET_NATS`; None otherwise. The budget bounds the
-    truncated MI the training predictor reads (Algorithm 3), not the full-trajectory MI."""
-    eps, reading = arm.get("eps"), arm.get("mi_per_t_training_predictor")
-    if eps is None or reading is None or arm.get("mi_mean") is None:
-        return None
-    eps, mi = float(np.mean(np.asarray(eps, float))), float(arm["mi_mean"])
-    if not np.isfinite(eps) or mi <= eps + MI_OVER_BUDGET_NATS:
-        return None
-    return {"eps": eps, "mi": mi, "training": float(np.mean(np.asarray(reading, float)))}
+def _mean_or_nan(x) -> float:
+    """The mean of a number or (nested) list of numbers; nan for anything else or nothing (None
+    entries, strings, empty lists in a hand-edited or older results.json)."""
+    try:
+        a = np.asarray(x, float)
+        return float(np.mean(a)) if a.size else float("nan")
+    except (TypeError, ValueError):
+        return float("nan")
 
 
-def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
+def over_budget(arm: dict) -> list[dict]:
+    """[{"seed", "eps", "mi", "training"}] of the seeds of a constrained MI-PPO arm (finite ``eps``,
+    with the training predictor's reading ``mi_per_t_training_predictor``) whose full-trajectory MI
+    exceeds the mean budget by more than :data:`MI_OVER_BUDGET_NATS`, seed by seed (``per_seed``; the
+    arm's own figures where it has none). The budget bounds the truncated MI the training predictor
+    reads (Algorithm 3), not the full-trajectory MI. Unreadable entries count as not over budget."""
+    eps = _mean_or_nan(arm.get("eps"))
+    if not np.isfinite(eps):
+        return []
+    rows = [(r.get("seed"), r.get("mi_sampled_mean"), r.get("mi_per_t_training_predictor"))
+            for r in arm.get("per_seed") or [] if isinstance(r, dict)]
+    if not rows:
+        rows = [(None, arm.get("mi_mean"), arm.get("mi_per_t_training_predictor"))]
+    out = []
+    for seed, mi, reading in rows:
+        mi, training = _mean_or_nan(mi), _mean_or_nan(reading)
+        if np.isfinite(mi) and np.isfinite(training) and mi > eps + MI_OVER_BUDGET_NATS:
+            out.append({"seed": seed, "eps": eps, "mi": mi, "training": training})
+    return out
+
+
+def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True) -> list[str]:
     """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
-    whose MI was not measured (:func:`unmeasured_seeds`), constrained arms whose full-trajectory MI is
-    above their budget (:func:`over_budget`: whether the training predictor's reading held it or not),
-    and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
+    whose MI was not measured (:func:`unmeasured_seeds`), seeds of constrained arms whose
+    full-trajectory MI is above their budget (:func:`over_budget`: whether the training predictor's
+    reading held it or not; only where ``budget_enforced``, i.e. lagrange.dual_lr > 0: with 0 the PID
+    is off and lambda stays fixed), and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
     u-blind arms are left out: their MI is 0 by construction."""
     out = []
     sighted = {label: arm for label, arm in arms.items() if arm.get("observes_u", True)}
@@ -691,11 +709,11 @@ def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
             out.append(f"{label} {which}: MI NOT MEASURED: the fresh predictor never beat the uniform prior on its "
                        f"validation episodes and kept its initial parameters, so its MI reads exactly 0 whatever the "
                        f"actions tell of u; re-evaluate on more episodes (mipriv evaluate RUN --episodes N)")
-    for label, arm in sighted.items():
-        over = over_budget(arm)
-        if over is not None:
+    for label, arm in sighted.items() if budget_enforced else ():
+        for over in over_budget(arm):
             held = over["training"] <= over["eps"] + MI_OVER_BUDGET_NATS
-            out.append(f"{label}: full-trajectory MI {over['mi']:.3f} nats is above the budget eps={over['eps']:g}, which "
+            who = label if over["seed"] is None else f"{label} seed {over['seed']}"
+            out.append(f"{who}: full-trajectory MI {over['mi']:.3f} nats is above the budget eps={over['eps']:g}, which "
                        f"bounds what the MI term reads; the training predictor reads these episodes at "
                        f"{over['training']:.3f}" + (": the constraint held for what the training predictor sees "
                                                     "(mi.k-action windows unless mi.context=episode), not for the "
@@ -709,9 +727,9 @@ def mi_caveats(arms: dict, min_episodes: int) -> list[str]:
     return out
 
 
-def attach_mi_caveats(results: dict, min_episodes: int) -> list[str]:
+def attach_mi_caveats(results: dict, min_episodes: int, budget_enforced: bool = True) -> list[str]:
     """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one."""
-    caveats = mi_caveats(results["arms"], min_episodes)
+    caveats = mi_caveats(results["arms"], min_episodes, budget_enforced)
     if caveats:
         results["mi_caveats"] = caveats
     else:

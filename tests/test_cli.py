@@ -601,5 +601,6 @@ def test_an_out_of_memory_error_says_what_to_shrink():
     oom = internal_error_message(RuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 28609025136 bytes.\nat ..."))
     assert oom.startswith("out of memory: RESOURCE_EXHAUSTED: Out of memory allocating 28609025136 bytes.")
     assert "\n" not in oom and "eval.episodes" in oom and "ppo.num_envs" in oom and "MIPRIV_DEBUG=1" in oom
+    assert internal_error_message(MemoryError()).startswith("out of memory: MemoryError (fewer sweep members")
     other = internal_error_message(ValueError("boom\nsecond line"))
     assert other == "internal error: ValueError: boom (set MIPRIV_DEBUG=1 for the traceback)"

@@ -322,8 +322,9 @@ def test_fit_predictor_from_init_params_fine_tunes_those_params_instead_of_a_fre
 def test_readings_in_slices_equal_the_whole_batch_reading(monkeypatch):
     """reading_mi_per_t and heldout_mi score the episodes in slices of READ_POSITIONS predictor
     positions (map_rows; the windowed reading of 4,096 ant episodes needed 13 GB at once): with
-    slices of 2 episodes (the last one padded) they give the whole batch's values, and the
-    compiled reading's memory no longer grows with the number of episodes."""
+    slices of 1 episode (windowed) and 2 episodes (prefix, the last slice padded) every reading gives
+    the whole batch's values, u per position included, and the compiled readings' memory no longer
+    grows with the number of episodes."""
     import mipriv.estimators.predictor as predictor
 
     n, T, k = 5, 8, 3
@@ -332,19 +333,27 @@ def test_readings_in_slices_equal_the_whole_batch_reading(monkeypatch):
     params = with_random_predictor_head(model.init(jax.random.PRNGKey(1), actions, jnp.arange(T)[None]), jax.random.PRNGKey(2))
     fitted = FittedPredictor(model, params, None)
     u, alive, log_p_u = jnp.array([0, 1, 1, 0, 1]), jnp.ones((n, T)).at[1, 5:].set(0.0), jnp.log(0.5)
-    readings = lambda: (reading_mi_per_t(fitted, actions, u, log_p_u, window=k, mask=alive),
-                        reading_mi_per_t(fitted, actions, u, log_p_u, mask=alive, term="posterior_kl"),
-                        *heldout_mi(fitted, actions, jnp.arange(T), u, log_p_u, mask=alive))
-    whole = readings()
-    monkeypatch.setattr(predictor, "READ_POSITIONS", 2 * T * k)  # 2 episodes per windowed slice, 6 per prefix one
-    calls = []
+    u_per_t = jnp.broadcast_to(u[:, None], (n, T)).at[2, 4:].set(0)  # u changing within an episode
+    readings = {
+        "windowed": lambda: reading_mi_per_t(fitted, actions, u, log_p_u, window=k, mask=alive),
+        "prefix kl": lambda: reading_mi_per_t(fitted, actions, u, log_p_u, mask=alive, term="posterior_kl"),
+        "heldout": lambda: heldout_mi(fitted, actions, jnp.arange(T), u, log_p_u, mask=alive),
+        "heldout u per t": lambda: heldout_mi(fitted, actions, jnp.arange(T), u_per_t, log_p_u)}
+    whole = {name: read() for name, read in readings.items()}
+    monkeypatch.setattr(predictor, "READ_POSITIONS", 2 * T)  # 2 episodes per prefix slice, 1 per windowed one
     real_map = jax.lax.map
-    monkeypatch.setattr(jax.lax, "map", lambda f, xs: calls.append(jax.tree.leaves(xs)[0].shape[:2]) or real_map(f, xs))
-    sliced = readings()
-    assert (3, 2) in calls  # the windowed reading ran as 3 slices of 2 episodes
-    for a, b in zip(whole, sliced):
-        np.testing.assert_allclose(b, a, atol=1e-6)
+    for name, read in readings.items():
+        calls = []
+        monkeypatch.setattr(jax.lax, "map", lambda f, xs: calls.append(jax.tree.leaves(xs)[0].shape[:2]) or real_map(f, xs))
+        sliced = read()
+        assert calls == [(5, 1) if name == "windowed" else (3, 2)], name
+        for a, b in zip(jax.tree.leaves(whole[name]), jax.tree.leaves(sliced)):
+            np.testing.assert_allclose(b, a, atol=1e-6, err_msg=name)
     monkeypatch.setattr(jax.lax, "map", real_map)
-    memory = lambda m: jax.jit(lambda a: reading_mi_per_t(fitted, a, jnp.zeros(m, jnp.int32), log_p_u, window=k)).lower(
-        jnp.zeros((m, T, A))).compile().memory_analysis().temp_size_in_bytes
-    assert memory(64) < 2 * memory(8)  # one slice's activations, not 8x of them
+    temp = lambda f, m: jax.jit(f).lower(jnp.zeros((m, T, A))).compile().memory_analysis().temp_size_in_bytes
+    windowed = lambda a: reading_mi_per_t(fitted, a, jnp.zeros(a.shape[0], jnp.int32), log_p_u, window=k)
+    held = lambda a: heldout_mi(fitted, a, jnp.arange(T), jnp.zeros(a.shape[0], jnp.int32), log_p_u)[0]
+    for f in (windowed, held):  # one slice's activations, not 8x of them
+        assert temp(f, 64) < 2 * temp(f, 8)
+    with pytest.raises(ValueError, match="leading"):
+        predictor.map_rows(lambda a, b: a, (actions, jnp.zeros(3)), 1)

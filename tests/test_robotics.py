@@ -1163,9 +1163,16 @@ def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_t
     assert "reads these episodes at 0.000" in gap[0] and "not for the whole trajectory" in gap[0]
     leaked = mi_caveats({"eps=0.001": arm(0.001, 0.417, 0.097)}, 0)
     assert len(leaked) == 1 and "at 0.097, above it too: the constraint was not held" in leaked[0]
-    quiet = {"within": arm(0.01, 0.01 + MI_OVER_BUDGET_NATS * 0.9, 0.0), "unconstrained": arm(float("inf"), 0.69, 0.6),
-             "no reading": arm(0.001, 0.3, None), "blind": arm(0.001, 0.3, 0.2, observes_u=False)}
+    quiet = {"within": arm(0.01, 0.01 + MI_OVER_BUDGET_NATS, 0.0), "unconstrained": arm(float("inf"), 0.69, 0.6),
+             "no reading": arm(0.001, 0.3, None), "blind": arm(0.001, 0.3, 0.2, observes_u=False),
+             "unreadable eps": {**arm(0.001, 0.3, 0.0), "eps": [None, "x"]}, "empty reading": arm(0.001, 0.3, 0.0) | {
+                 "mi_per_t_training_predictor": []}}
     assert mi_caveats(quiet, 0) == []
+    assert mi_caveats({"eps=0.001": arm(0.001, 0.158, 0.0)}, 0, budget_enforced=False) == []  # lagrange.dual_lr=0: no PID
+    two = {**arm(0.001, 0.09, 0.0), "per_seed": [{"seed": 3, "mi_sampled_mean": 0.17, "mi_per_t_training_predictor": [0.0] * 4},
+                                                  {"seed": 4, "mi_sampled_mean": 0.01, "mi_per_t_training_predictor": [0.0] * 4}]}
+    named = mi_caveats({"eps=0.001": two}, 0)  # seed by seed: the mean over seeds does not hide one
+    assert len(named) == 1 and named[0].startswith("eps=0.001 seed 3: full-trajectory MI 0.170 nats")
     from mipriv.runner import MemberSpec, summarize_arm  # through a summarized arm, as a run writes it
 
     spec = MemberSpec(label="eps=0.001", seed=0, lam=0.0, eps=np.full(4, 0.001, np.float32), out=None)
@@ -1175,4 +1182,5 @@ def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_t
         "mi_per_t_training_predictor": np.zeros(4, np.float32)}}
     results = {"arms": {"eps=0.001": summarize_arm([spec])}}
     caveats = attach_mi_caveats(results, 0)
-    assert caveats == gap and f"WARNING: {gap[0]}" in results_table(results).splitlines()
+    assert caveats == [gap[0].replace("eps=0.001:", "eps=0.001 seed 0:", 1)]
+    assert f"WARNING: {caveats[0]}" in results_table(results).splitlines() and results["mi_caveats"] == caveats

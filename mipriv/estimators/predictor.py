@@ -31,7 +31,8 @@ MATMUL_PRECISIONS = ("default", "high", "highest")
 # Predictor positions (sequences x their length) scored per slice by the readings below, which run
 # over the leading (sequence) axis in slices of that many under lax.map: one slice's activations
 # instead of all of them (the windowed reading of 4,096 ant episodes, 4.1M positions, needed 13 GB at
-# once; at 8,192 it could not be allocated on a 24 GB CPU machine, session 51). ~3 KB per position.
+# once; at 8,192 it could not be allocated on a 24 GB CPU machine, session 51). ~3 KB per position at
+# d_model 64, so ~0.4 GB a slice, per policy: a vmapped evaluation of M sweep members holds M slices.
 READ_POSITIONS = 2 ** 17
 
 
@@ -41,6 +42,8 @@ def map_rows(fn, arrays: tuple, positions_per_row: int, max_positions: int | Non
     under ``lax.map`` (the last slice padded with copies of the last row, dropped from the result):
     the same values, one slice's memory. Unsliced where all rows fit one slice."""
     n = arrays[0].shape[0]
+    if any(x.ndim == 0 or x.shape[0] != n for x in arrays):
+        raise ValueError(f"map_rows: every array needs the leading (row) axis {n}, got {[x.shape for x in arrays]}")
     max_positions = READ_POSITIONS if max_positions is None else max_positions
     rows = max(1, int(max_positions) // max(1, int(positions_per_row)))
     if n <= rows:
@@ -302,6 +305,7 @@ def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int |
     ts = jnp.arange(T)
     m = jnp.ones((n, T), jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
     u = jnp.asarray(u)
+    u = jnp.broadcast_to(u, (n,)) if u.ndim == 0 else u  # [N] (or [N, T] for the prefix reading)
     log_probs = lambda a, t: predictor_log_probs(fitted.model.apply, fitted.params, a, t)
     if window is None:
         def episode_scores(a, uu):  # [rows, T]
@@ -330,7 +334,8 @@ def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None)
     full-trajectory MI averaged over t."""
     actions = jnp.asarray(actions, jnp.float32)
     t_index = jnp.broadcast_to(jnp.asarray(t_index, jnp.int32), actions.shape[:2])
-    u = jnp.asarray(u)  # [N] or [N, K]: sliced with the actions
+    u = jnp.asarray(u)  # [N] or [N, K] (a scalar: every sequence's): sliced with the actions
+    u = jnp.broadcast_to(u, actions.shape[:1]) if u.ndim == 0 else u
     terms = map_rows(lambda a, t, uu: predictor_log_prob(fitted.model.apply, fitted.params, a, t, uu),
                      (actions, t_index, u), actions.shape[1]) - log_p_u  # [N, K], in slices (map_rows)
     if mask is None:
