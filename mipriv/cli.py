@@ -236,6 +236,7 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         results_table,
         attach_final_update,
         attach_mi_caveats,
+        mi_caveat_options,
         save_member_arrays,
         finish_status,
         summarize_arm,
@@ -273,7 +274,7 @@ def _execute(module, cfg, env, algo, run_dir: Path, overrides, resume_iteration)
         }
         # MI-PPO: did the update that ended training collapse the reported policy? (the table says)
         attach_final_update(results, run_dir / "metrics.csv", cfg.ppo.final_kl_warn)
-        attach_mi_caveats(results, cfg.mi.eval_min_episodes, float(cfg.lagrange.dual_lr) > 0)  # a full MI of 0 that measured nothing, few episodes
+        attach_mi_caveats(results, *mi_caveat_options(cfg))  # a full MI of 0 that measured nothing, few episodes
         write_json_atomic(run_dir / RESULTS, results)
         out.close()
         finish_status(out, timing, _timing_text(timing))

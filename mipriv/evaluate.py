@@ -56,7 +56,7 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
     from mipriv.audit import load_params_group, load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
-    from mipriv.runner import (RESULTS, MemberSpec, _take, attach_final_update, attach_mi_caveats, evaluate_members,
+    from mipriv.runner import (RESULTS, MemberSpec, _take, attach_final_update, attach_mi_caveats, evaluate_members, mi_caveat_options,
                                run_state, save_member_arrays, summarize_arm, write_json_atomic)
 
     path = Path(path)
@@ -131,7 +131,7 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
         # its warnings quote the new evaluated reward (a stale block goes where none can be made); a
         # single run's come under the table evaluate_command prints, a sweep's (no table) on stderr
         warnings = attach_final_update(results, d / "metrics.csv", cfg.ppo.final_kl_warn)
-        warnings += attach_mi_caveats(results, cfg.mi.eval_min_episodes, float(cfg.lagrange.dual_lr) > 0)
+        warnings += attach_mi_caveats(results, *mi_caveat_options(cfg))
         for text in warnings if is_sweep else []:
             warn(f"{d.name}: {text}")
         save_member_arrays(d, specs, arrays)

@@ -727,6 +727,12 @@ def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True) -> l
     return out
 
 
+def mi_caveat_options(cfg) -> tuple[int, bool]:
+    """(min_episodes, budget_enforced) of :func:`mi_caveats` for a run's config: mi.eval_min_episodes,
+    and whether the PID enforces the budget (lagrange.dual_lr > 0)."""
+    return int(cfg.mi.eval_min_episodes), float(cfg.lagrange.dual_lr) > 0
+
+
 def attach_mi_caveats(results: dict, min_episodes: int, budget_enforced: bool = True) -> list[str]:
     """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one."""
     caveats = mi_caveats(results["arms"], min_episodes, budget_enforced)

@@ -31,6 +31,7 @@ from mipriv.runner import (
     unmeasured_seeds,
     attach_final_update,
     attach_mi_caveats,
+    mi_caveat_options,
     finish_status,
     save_member_arrays,
     summarize_arm,
@@ -162,7 +163,7 @@ def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, mem
         }
         # MI-PPO: did the update that ended training collapse the reported policy?
         for text in (attach_final_update(results, s.out.dir / "metrics.csv", cfg.ppo.final_kl_warn)
-                     + attach_mi_caveats(results, cfg.mi.eval_min_episodes, float(cfg.lagrange.dual_lr) > 0)):
+                     + attach_mi_caveats(results, *mi_caveat_options(cfg))):
             warn(f"{s.out.dir.name}: {text}")
         write_json_atomic(s.out.dir / RESULTS, results)
         s.out.close()

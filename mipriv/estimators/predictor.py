@@ -40,8 +40,10 @@ def map_rows(fn, arrays: tuple, positions_per_row: int, max_positions: int | Non
     """``fn(*arrays)`` for a ``fn`` that works row by row on the arrays' leading axis, computed in
     slices of ``max(1, max_positions // positions_per_row)`` rows (default :data:`READ_POSITIONS`)
     under ``lax.map`` (the last slice padded with copies of the last row, dropped from the result):
-    the same values, one slice's memory. Unsliced where all rows fit one slice."""
-    n = arrays[0].shape[0]
+    the same values, one slice's memory. Unsliced where all rows fit one slice. A 0-d array (e.g. one
+    u for every sequence) is every row's: it is broadcast to the rows."""
+    n = jnp.shape(arrays[0])[0]
+    arrays = tuple(jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else jnp.asarray(x) for x in arrays)
     if any(x.ndim == 0 or x.shape[0] != n for x in arrays):
         raise ValueError(f"map_rows: every array needs the leading (row) axis {n}, got {[x.shape for x in arrays]}")
     max_positions = READ_POSITIONS if max_positions is None else max_positions
@@ -304,8 +306,6 @@ def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int |
     n, T = actions.shape[:2]
     ts = jnp.arange(T)
     m = jnp.ones((n, T), jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
-    u = jnp.asarray(u)
-    u = jnp.broadcast_to(u, (n,)) if u.ndim == 0 else u  # [N] (or [N, T] for the prefix reading)
     log_probs = lambda a, t: predictor_log_probs(fitted.model.apply, fitted.params, a, t)
     if window is None:
         def episode_scores(a, uu):  # [rows, T]
@@ -322,7 +322,7 @@ def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int |
             per_window = mi_scores(log_probs(wa, wt), wu, wt, log_p_u, term).reshape(rows, T, k)
             return jnp.take_along_axis(per_window, (ts - starts)[None, :, None], axis=-1)[..., 0]
         positions = T * k
-    scores = map_rows(episode_scores, (actions, u), positions)  # [N, T], in slices of READ_POSITIONS
+    scores = map_rows(episode_scores, (actions, u), positions)  # [N, T], in slices of READ_POSITIONS; u [N] (or [N, T] for the prefix reading)
     return jnp.sum(scores * m, 0) / jnp.maximum(jnp.sum(m, 0), 1.0)
 
 
@@ -334,8 +334,6 @@ def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None)
     full-trajectory MI averaged over t."""
     actions = jnp.asarray(actions, jnp.float32)
     t_index = jnp.broadcast_to(jnp.asarray(t_index, jnp.int32), actions.shape[:2])
-    u = jnp.asarray(u)  # [N] or [N, K] (a scalar: every sequence's): sliced with the actions
-    u = jnp.broadcast_to(u, actions.shape[:1]) if u.ndim == 0 else u
     terms = map_rows(lambda a, t, uu: predictor_log_prob(fitted.model.apply, fitted.params, a, t, uu),
                      (actions, t_index, u), actions.shape[1]) - log_p_u  # [N, K], in slices (map_rows)
     if mask is None:
