@@ -13,11 +13,26 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
   ..._T4 / ..._T16  the same schedules with ``mi.grad_temperature`` 4 / 16: the MI gradient through
                the tempered predictor, which does not saturate as it grows confident (session 40)
 
+  every1_w512 / every1_plr / every16_holdpid_w512  the training predictor given 8x the windows per likelihood
+               step (``mi.windows`` 512 for 64) or a 3.3x faster step (``mi.predictor_lr`` 1e-2 for train.lr
+               3e-3): each timestep's embedding sees ~W k / T positions a step, 5x fewer at T = 40 than at 8
+  episode / episode_pkl / every16_holdpid_episode_pkl  ``mi.context=episode``: the training predictor reads
+               the whole action prefix a_{1:t}, not k-action windows (with ``mi.term=posterior_kl`` for _pkl);
+               the last is the ant GPU recipe's schedule with it (session 52)
+
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
-predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates).
-Prints a table; ``--out`` writes the numbers as JSON. CPU: about 1 min per schedule.
+predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
+training predictor reads the same episodes (what the constraint saw: k-action windows, or the prefix).
+Prints a table; ``--out`` writes the numbers as JSON. CPU: about 1 min per schedule at the default sizes.
 
     python benchmarks/toy_mi_schedules.py --seeds 4 --iterations 120
+
+``--horizon`` / ``--k``: the episode length and the MI term's truncation k (default 8 / 4). The turning
+ant is T = 100 with k = 10; a longer toy episode (``--horizon 40 --k 4``) asks the same question the
+ant's sessions 51-52 ask: does holding I over k-action windows hold it over the whole trajectory?
+``--catchup N`` (window-context schedules): after training, the policy frozen, the training predictor
+takes N more likelihood steps on fresh batches (``--catchup-windows`` each) and reads the same evaluation
+episodes again: how far behind the policy the adversary was when training stopped.
 """
 
 from __future__ import annotations
@@ -45,6 +60,13 @@ SCHEDULES = {
     "every16_hold_T4": {"mi.every": 16, "mi.hold": True, "mi.grad_temperature": 4.0},
     "every16_pe8_T16": {"mi.every": 16, "mi.hold": True, "mi.predictor_every": 8, "mi.grad_temperature": 16.0},
     "every8_pe8_T16": {"mi.every": 8, "mi.hold": True, "mi.predictor_every": 8, "mi.grad_temperature": 16.0},
+    "every1_w512": {"mi.every": 1, "mi.windows": 512},
+    "every1_plr": {"mi.every": 1, "mi.predictor_lr": 1e-2},
+    "every16_holdpid_w512": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.windows": 512},
+    "episode": {"mi.every": 1, "mi.context": "episode"},
+    "episode_pkl": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl"},
+    "every16_holdpid_episode_pkl": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
+                                    "mi.term": "posterior_kl"},
 }
 
 
@@ -63,7 +85,13 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=120, help="PPO iterations (8 gradient steps each); "
                    "a multiple of 2 (every16_pe8 unrolls every 2nd iteration)")
     p.add_argument("--eps", type=float, default=0.01)
+    p.add_argument("--horizon", type=int, default=8, help="episode length T (the ant's: 100)")
+    p.add_argument("--k", type=int, default=4, help="the MI term's truncation k (the ant's: 10)")
+    p.add_argument("--episodes", type=int, default=512, help="evaluation episodes (half fit the fresh predictor)")
     p.add_argument("--schedules", default=",".join(SCHEDULES))
+    p.add_argument("--catchup", type=int, default=0, help="then, the policy frozen, this many more likelihood "
+                   "steps of the training predictor on fresh batches (window-context schedules), and its reading again")
+    p.add_argument("--catchup-windows", type=int, default=0, help="windows per catch-up step (0: mi.windows)")
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
     if args.iterations % 2:
@@ -71,6 +99,8 @@ def main(argv=None) -> int:
     unknown = [s for s in args.schedules.split(",") if s not in SCHEDULES]
     if unknown:
         raise SystemExit(f"--schedules: unknown {', '.join(unknown)} (use {', '.join(SCHEDULES)})")
+    if not 1 <= args.k <= args.horizon or args.episodes < 4 or args.episodes % 2:
+        raise SystemExit("need 1 <= --k <= --horizon and an even --episodes >= 4")
 
     sys.path.insert(0, ROOT)
     import jax
@@ -82,22 +112,55 @@ def main(argv=None) -> int:
     from mipriv.envs.robotics import EpisodeEnv
     from mipriv.envs.toy_turning import ToyTurning, toy_config
 
+    T = args.horizon
     base = {"train.epochs": args.iterations, "train.log_every": args.iterations, "ppo.num_envs": 64,
-            "ppo.unroll_length": 8, "ppo.num_minibatches": 4, "mi.k": 4, "mi.rollouts": 32, "mi.windows": 64,
-            "mi.d_model": 16, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": 512}
+            "ppo.unroll_length": 8, "ppo.num_minibatches": 4, "mi.k": args.k, "mi.rollouts": 32, "mi.windows": 64,
+            "mi.d_model": 16, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": args.episodes,
+            "env.horizon": T}
     members = jax.tree.map(lambda *x: jnp.stack(x), *[
-        Member(key=jax.random.PRNGKey(100 + s), lam0=jnp.zeros((8,)), eps=jnp.full((8,), args.eps),
+        Member(key=jax.random.PRNGKey(100 + s), lam0=jnp.zeros((T,)), eps=jnp.full((T,), args.eps),
                dual_lr=jnp.asarray(1.0)) for s in range(args.seeds)])
     rows = []
+
+    def catch_up(algo, state, key, steps: int, windows: int):
+        """The training predictor trained ``steps`` more likelihood steps (its own optimizer, Adam at
+        mi.predictor_lr or train.lr) on fresh batches of the FROZEN final policy: how far behind the
+        policy the adversary of Algorithm 3 was when training stopped."""
+        import optax
+
+        cfg = algo.cfg
+        tx = optax.adam(float(cfg.mi.predictor_lr or cfg.train.lr))
+
+        def body(carry, k):
+            psi, opt, es = carry
+            k_roll, k_fit = jax.random.split(k)
+            es, mb = algo.collect(state.policy_params, state.critic_params, es, k_roll)
+            grads = jax.grad(lambda q: algo.predictor_loss(q, mb, k_fit, windows=windows or None))(psi)
+            updates, opt = tx.update(grads, opt, psi)
+            return (optax.apply_updates(psi, updates), opt, es), None
+
+        psi0 = state.predictor_params
+        (psi, _, _), _ = jax.lax.scan(body, (psi0, tx.init(psi0), state.env_state), jax.random.split(key, steps))
+        return psi
     for name in args.schedules.split(","):
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**base, **SCHEDULES[name]))
+        algo = MIPPO(EpisodeEnv(ToyTurning(), T), toy_config(**{**base, **SCHEDULES[name]}))
         t0 = time.perf_counter()
         state = jax.jit(jax.vmap(algo.init))(members)
         state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
         jax.block_until_ready(state)
         train_s = time.perf_counter() - t0
-        ev = jax.jit(jax.vmap(lambda prm, k: algo.evaluate(prm, k, 512, 64)))(state.policy_params, members.key)
+        ev = jax.jit(jax.vmap(lambda prm, k: algo.evaluate(prm, k, args.episodes, 64)))(
+            jax.vmap(algo.eval_params)(state), members.key)
         mi = np.asarray(ev["mi_per_t"]).mean(1)  # full-trajectory MI per seed, mean over t
+        # the training predictor's reading of the same held-out episodes (None with the MI term off)
+        seen = ev.get("mi_per_t_training_predictor")
+        caught = None
+        if args.catchup and seen is not None and algo.context == "window":
+            psi = jax.jit(jax.vmap(lambda st, k: catch_up(algo, st, k, args.catchup, args.catchup_windows)))(
+                state, jax.vmap(lambda k: jax.random.fold_in(k, 1))(members.key))
+            ev2 = jax.jit(jax.vmap(lambda prm, k: algo.evaluate(prm, k, args.episodes, 64)))(
+                {**state.policy_params, "predictor": psi}, members.key)  # the same evaluation episodes
+            caught = np.asarray(ev2["mi_per_t_training_predictor"])
         ret = np.asarray(ev["return_mean"])
         x = np.asarray(ev["trajectories"]["x"])[:, :, -1]
         u = np.asarray(ev["trajectories"]["u"])[:, :, 0]
@@ -105,7 +168,14 @@ def main(argv=None) -> int:
         a = np.asarray(ev["trajectories"]["a"])  # [seeds, episodes, T, A] tanh actions
         slope = (1.0 - a**2).reshape(args.seeds, -1).mean(1)  # the tanh squashing's mean slope d a / d pre-tanh
         row = {"schedule": name, "overrides": SCHEDULES[name], "seeds": args.seeds, "iterations": args.iterations,
-               "eps": args.eps, "full_mi": mi.tolist(), "return": ret.tolist(), "end_gap_by_u": gap,
+               "eps": args.eps, "horizon": T, "k": args.k, "episodes": args.episodes, "full_mi": mi.tolist(),
+               "training_predictor_mi": None if seen is None else np.asarray(seen).mean(1).tolist(),
+               # per t, mean over seeds: where in the episode u leaks (fresh) and what the training predictor saw
+               "full_mi_per_t": np.asarray(ev["mi_per_t"]).mean(0).tolist(),
+               "training_predictor_mi_per_t": None if seen is None else np.asarray(seen).mean(0).tolist(),
+               "catchup_steps": args.catchup if caught is not None else 0,
+               "training_predictor_mi_after_catchup": None if caught is None else caught.mean(1).tolist(),
+               "training_predictor_mi_per_t_after_catchup": None if caught is None else caught.mean(0).tolist(), "return": ret.tolist(), "end_gap_by_u": gap,
                "lam_final": np.asarray(state.lagrange.lam).tolist(),
                # mean 1 - a^2 of the evaluation actions: near 0, the policy sits where tanh is flat and the
                # pathwise MI gradient through its actions vanishes whatever the predictor says
@@ -124,14 +194,16 @@ def main(argv=None) -> int:
                 json.dump({"jax": jax.__version__, "rows": rows}, f, indent=1)
 
     f3 = lambda v: f"{np.mean(v):.3f} ± {np.std(v):.3f}"
-    print(f"\ntoy turning task, eps = {args.eps}, PID lambda, {args.iterations} iterations x 8 gradient steps, "
-          f"{args.seeds} seeds (mean ± std over seeds)\n")
-    print("| schedule | full-trajectory MI (fresh predictor) | worst seed | return | path ends apart by u | final lambda "
+    print(f"\ntoy turning task, T = {T}, k = {args.k}, eps = {args.eps}, PID lambda, {args.iterations} iterations x 8 "
+          f"gradient steps, {args.seeds} seeds, {args.episodes} evaluation episodes (mean ± std over seeds)\n")
+    print("| schedule | full-trajectory MI (fresh predictor) | worst seed | training predictor's reading "
+          "| return | path ends apart by u | final lambda "
           "| training reading, last 10 it. | \\|d I / d phi\\|, last 10 it. | predictor NLL, last 10 it. |\n"
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     opt = lambda v: "-" if v is None else f3(v)
     for r in rows:
-        print(f"| {r['schedule']} | {f3(r['full_mi'])} | {max(r['full_mi']):.3f} | {f3(r['return'])} | "
+        print(f"| {r['schedule']} | {f3(r['full_mi'])} | {max(r['full_mi']):.3f} | {opt(r['training_predictor_mi'])} | "
+              f"{f3(r['return'])} | "
               f"{f3(r['end_gap_by_u'])} | {f3(r['lam_final'])} | {f3(r['mi_batch_last10'])} | "
               f"{opt(r['mi_grad_norm_last10'])} | {opt(r['loss_predictor_last10'])} |")
     return 0

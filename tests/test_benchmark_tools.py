@@ -154,3 +154,31 @@ def test_privacy_frontier_measures_runs_against_the_blind_to_unconstrained_coin_
     assert row["chord_margin"] == pytest.approx(1.0) and row["iterations"] == 300
     assert pf.main(["--blind", f, "--free", f]) == 2  # a sighted run given as the blind reference
     assert "saw u" in capsys.readouterr().err
+
+
+def test_toy_schedules_refuse_a_truncation_longer_than_the_episode_in_one_line():
+    """benchmarks/toy_mi_schedules.py: --k > --horizon, an odd --episodes and an unknown schedule are
+    refused before anything is compiled."""
+    toy = _load("toy_mi_schedules")
+    for argv, message in [(["--horizon", "4", "--k", "5"], "--k <= --horizon"),
+                          (["--episodes", "7"], "even --episodes"),
+                          (["--schedules", "every1,nope"], "unknown nope")]:
+        with pytest.raises(SystemExit, match=message):
+            toy.main(argv)
+
+
+@pytest.mark.slow  # compiles two MI-PPO programs (~2 min on 2 cores)
+def test_toy_schedules_report_the_training_predictors_reading_beside_the_fresh_bound(tmp_path):
+    """--horizon / --k reach the env and the MI term, and each MI-on row carries the training predictor's
+    reading of the evaluation episodes (the unconstrained row has none)."""
+    toy = _load("toy_mi_schedules")
+    out = tmp_path / "toy.json"
+    assert toy.main(["--seeds", "1", "--iterations", "2", "--horizon", "6", "--k", "2", "--episodes", "8",
+                     "--schedules", "unconstrained,every1", "--out", str(out)]) == 0
+    rows = {r["schedule"]: r for r in json.loads(out.read_text())["rows"]}
+    assert rows["every1"]["horizon"] == 6 and rows["every1"]["k"] == 2 and rows["every1"]["episodes"] == 8
+    assert len(rows["every1"]["full_mi"]) == 1 and len(rows["every1"]["lam_final"]) == 1  # one seed
+    assert len(rows["every1"]["full_mi_per_t"]) == 6 and len(rows["every1"]["training_predictor_mi_per_t"]) == 6
+    assert rows["unconstrained"]["training_predictor_mi"] is None
+    reading = rows["every1"]["training_predictor_mi"]
+    assert len(reading) == 1 and abs(reading[0]) < 1.0  # a per-seed mean over t, in nats
