@@ -127,6 +127,7 @@
 #             120 s); each rewritten results.json comes back as runs/evaluate/NAME.json (with NAME.log) in $OUT/evaluate.tgz. A run
 #             folder needs config.yaml, overrides.yaml, results.json, status.json and params.npz (1.5 MB per ant
 #             member; session 51 put the ant's eps 0.001 policies there: 6 MB). On CPU 8,192 ant episodes take 11-26 min.
+#             session 52 (H200): 16,384 episodes took 198 s for three policies, 32,768 took 158 s for two (TL_EVAL=115-120 each)
 # ant-LABEL / pusher-LABEL: the same sweep into runs/JOB-LABEL with $EXTRA_LABEL's overrides added (it must be
 # set; all job names are checked before the wheels install), so that
 # PAR=1 can run two schedules side by side: PAR=1 EXTRA_a='mi.ki=0.4' EXTRA_b='mi.hold_pid=true' ... ant-a ant-b
