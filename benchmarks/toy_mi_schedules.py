@@ -85,6 +85,7 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=120, help="PPO iterations (8 gradient steps each); "
                    "a multiple of 2 (every16_pe8 unrolls every 2nd iteration)")
     p.add_argument("--eps", type=float, default=0.01)
+    p.add_argument("--lam0", type=float, default=0.0, help="lambda at the start (the PID moves it from there)")
     p.add_argument("--horizon", type=int, default=8, help="episode length T (the ant's: 100)")
     p.add_argument("--k", type=int, default=4, help="the MI term's truncation k (the ant's: 10)")
     p.add_argument("--episodes", type=int, default=512, help="evaluation episodes (half fit the fresh predictor)")
@@ -118,7 +119,7 @@ def main(argv=None) -> int:
             "mi.d_model": 16, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": args.episodes,
             "env.horizon": T}
     members = jax.tree.map(lambda *x: jnp.stack(x), *[
-        Member(key=jax.random.PRNGKey(100 + s), lam0=jnp.zeros((T,)), eps=jnp.full((T,), args.eps),
+        Member(key=jax.random.PRNGKey(100 + s), lam0=jnp.full((T,), args.lam0), eps=jnp.full((T,), args.eps),
                dual_lr=jnp.asarray(1.0)) for s in range(args.seeds)])
     rows = []
 
@@ -168,7 +169,7 @@ def main(argv=None) -> int:
         a = np.asarray(ev["trajectories"]["a"])  # [seeds, episodes, T, A] tanh actions
         slope = (1.0 - a**2).reshape(args.seeds, -1).mean(1)  # the tanh squashing's mean slope d a / d pre-tanh
         row = {"schedule": name, "overrides": SCHEDULES[name], "seeds": args.seeds, "iterations": args.iterations,
-               "eps": args.eps, "horizon": T, "k": args.k, "episodes": args.episodes, "full_mi": mi.tolist(),
+               "eps": args.eps, "lam0": args.lam0, "horizon": T, "k": args.k, "episodes": args.episodes, "full_mi": mi.tolist(),
                "training_predictor_mi": None if seen is None else np.asarray(seen).mean(1).tolist(),
                # per t, mean over seeds: where in the episode u leaks (fresh) and what the training predictor saw
                "full_mi_per_t": np.asarray(ev["mi_per_t"]).mean(0).tolist(),

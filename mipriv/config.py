@@ -389,6 +389,11 @@ class ReparamMIConfig:
     eval_layers: int = 2
     eval_lr: float = 1.0e-3
     eval_validation: float = 0.25  # of the fitting half, held out for early stopping (0 = none)
+    # the fresh predictor reads each a_t standardised per timestep and dimension (the fitting half's mean
+    # and std): the same MI, but u-dependent differences far below the actions' scale become visible (on the
+    # toy turning task a policy at tanh saturation read 0.000 raw and 0.643 standardised, at the toy's 200
+    # steps; RESULTS.md, session 52). Off by default so that earlier readings stay comparable
+    eval_standardize: bool = False
     # the results table warns where fewer evaluation episodes (eval.episodes) measured the full MI: on the
     # split pusher 512 read 0.000 nats where 2,048 read 0.479 of one policy (RESULTS.md, session 49)
     eval_min_episodes: int = 2048

@@ -357,3 +357,30 @@ def test_readings_in_slices_equal_the_whole_batch_reading(monkeypatch):
         assert temp(f, 64) < 2 * temp(f, 8)
     with pytest.raises(ValueError, match="leading"):
         predictor.map_rows(lambda a, b: a, (actions, jnp.zeros(3)), 1)
+
+
+def test_a_standardised_fresh_predictor_sees_differences_far_below_the_actions_scale():
+    """fit_predictor(standardize=True): u shifts a tanh-saturated action by 0.003 with noise 0.001 (a
+    policy near a = 1, as the toy turning task's at 480 iterations), so I(a; u) is near log 2. The raw
+    fit at the toy's 200 steps reads little of it; standardised per position (an invertible map: the
+    same MI) it reads most; and heldout_mi applies the fitting half's statistics to the scored half."""
+    from mipriv.estimators.predictor import fit_predictor, heldout_mi, position_standardizer
+
+    key = jax.random.PRNGKey(0)
+    n, K = 1024, 3
+    u = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (n,)).astype(jnp.int32)
+    a = 0.99 + 0.003 * u[:, None, None] + 0.001 * jax.random.normal(jax.random.fold_in(key, 2), (n, K, 2))
+    ts = jnp.arange(K)
+
+    def bound(standardize):
+        f = fit_predictor(jax.random.PRNGKey(5), a[:512], ts, u[:512], num_u=2, horizon=K, steps=200, lr=1e-3,
+                          d_model=16, num_heads=2, num_layers=1, validation=0.25, standardize=standardize)
+        return float(heldout_mi(f, a[512:], ts, u[512:], -jnp.log(2.0))[1]), f
+
+    raw, f_raw = bound(False)
+    std, f_std = bound(True)
+    assert f_raw.standardizer is None and f_std.standardizer[0].shape == (K, 2)
+    assert std > 0.5 and std > raw + 0.2, (raw, std)
+    shift, scale = position_standardizer(a[:384])  # the fitting sequences less the validation quarter
+    np.testing.assert_allclose(np.asarray(f_std.standardizer[0]), np.asarray(shift), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(f_std.standardizer[1]), np.asarray(scale), rtol=1e-6)

@@ -736,8 +736,9 @@ class MIPPO:
 
     def finish_evaluation(self, ev: dict) -> dict:
         """Host side: name the MI estimator of ``evaluate`` for results.json and the run table."""
+        reads = ", reading each a_t standardised per timestep (mi.eval_standardize)" if self.cfg.mi.eval_standardize else ""
         return {**ev, "mi_estimator": "fresh predictor of u from a_1:t, fit on half the evaluation episodes, "
-                                      "scored on the other half (a lower bound)"}
+                                      f"scored on the other half (a lower bound){reads}"}
 
     def rollout(self, params, key, n: int) -> EvalBatch:
         a, u, _, _, pos, _ = self.episodes(params, key, n)
@@ -774,7 +775,8 @@ class MIPPO:
         ts = jnp.arange(self.T)
         fitted = fit_predictor(k_fit, a[:h], ts, u[:h], num_u=self.num_u, horizon=self.T, steps=int(m.eval_steps),
                                lr=float(m.eval_lr), d_model=int(m.eval_d_model), num_heads=int(m.num_heads),
-                               num_layers=int(m.eval_layers), mask=alive[:h], validation=float(m.eval_validation))
+                               num_layers=int(m.eval_layers), mask=alive[:h], validation=float(m.eval_validation),
+                               standardize=bool(m.eval_standardize))
         mi_per_t, _ = heldout_mi(fitted, a[h:], ts, u[h:], -jnp.log(float(self.num_u)), mask=alive[h:])
         keep = min(keep, episodes)
         extra = {}

@@ -199,11 +199,36 @@ class FittedPredictor(NamedTuple):
     # the initial ones: a fresh predictor that never beat them on validation is the uniform prior, and
     # its MI bound reads exactly 0 whatever the actions tell of u (not measured, not "no MI")
     best_step: jax.Array | None = None
+    # (shift, scale) float [K, act_dim] each (``fit_predictor(standardize=True)``): the predictor reads
+    # (a - shift) / scale; None: raw actions
+    standardizer: tuple | None = None
+
+
+def position_standardizer(actions, mask=None, floor: float = 1e-6):
+    """(shift, scale) float [K, A]: the mean and standard deviation of ``actions`` [N, K, A] at each
+    sequence position and action dimension over the (``mask`` [N, K]-weighted) sequences; for whole
+    episodes, per timestep. An invertible map of each a_t, so I(a_{1:t}; u) is unchanged by it; it lets
+    a predictor resolve u-dependent differences far smaller than the actions' scale (tanh actions near
+    saturation: RESULTS.md, session 52)."""
+    actions = jnp.asarray(actions, jnp.float32)
+    w = jnp.ones(actions.shape[:2], jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
+    n = jnp.maximum(jnp.sum(w, 0), 1.0)[:, None]  # [K, 1]
+    mean = jnp.sum(actions * w[..., None], 0) / n
+    var = jnp.sum(((actions - mean) ** 2) * w[..., None], 0) / n
+    return mean, jnp.sqrt(var) + floor
+
+
+def predictor_inputs(fitted: "FittedPredictor", actions):
+    """What ``fitted`` reads of actions [N, K, A]: standardised where it was fit so, else as they are."""
+    if fitted.standardizer is None:
+        return actions
+    shift, scale = fitted.standardizer
+    return (actions - shift[: actions.shape[1]]) / scale[: actions.shape[1]]
 
 
 def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_size=256, lr=3e-3,
                   d_model=32, num_heads=4, num_layers=2, mask=None, validation: float = 0.0,
-                  init_params=None) -> FittedPredictor:
+                  init_params=None, standardize: bool = False) -> FittedPredictor:
     """Train a fresh predictor by maximum likelihood (Adam, minibatches drawn with replacement).
 
     actions float [N, K, act_dim], t_index int [N, K] (or [K]), u int [N] or [N, K], mask [N, K] or None.
@@ -214,6 +239,8 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     ``init_params``: start from these variables (a predictor of the same sizes, e.g. a training
     predictor to fine-tune) instead of a fresh initialisation; early stopping then starts from them.
     ``best_step`` of the result says which step's parameters were kept (0: the starting ones).
+    ``standardize``: train on, and have :func:`heldout_mi` read, actions standardised per sequence position
+    and dimension with the training sequences' statistics (:func:`position_standardizer`; ``mi.eval_standardize``).
     """
     actions = jnp.asarray(actions, jnp.float32)
     n = actions.shape[0]
@@ -225,9 +252,12 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     n_val = max(1, int(round(n * validation))) if validation > 0 else 0
     if validation and not n_val < n:
         raise UserError(f"fit_predictor: validation={validation} leaves no training or validation sequences of {n}")
+    standardizer = position_standardizer(actions[: n - n_val], mask[: n - n_val]) if standardize else None
+    if standardizer is not None:
+        actions = (actions - standardizer[0]) / standardizer[1]
     params, losses, best_step = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u,
                                          mask, lr, init_params)
-    return FittedPredictor(model, params, losses, best_step)
+    return FittedPredictor(model, params, losses, best_step, standardizer)
 
 
 def _make_fit(model, steps, batch_size, n_val):
@@ -302,7 +332,7 @@ def reading_mi_per_t(fitted: FittedPredictor, actions, u, log_p_u, window: int |
     prefix a_{1:t} (``window=None``) or the ``window`` = k actions ending at t at their own time
     indices (:func:`episode_windows`; for t < k the first window, whose causal position t reads
     a_{1:t}): what a predictor trained on Algorithm 3's k-step windows sees of a full episode."""
-    actions = jnp.asarray(actions, jnp.float32)
+    actions = predictor_inputs(fitted, jnp.asarray(actions, jnp.float32))
     n, T = actions.shape[:2]
     ts = jnp.arange(T)
     m = jnp.ones((n, T), jnp.float32) if mask is None else jnp.asarray(mask, jnp.float32)
@@ -332,7 +362,7 @@ def heldout_mi(fitted: FittedPredictor, actions, t_index, u, log_p_u, mask=None)
     Per position j: mean over sequences of log p_psi(u | a_{<=j}) - log p(u); for full trajectories
     starting at t = 0 this is I(a_{1:t}; u_t) per t, and the mean over positions is the paper's
     full-trajectory MI averaged over t."""
-    actions = jnp.asarray(actions, jnp.float32)
+    actions = predictor_inputs(fitted, jnp.asarray(actions, jnp.float32))
     t_index = jnp.broadcast_to(jnp.asarray(t_index, jnp.int32), actions.shape[:2])
     terms = map_rows(lambda a, t, uu: predictor_log_prob(fitted.model.apply, fitted.params, a, t, uu),
                      (actions, t_index, u), actions.shape[1]) - log_p_u  # [N, K], in slices (map_rows)
