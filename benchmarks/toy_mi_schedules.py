@@ -86,6 +86,8 @@ def main(argv=None) -> int:
                    "a multiple of 2 (every16_pe8 unrolls every 2nd iteration)")
     p.add_argument("--eps", type=float, default=0.01)
     p.add_argument("--lam0", type=float, default=0.0, help="lambda at the start (the PID moves it from there)")
+    p.add_argument("--standardize", action="store_true", help="the fresh predictor reads standardised actions "
+                   "(mi.eval_standardize: near tanh saturation the raw fit can miss most of the MI)")
     p.add_argument("--horizon", type=int, default=8, help="episode length T (the ant's: 100)")
     p.add_argument("--k", type=int, default=4, help="the MI term's truncation k (the ant's: 10)")
     p.add_argument("--episodes", type=int, default=512, help="evaluation episodes (half fit the fresh predictor)")
@@ -117,7 +119,7 @@ def main(argv=None) -> int:
     base = {"train.epochs": args.iterations, "train.log_every": args.iterations, "ppo.num_envs": 64,
             "ppo.unroll_length": 8, "ppo.num_minibatches": 4, "mi.k": args.k, "mi.rollouts": 32, "mi.windows": 64,
             "mi.d_model": 16, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": args.episodes,
-            "env.horizon": T}
+            "env.horizon": T, "mi.eval_standardize": bool(args.standardize)}
     members = jax.tree.map(lambda *x: jnp.stack(x), *[
         Member(key=jax.random.PRNGKey(100 + s), lam0=jnp.full((T,), args.lam0), eps=jnp.full((T,), args.eps),
                dual_lr=jnp.asarray(1.0)) for s in range(args.seeds)])
@@ -169,7 +171,7 @@ def main(argv=None) -> int:
         a = np.asarray(ev["trajectories"]["a"])  # [seeds, episodes, T, A] tanh actions
         slope = (1.0 - a**2).reshape(args.seeds, -1).mean(1)  # the tanh squashing's mean slope d a / d pre-tanh
         row = {"schedule": name, "overrides": SCHEDULES[name], "seeds": args.seeds, "iterations": args.iterations,
-               "eps": args.eps, "lam0": args.lam0, "horizon": T, "k": args.k, "episodes": args.episodes, "full_mi": mi.tolist(),
+               "eps": args.eps, "lam0": args.lam0, "standardize": bool(args.standardize), "horizon": T, "k": args.k, "episodes": args.episodes, "full_mi": mi.tolist(),
                "training_predictor_mi": None if seen is None else np.asarray(seen).mean(1).tolist(),
                # per t, mean over seeds: where in the episode u leaks (fresh) and what the training predictor saw
                "full_mi_per_t": np.asarray(ev["mi_per_t"]).mean(0).tolist(),
