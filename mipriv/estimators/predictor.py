@@ -218,12 +218,18 @@ def position_standardizer(actions, mask=None, floor: float = 1e-6):
     return mean, jnp.sqrt(var) + floor
 
 
+def standardized(standardizer, actions):
+    """actions [N, K, A] as a predictor with ``standardizer`` (:func:`position_standardizer`'s (shift,
+    scale), or None: as they are) reads them."""
+    if standardizer is None:
+        return actions
+    shift, scale = standardizer
+    return (actions - shift[: actions.shape[1]]) / scale[: actions.shape[1]]
+
+
 def predictor_inputs(fitted: "FittedPredictor", actions):
     """What ``fitted`` reads of actions [N, K, A]: standardised where it was fit so, else as they are."""
-    if fitted.standardizer is None:
-        return actions
-    shift, scale = fitted.standardizer
-    return (actions - shift[: actions.shape[1]]) / scale[: actions.shape[1]]
+    return standardized(fitted.standardizer, actions)
 
 
 def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_size=256, lr=3e-3,
@@ -253,8 +259,7 @@ def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_
     if validation and not n_val < n:
         raise UserError(f"fit_predictor: validation={validation} leaves no training or validation sequences of {n}")
     standardizer = position_standardizer(actions[: n - n_val], mask[: n - n_val]) if standardize else None
-    if standardizer is not None:
-        actions = (actions - standardizer[0]) / standardizer[1]
+    actions = standardized(standardizer, actions)
     params, losses, best_step = _fit_jit(model, steps, min(batch_size, n - n_val), n_val, key, actions, t_index, u,
                                          mask, lr, init_params)
     return FittedPredictor(model, params, losses, best_step, standardizer)
