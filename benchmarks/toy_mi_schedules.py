@@ -19,6 +19,9 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
   episode / episode_pkl / every16_holdpid_episode_pkl  ``mi.context=episode``: the training predictor reads
                the whole action prefix a_{1:t}, not k-action windows (with ``mi.term=posterior_kl`` for _pkl);
                the last is the ant GPU recipe's schedule with it (session 52)
+  every1_std / every16_holdpid_std / episode_std  ``mi.standardize``: the training predictor (so the MI term and
+               the constraint) reads each a_t standardised per timestep with running batch statistics, as
+               ``--standardize`` has the fresh one read them (session 53)
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
@@ -67,6 +70,9 @@ SCHEDULES = {
     "episode_pkl": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl"},
     "every16_holdpid_episode_pkl": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
                                     "mi.term": "posterior_kl"},
+    "every1_std": {"mi.every": 1, "mi.standardize": True},
+    "every16_holdpid_std": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.standardize": True},
+    "episode_std": {"mi.every": 1, "mi.context": "episode", "mi.standardize": True},
 }
 
 
@@ -138,11 +144,13 @@ def main(argv=None) -> int:
             psi, opt, es = carry
             k_roll, k_fit = jax.random.split(k)
             es, mb = algo.collect(state.policy_params, state.critic_params, es, k_roll)
-            grads = jax.grad(lambda q: algo.predictor_loss(q, mb, k_fit, windows=windows or None))(psi)
+            grads = jax.grad(lambda q: algo.predictor_loss(q, mb, k_fit, windows=windows or None,
+                                                           standardizer=stdz))(psi)
             updates, opt = tx.update(grads, opt, psi)
             return (optax.apply_updates(psi, updates), opt, es), None
 
         psi0 = state.predictor_params
+        stdz = algo.action_standardizer(state.action_norm)  # mi.standardize: the final statistics, held
         (psi, _, _), _ = jax.lax.scan(body, (psi0, tx.init(psi0), state.env_state), jax.random.split(key, steps))
         return psi
     for name in args.schedules.split(","):
@@ -161,6 +169,7 @@ def main(argv=None) -> int:
         if args.catchup and seen is not None and algo.context == "window":
             psi = jax.jit(jax.vmap(lambda st, k: catch_up(algo, st, k, args.catchup, args.catchup_windows)))(
                 state, jax.vmap(lambda k: jax.random.fold_in(k, 1))(members.key))
+            psi = jax.vmap(lambda q, st: algo.eval_params(st.replace(predictor_params=q))["predictor"])(psi, state)
             ev2 = jax.jit(jax.vmap(lambda prm, k: algo.evaluate(prm, k, args.episodes, 64)))(
                 {**state.policy_params, "predictor": psi}, members.key)  # the same evaluation episodes
             caught = np.asarray(ev2["mi_per_t_training_predictor"])

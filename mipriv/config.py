@@ -354,6 +354,16 @@ class ReparamMIConfig:
     # k = 10 windows of the split pusher told u ~0.09 nats where the whole history told ~0.6 (RESULTS.md,
     # session 26): the window bound is not the full-trajectory MI the evaluation measures
     context: str = "window"
+    # the TRAINING predictor (its likelihood steps, the MI term's unrolls, hence the constraint) reads each
+    # a_t standardised per timestep and dimension, (a - mean_t) / sqrt(var_t + 1e-4^2), with running
+    # statistics of the training batches (updated once per iteration before its gradient steps, an
+    # exponential average of momentum mi.standardize_momentum; the first batch's exactly). The same MI
+    # (an invertible map of each a_t), but the predictor can resolve u-dependent differences far below
+    # the actions' scale, and the MI gradient is not flattened by tanh saturation: both predictors
+    # missed the toy's saturated leak on raw actions (RESULTS.md, session 52). Not the paper's (false =
+    # Algorithm 3's raw actions); mi.eval_standardize is the evaluation's own switch
+    standardize: bool = False
+    standardize_momentum: float = 0.9
     # mi.context=episode: episode prefixes per gradient step for the predictor's likelihood, drawn
     # among the minibatch's 2n (n envs' current and new episodes) that hold a step to train on; null:
     # all 2n. Each is trained on at all its recorded steps; on the split pusher 32 x T = 100 positions
@@ -656,6 +666,8 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (m.grad_temperature > 0 and math.isfinite(m.grad_temperature)):
         raise UserError(f"mi.grad_temperature must be finite and > 0 (1 = Algorithm 3's gradient), got {m.grad_temperature}")
+    if not 0.0 <= m.standardize_momentum < 1.0:
+        raise UserError(f"mi.standardize_momentum must be in [0, 1) (0: each iteration's batch alone), got {m.standardize_momentum}")
     if m.grad_temperature != 1 and m.term != "likelihood":
         raise UserError("mi.grad_temperature != 1 needs mi.term=likelihood (the tempered KL score's gradient is ~T "
                         "times weaker near p = 1/2, not un-saturated)")

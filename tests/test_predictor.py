@@ -384,3 +384,42 @@ def test_a_standardised_fresh_predictor_sees_differences_far_below_the_actions_s
     shift, scale = position_standardizer(a[:384])  # the fitting sequences less the validation quarter
     np.testing.assert_allclose(np.asarray(f_std.standardizer[0]), np.asarray(shift), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(f_std.standardizer[1]), np.asarray(scale), rtol=1e-6)
+
+
+def test_running_position_stats_are_each_timesteps_mixture_of_the_batches():
+    """update_position_stats (mi.standardize): the first batch's per-timestep mean and variance exactly;
+    after a second batch with momentum beta, the mean and variance of the mixture beta x (first batch's
+    actions at t) + (1 - beta) x (second's), computed here from the samples; a timestep the second batch
+    never visits keeps the first's statistics. standardized_at reads row t for windows and equals
+    standardized on whole episodes."""
+    from mipriv.estimators.predictor import (init_position_stats, standardized, standardized_at, stats_standardizer,
+                                             update_position_stats)
+
+    rng = np.random.default_rng(0)
+    T, A = 5, 2
+    a1 = rng.normal(size=(60, A)) * np.arange(1, A + 1) + 3.0
+    t1 = np.arange(60) % T
+    a2 = rng.normal(size=(40, A)) * 0.5 - 1.0
+    t2 = np.arange(40) % (T - 1)  # never visits t = T - 1
+    s1 = update_position_stats(init_position_stats(T, A), a1.reshape(12, 5, A), t1.reshape(12, 5), 0.75)
+    for t in range(T):
+        np.testing.assert_allclose(np.asarray(s1["mean"][t]), a1[t1 == t].mean(0), rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(s1["var"][t]), a1[t1 == t].var(0), rtol=1e-4)
+    s2 = update_position_stats(s1, a2, t2, 0.75)
+    for t in range(T - 1):
+        x1, x2 = a1[t1 == t], a2[t2 == t]
+        mean = 0.75 * x1.mean(0) + 0.25 * x2.mean(0)
+        var = 0.75 * ((x1 - mean) ** 2).mean(0) + 0.25 * ((x2 - mean) ** 2).mean(0)
+        np.testing.assert_allclose(np.asarray(s2["mean"][t]), mean, rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(s2["var"][t]), var, rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(s2["mean"][T - 1]), np.asarray(s1["mean"][T - 1]))
+    np.testing.assert_allclose(np.asarray(s2["var"][T - 1]), np.asarray(s1["var"][T - 1]))
+    assert float(s2["count"]) == 2.0
+
+    st = stats_standardizer(s2)
+    episodes = jnp.asarray(rng.normal(size=(3, T, A)), jnp.float32)
+    np.testing.assert_allclose(np.asarray(standardized_at(st, episodes, jnp.arange(T))),
+                               np.asarray(standardized(st, episodes)), rtol=1e-6)
+    window_t = jnp.asarray([[2, 3, 4]])
+    got = standardized_at(st, episodes[:1, 2:], window_t)
+    np.testing.assert_allclose(np.asarray(got[0, 1]), np.asarray((episodes[0, 3] - st[0][3]) / st[1][3]), rtol=1e-6)

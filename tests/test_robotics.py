@@ -1184,3 +1184,93 @@ def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_t
     caveats = attach_mi_caveats(results, 0)
     assert caveats == [gap[0].replace("eps=0.001:", "eps=0.001 seed 0:", 1)]
     assert f"WARNING: {caveats[0]}" in results_table(results).splitlines() and results["mi_caveats"] == caveats
+
+
+def test_mi_standardize_has_the_training_predictor_read_actions_standardised_by_running_batch_statistics():
+    """mi.standardize: each iteration first moves the running per-timestep action statistics by its batch
+    (update_position_stats of the very transitions it collects); the predictor's likelihood reads the
+    actions standardised by them (its loss equals the raw loss on standardised actions); eval_params saves
+    the statistics with the predictor and the training reading applies them. Off (the default, Algorithm 3):
+    the statistics stay at the identity and are not saved. A momentum outside [0, 1) is refused."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.config import validate_robotics
+    from mipriv.errors import UserError
+    from mipriv.estimators.predictor import init_position_stats, standardized_at, stats_standardizer, update_position_stats
+
+    member = toy_member(lam0=1.0)
+    sizes = {"ppo.num_minibatches": 1, "ppo.update_epochs": 1}
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**sizes, **{"mi.standardize": True}))
+    state = jax.jit(algo.init)(member)
+    new, _ = jax.jit(algo.update)(state, member)
+    k_roll = jax.random.split(state.key, 5)[1]  # update's collection key
+    _, tr = jax.jit(algo.collect)(state.policy_params, state.critic_params, state.env_state, k_roll)
+    want = update_position_stats(init_position_stats(8, 2), tr.action, tr.t, 0.9)
+    for f in ("mean", "var", "count"):
+        np.testing.assert_allclose(np.asarray(new.action_norm[f]), np.asarray(want[f]), rtol=1e-5, atol=1e-7)
+    assert float(np.abs(np.asarray(new.action_norm["var"]) - 1.0).max()) > 1e-3  # moved off the identity
+
+    stdz = stats_standardizer(new.action_norm)
+    key = jax.random.PRNGKey(3)
+    loss = lambda psi, mb, s: float(jax.jit(lambda p, b, kk: algo.predictor_loss(p, b, kk, standardizer=s))(psi, mb, key))
+    psi = with_random_predictor_head(new.predictor_params, jax.random.PRNGKey(4))
+    pre = tr._replace(action=standardized_at(stdz, tr.action, tr.t))
+    assert abs(loss(psi, tr, stdz) - loss(psi, tr, None)) > 1e-4  # standardising changes what it reads
+    np.testing.assert_allclose(loss(psi, tr, stdz), loss(psi, pre, None), rtol=1e-5)
+
+    saved = algo.eval_params(new.replace(predictor_params=psi))["predictor"]
+    assert set(saved) == {"params", "action_norm"}
+    a = jax.random.uniform(jax.random.PRNGKey(5), (16, 8, 2), minval=-1.0, maxval=1.0)
+    u, alive = jnp.arange(16) % 2, jnp.ones((16, 8))
+    read = np.asarray(algo.training_predictor_mi(saved, a, u, alive))
+    pre_read = np.asarray(algo.training_predictor_mi({"params": psi["params"]}, standardized_at(stdz, a, jnp.arange(8)), u, alive))
+    np.testing.assert_allclose(read, pre_read, rtol=1e-5, atol=1e-6)
+
+    off = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**sizes))
+    s_off = jax.jit(off.update)(jax.jit(off.init)(member), member)[0]
+    np.testing.assert_array_equal(np.asarray(s_off.action_norm["var"]), 1.0)
+    assert "action_norm" not in off.eval_params(s_off)["predictor"]
+    with pytest.raises(UserError, match="mi.standardize_momentum must be in"):
+        validate_robotics(toy_config(**{"mi.standardize_momentum": 1.0}))
+
+
+def test_a_standardised_training_predictor_learns_u_from_tanh_saturated_actions():
+    """The session 52 failure, on the training predictor: u shifts saturated tanh actions by 0.003 with
+    noise 0.001 (I(a; u) near log 2). The same likelihood steps (Adam, 200 of 256 windows) teach the
+    predictor reading raw actions little of it; reading them standardised per timestep by the batch's
+    running statistics (mi.standardize), most of it, on fresh windows."""
+    import optax
+
+    from mipriv.algorithms.mi_ppo import MIPPO, Transition
+    from mipriv.estimators.predictor import init_position_stats, stats_standardizer, update_position_stats
+
+    L, N = 8, 512
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.unroll_length": L, "ppo.num_envs": N, "mi.k": 4,
+                                                              "mi.windows": 256, "mi.d_model": 16, "mi.dropout": 0.0}))
+
+    def batch(key):
+        u = jax.random.bernoulli(key, 0.5, (N,)).astype(jnp.int32)
+        a = 0.99 + 0.003 * u[None, :, None] + 0.001 * jax.random.normal(jax.random.fold_in(key, 1), (L, N, 2))
+        z = jnp.zeros((L, N))
+        return Transition(obs=jnp.zeros((L, N, 1)), raw=a, action=a, logp=z, value=z, reward=z, value_final=z,
+                          terminal=z, truncated=z, done=z, u=jnp.broadcast_to(u, (L, N)),
+                          t=jnp.broadcast_to(jnp.arange(L)[:, None], (L, N)))
+
+    train, fresh = batch(jax.random.PRNGKey(0)), batch(jax.random.PRNGKey(1))
+    stats = update_position_stats(init_position_stats(8, 2), train.action, train.t, 0.9)
+
+    def reading(standardizer):
+        psi0 = jax.jit(algo.init)(toy_member()).predictor_params
+        tx = optax.adam(1e-3)
+
+        def step(c, k):
+            p, o = c
+            g = jax.grad(lambda q: algo.predictor_loss(q, train, k, standardizer=standardizer))(p)
+            up, o = tx.update(g, o, p)
+            return (optax.apply_updates(p, up), o), None
+
+        (psi, _), _ = jax.lax.scan(step, (psi0, tx.init(psi0)), jax.random.split(jax.random.PRNGKey(2), 200))
+        nll = algo.predictor_loss(psi, fresh, jax.random.PRNGKey(3), windows=2048, standardizer=standardizer)
+        return jnp.log(2.0) - nll
+
+    raw, std = float(jax.jit(lambda: reading(None))()), float(jax.jit(lambda: reading(stats_standardizer(stats)))())
+    assert std > 0.5 and std > raw + 0.2, (raw, std)

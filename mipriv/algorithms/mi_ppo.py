@@ -64,7 +64,8 @@ import optax
 from mipriv.algorithms.score_pg import global_norm, scan_iterations
 from mipriv.errors import UserError
 from mipriv.estimators.predictor import (CausalTransformerPredictor, FittedPredictor, fit_predictor, heldout_mi,
-                                        predictor_nll, reading_mi_per_t)
+                                        init_position_stats, predictor_nll, reading_mi_per_t, standardized_at,
+                                        stats_standardizer, update_position_stats)
 from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_term, with_prefix
 from mipriv.lagrange import PIDState, init_pid, pid_hold, pid_update
 
@@ -96,6 +97,9 @@ class TrainState:
     # iterations between unrolls when mi.every exceeds the gradient steps per iteration
     mi_held: Any
     mi_last: dict
+    # mi.standardize: the running per-(timestep, dim) action statistics the training predictor reads
+    # its actions standardised by ({"mean", "var"} [T, A], "count"; mipriv.estimators.predictor)
+    action_norm: dict
 
 
 class Transition(NamedTuple):
@@ -235,7 +239,7 @@ class MIPPO:
     data_parallel_fields = ("env_state",)
     # fields added after checkpoints of earlier versions were written: a resume from one of those
     # starts them from their initial values (mipriv.runner.missing_late_fields)
-    late_fields = ("mi_held", "mi_last")
+    late_fields = ("mi_held", "mi_last", "action_norm")
     METHOD = "ours (PPO + reparameterised truncated MI term, PID lambda; Algorithms 3-4)"
     MI_QUANTITY = "mean I(a_1:t;u_t)"  # full-trajectory MI from a fresh held-out predictor
 
@@ -266,6 +270,8 @@ class MIPPO:
         self.S = None if m.sequences is None else int(m.sequences)  # mi.context=episode's prefixes per step
         self.term = str(m.term)  # the MI term's per-step score (mi_scores)
         self.grad_temperature = float(m.grad_temperature)  # its gradient's predictor temperature (1: Algorithm 3)
+        self.standardize = bool(m.standardize) and self.mi_on  # the training predictor reads standardised actions
+        self.standardize_momentum = float(m.standardize_momentum)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.mi_hold_pid = bool(m.hold_pid)
@@ -338,6 +344,7 @@ class MIPPO:
             iteration=jnp.asarray(0, jnp.int32),
             mi_held=jax.tree.map(jnp.zeros_like, net),
             mi_last={"mi": jnp.zeros(()), "grad_norm": jnp.zeros(())},
+            action_norm=init_position_stats(self.T, self.A),
         )
 
     # ------------------------------------------------------------ warm start
@@ -400,8 +407,21 @@ class MIPPO:
         loss = loss_pi + p.value_cost * loss_v - p.entropy_cost * entropy
         return loss, (loss_pi, loss_v, entropy, jax.lax.stop_gradient(approx_kl(log_ratio)))
 
-    def mi_loss(self, net, norm, psi, starts, key):
-        """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n]."""
+    def predictor_apply(self, standardizer=None, **kwargs):
+        """The training predictor as ``apply(psi, actions, t_index)``, reading the actions standardised
+        per timestep with ``standardizer`` (``mi.standardize``: :meth:`action_standardizer`; None: raw,
+        Algorithm 3); ``kwargs`` go to flax's apply (dropout)."""
+        if standardizer is None:
+            return lambda p, a, t: self.predictor.apply(p, a, t, **kwargs)
+        return lambda p, a, t: self.predictor.apply(p, standardized_at(standardizer, a, t), t, **kwargs)
+
+    def action_standardizer(self, action_norm):
+        """(shift, scale) [T, A] of the running action statistics with ``mi.standardize``, else None."""
+        return stats_standardizer(action_norm) if self.standardize else None
+
+    def mi_loss(self, net, norm, psi, starts, key, standardizer=None):
+        """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n]; the predictor
+        reads the actions through ``standardizer`` (:meth:`predictor_apply`)."""
         k = self.k
         k_idx, k_roll = jax.random.split(key)
         n = starts.t.shape[0]
@@ -413,29 +433,30 @@ class MIPPO:
             idx = jax.random.randint(k_idx, (self.r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
         prefix = {"history": s.history, "valid": valid[idx]} if self.context == "episode" else {}
-        mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
+        mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor_apply(standardizer), psi, s.env, s.t,
                                   s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, term=self.term,
                                   grad_temperature=self.grad_temperature, **prefix)
         return mi
 
-    def mi_curve(self, net, norm, psi, starts, key):
+    def mi_curve(self, net, norm, psi, starts, key, standardizer=None):
         """I_k for k in ``mi.grad_norm_ks`` on r start states of ``starts`` (one unroll of max k)."""
         k_idx, k_roll = jax.random.split(key)
         idx = jax.random.randint(k_idx, (self.r,), 0, starts.t.shape[0])
         s = jax.tree.map(lambda x: x[idx], starts)
-        return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor.apply, psi, s.env, s.t,
+        return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor_apply(standardizer), psi, s.env, s.t,
                                   s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat,
                                   term=self.term)
 
-    def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, episodes=None):
+    def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, episodes=None, standardizer=None):
         """L_psi: NLL of u on ``windows`` (default W) windows (a_{t..t+k-1}, t) of the batch ``mb``
         [L, n]; positions after an episode boundary inside a window are masked (their u belongs to
         another episode). mi.context=episode: on ``mi.sequences`` of the envs' episode prefixes instead
-        (:meth:`prefix_predictor_loss`; ``episodes`` = (the envs' states at the batch's start, after it))."""
+        (:meth:`prefix_predictor_loss`; ``episodes`` = (the envs' states at the batch's start, after it)).
+        ``standardizer``: the actions read standardised per timestep (:meth:`predictor_apply`)."""
         if self.context == "episode":
             if episodes is None:
                 raise ValueError("mi.context=episode: predictor_loss needs episodes=(start states, end states)")
-            return self.prefix_predictor_loss(psi, mb, *episodes, key)
+            return self.prefix_predictor_loss(psi, mb, *episodes, key, standardizer)
         k_env, k_off, k_drop = jax.random.split(key, 3)
         n = mb.t.shape[1]
         windows = self.W if windows is None else int(windows)
@@ -448,7 +469,7 @@ class MIPPO:
 
         acts, ts, us = jax.vmap(window)(cols, offs)  # [W, k, A], [W, k], [W, k]
         mask = (ts == ts[:, :1] + jnp.arange(self.k)[None]).astype(jnp.float32)
-        train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": k_drop})
+        train_apply = self.predictor_apply(standardizer, deterministic=False, rngs={"dropout": k_drop})
         return predictor_nll(train_apply, psi, acts, ts, us, mask)
 
     def prefix_batch(self, mb: Transition, starts, ends):
@@ -471,7 +492,7 @@ class MIPPO:
         return (jnp.concatenate([seq, ends.history]), jnp.concatenate([mask, mask_end.astype(mask.dtype)]),
                 jnp.concatenate([mb.u[0], ends.env.info["u"]]))
 
-    def prefix_predictor_loss(self, psi, mb: Transition, starts, ends, key):
+    def prefix_predictor_loss(self, psi, mb: Transition, starts, ends, key, standardizer=None):
         """L_psi of mi.context=episode: NLL of u at each step t of the episodes' recorded prefixes, the
         predictor reading the episode's actions a_{1:t} (:meth:`prefix_batch`; ``mi.windows`` is not
         used), on ``mi.sequences`` of its 2n prefixes drawn without replacement among those with a
@@ -484,7 +505,7 @@ class MIPPO:
                                      p=has / jnp.maximum(jnp.sum(has), 1.0))  # empty ones only once these run out
             seq, mask, u = seq[pick], mask[pick], u[pick]
         positions = jnp.broadcast_to(jnp.arange(self.T, dtype=jnp.int32), mask.shape)
-        train_apply = lambda p, a, t: self.predictor.apply(p, a, t, deterministic=False, rngs={"dropout": k_drop})
+        train_apply = self.predictor_apply(standardizer, deterministic=False, rngs={"dropout": k_drop})
         return predictor_nll(train_apply, psi, seq, positions, u, mask)
 
     # ------------------------------------------------------------------ update
@@ -500,6 +521,10 @@ class MIPPO:
         env_state, tr = self.collect(state.policy_params, state.critic_params, state.env_state, k_roll)
         last_value = self.value(state.critic_params, norm, env_state.env.obs)
         adv, target = gae(tr, last_value, p.gamma, p.gae_lambda, p.reward_scaling)
+        # mi.standardize: this batch moves the predictor's action statistics before its gradient steps
+        action_norm = (update_position_stats(state.action_norm, tr.action, tr.t, self.standardize_momentum)
+                       if self.standardize else state.action_norm)
+        stdz = self.action_standardizer(action_norm)
         eps = member.eps[0]
         use_pid = (member.dual_lr > 0) & jnp.isfinite(eps)  # eps = inf: the unconstrained sweep member
         lam0 = member.lam0[0]
@@ -539,11 +564,11 @@ class MIPPO:
                 data, windows = (mb, self.W) if pe == 1 else (tr, self.W * pe)  # predictor_every: the whole batch
                 episodes = (starts, jax.tree.map(lambda x: x[idx], env_state)) if self.context == "episode" else None
                 l_psi, grads["predictor"] = jax.value_and_grad(self.predictor_loss)(params["predictor"], data, k_psi,
-                                                                                   windows, episodes)
+                                                                                   windows, episodes, stdz)
             g_mi = held
             mi_ok = jnp.asarray(True)
             if with_mi:
-                mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi)
+                mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi, stdz)
                 fault = jnp.where(state.iteration == self.cfg.debug.nan_mi_at_iteration, jnp.nan, 1.0)  # tests
                 mi, g_mi = mi * fault, jax.tree.map(lambda x: x * fault, g_mi)
                 mi_gn = global_norm(g_mi)
@@ -660,6 +685,7 @@ class MIPPO:
             iteration=state.iteration + 1,
             mi_held=mi_held if self.mi_cycle > 1 else state.mi_held,
             mi_last=mi_last,
+            action_norm=action_norm,
         )
         mean = lambda x: jnp.mean(x)
         # every gradient step of the iteration non-finite: nothing was learned, so grad_norm is NaN
@@ -683,7 +709,7 @@ class MIPPO:
             "fell": jnp.sum(tr.terminal),
         }
         if self.grad_norm_ks:  # diagnostic: d I_k / d phi for several k, one unroll and one reverse pass
-            jac = jax.jacrev(self.mi_curve)(params["policy"], new_norm, params["predictor"], start_states, k_diag)
+            jac = jax.jacrev(self.mi_curve)(params["policy"], new_norm, params["predictor"], start_states, k_diag, stdz)
             for i, kk in enumerate(self.grad_norm_ks):
                 metrics[f"mi_grad_norm_k{kk}"] = global_norm(jax.tree.map(lambda x: x[i], jac))
         return new_state, metrics
@@ -749,7 +775,10 @@ class MIPPO:
         (``"predictor"``) where the MI term is on, for :meth:`training_predictor_mi`."""
         if not self.mi_on:
             return state.policy_params
-        return {**state.policy_params, "predictor": state.predictor_params}
+        psi = state.predictor_params
+        if self.standardize:  # what it reads by: saved with it (params.npz's predictor/action_norm/...)
+            psi = {**psi, "action_norm": state.action_norm}
+        return {**state.policy_params, "predictor": psi}
 
     def training_predictor_mi(self, psi, a, u, alive):
         """The MI term's score (``mi.term``) per t as the TRAINING predictor psi reads evaluation episodes
@@ -757,7 +786,11 @@ class MIPPO:
         k-action windows it was trained on). Beside the fresh predictor's lower bound
         (:meth:`evaluate`): where psi is far below it, psi was blind to what the policy tells of u."""
         window = None if self.context == "episode" else self.k
-        return reading_mi_per_t(FittedPredictor(self.predictor, psi, None), a, u, -jnp.log(float(self.num_u)),
+        stats = psi.get("action_norm") if isinstance(psi, dict) else None  # mi.standardize (eval_params)
+        standardizer = None if stats is None else stats_standardizer(stats)
+        psi = {k: v for k, v in psi.items() if k != "action_norm"}
+        return reading_mi_per_t(FittedPredictor(self.predictor, psi, None, standardizer=standardizer), a, u,
+                                -jnp.log(float(self.num_u)),
                                 window=window, mask=alive, term=self.term)
 
     def evaluate(self, params, key, episodes: int, keep: int, reset_kwargs: dict | None = None):

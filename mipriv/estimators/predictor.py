@@ -232,6 +232,55 @@ def predictor_inputs(fitted: "FittedPredictor", actions):
     return standardized(fitted.standardizer, actions)
 
 
+# the training predictor's scale floor (``mi.standardize``): sqrt(var + floor^2) per (t, dim), so a timestep
+# whose batch actions all sit at one value (a saturated deterministic action) is not divided by ~0
+POSITION_STATS_FLOOR = 1e-4
+
+
+def init_position_stats(horizon: int, act_dim: int) -> dict:
+    """Running per-(timestep, dimension) action statistics of the training predictor (``mi.standardize``):
+    mean 0, variance 1 (the identity map) and no batches seen yet."""
+    return {"mean": jnp.zeros((horizon, act_dim)), "var": jnp.ones((horizon, act_dim)), "count": jnp.zeros(())}
+
+
+def update_position_stats(stats: dict, actions, t_index, momentum: float) -> dict:
+    """``stats`` (:func:`init_position_stats`) moved towards a batch: actions float [..., A] at episode
+    timesteps t_index int [...]. Per timestep t the batch's mean m_b and variance v_b of the actions taken
+    there, then mean <- beta mean + (1 - beta) m_b and var <- beta var + (1 - beta) v_b + beta (1 - beta)
+    (m_b - mean)^2 (the variance of that mixture) with beta = ``momentum``; the first batch replaces the
+    initial values (beta = 0), and a timestep the batch has no action at keeps its statistics."""
+    horizon, act_dim = stats["mean"].shape
+    a = jnp.asarray(actions, jnp.float32).reshape(-1, act_dim)
+    t = jnp.clip(jnp.asarray(t_index, jnp.int32).reshape(-1), 0, horizon - 1)
+    n = jax.ops.segment_sum(jnp.ones_like(t, jnp.float32), t, horizon)[:, None]  # [T, 1]
+    mean_b = jax.ops.segment_sum(a, t, horizon) / jnp.maximum(n, 1.0)
+    var_b = jax.ops.segment_sum((a - mean_b[t]) ** 2, t, horizon) / jnp.maximum(n, 1.0)
+    beta = jnp.where(stats["count"] > 0, jnp.float32(momentum), 0.0)
+    beta = jnp.where(n > 0, beta, 1.0)  # [T, 1]
+    mean = beta * stats["mean"] + (1.0 - beta) * mean_b
+    var = beta * stats["var"] + (1.0 - beta) * var_b + beta * (1.0 - beta) * (mean_b - stats["mean"]) ** 2
+    stats = {"mean": mean, "var": var, "count": stats["count"] + 1.0}
+    return jax.tree.map(jax.lax.stop_gradient, stats)  # data, not a function of the policy
+
+
+def stats_standardizer(stats: dict, floor: float = POSITION_STATS_FLOOR) -> tuple:
+    """(shift, scale) float [T, A] of running statistics (:func:`update_position_stats`): the mean and
+    sqrt(var + floor^2), :class:`FittedPredictor`'s ``standardizer`` layout (row t: timestep t)."""
+    return stats["mean"], jnp.sqrt(stats["var"] + floor**2)
+
+
+def standardized_at(standardizer, actions, t_index):
+    """actions [..., K, A] at episode timesteps t_index int [..., K] standardised with a per-timestep
+    ``standardizer`` ((shift, scale) [T, A]; None: unchanged): (a - shift[t]) / scale[t], t clipped to
+    [0, T - 1] as the predictor's timestep embedding clips it. For windows (a_{t-k+1..t}) as well as whole
+    episodes, where it equals :func:`standardized`."""
+    if standardizer is None:
+        return actions
+    shift, scale = standardizer
+    t = jnp.clip(jnp.asarray(t_index, jnp.int32), 0, shift.shape[0] - 1)
+    return (actions - shift[t]) / scale[t]
+
+
 def fit_predictor(key, actions, t_index, u, *, num_u, horizon, steps=300, batch_size=256, lr=3e-3,
                   d_model=32, num_heads=4, num_layers=2, mask=None, validation: float = 0.0,
                   init_params=None, standardize: bool = False) -> FittedPredictor:
