@@ -19,9 +19,12 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
   episode / episode_pkl / every16_holdpid_episode_pkl  ``mi.context=episode``: the training predictor reads
                the whole action prefix a_{1:t}, not k-action windows (with ``mi.term=posterior_kl`` for _pkl);
                the last is the ant GPU recipe's schedule with it (session 52)
-  every1_std / every16_holdpid_std / episode_std  ``mi.standardize``: the training predictor (so the MI term and
+  every1_std / every16_holdpid_std / episode_std / episode_pkl_std / every16_holdpid_episode_pkl_std
+               ``mi.standardize``: the training predictor (so the MI term and
                the constraint) reads each a_t standardised per timestep with running batch statistics, as
                ``--standardize`` has the fresh one read them (session 53)
+  *_std_pt     the same with ``mi.pre_tanh``: the training predictor reads atanh(a), so the MI gradient does not
+               vanish where the policy's tanh is flat (session 53)
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
@@ -73,6 +76,15 @@ SCHEDULES = {
     "every1_std": {"mi.every": 1, "mi.standardize": True},
     "every16_holdpid_std": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.standardize": True},
     "episode_std": {"mi.every": 1, "mi.context": "episode", "mi.standardize": True},
+    "episode_pkl_std": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl", "mi.standardize": True},
+    "every16_holdpid_episode_pkl_std": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
+                                        "mi.term": "posterior_kl", "mi.standardize": True},
+    "every1_std_pt": {"mi.every": 1, "mi.standardize": True, "mi.pre_tanh": True},
+    "episode_std_pt": {"mi.every": 1, "mi.context": "episode", "mi.standardize": True, "mi.pre_tanh": True},
+    "episode_pkl_std_pt": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl", "mi.standardize": True,
+                           "mi.pre_tanh": True},
+    "every16_holdpid_episode_std_pt": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
+                                       "mi.standardize": True, "mi.pre_tanh": True},
 }
 
 

@@ -37,7 +37,7 @@ BUCKETS = ((0, 20), (20, 40), (40, None))
 
 
 def restore(run_dir: Path):
-    """(cfg, algo, policy params, predictor params, iteration) of the run's first member."""
+    """(cfg, algo, policy params, training state, iteration) of the run's first member."""
     from omegaconf import OmegaConf
 
     from mipriv.config import typed_config
@@ -51,7 +51,7 @@ def restore(run_dir: Path):
         sys.exit(f"window_mi: {run_dir} was run with mi.enabled=false: it has no training predictor")
     _, algo = load_experiment(cfg.name).build(cfg)
     state, _, _, iteration = restore_first_member(run_dir, cfg, algo, bool(cfg.checkpoint_env))
-    return cfg, algo, state.policy_params, state.predictor_params, iteration
+    return cfg, algo, state.policy_params, state, iteration
 
 
 def by_start(terms: np.ndarray, mask: np.ndarray, t0: np.ndarray) -> dict:
@@ -83,7 +83,9 @@ def main(argv=None) -> int:
 
     from mipriv.estimators.predictor import episode_windows, fit_predictor, predictor_log_prob
 
-    cfg, algo, policy, psi, iteration = restore(args.run)
+    cfg, algo, policy, state, iteration = restore(args.run)
+    psi = state.predictor_params
+    stdz = algo.action_standardizer(state.action_norm)  # mi.standardize: what the training predictor reads
     k = int(args.k or cfg.mi.k)
     if not 1 <= k <= algo.T:
         sys.exit(f"window_mi: --k {k} must lie in [1, T = {algo.T}]")
@@ -98,7 +100,7 @@ def main(argv=None) -> int:
     held = lambda apply_fn, params: np.asarray(predictor_log_prob(apply_fn, params, acts[h:], ts[h:], us[h:])) - log_prior
     m_held = np.asarray(mask[h:])
 
-    rows = {"training predictor (checkpoint)": by_start(held(algo.predictor.apply, psi), m_held, t0)}
+    rows = {"training predictor (checkpoint)": by_start(held(algo.predictor_apply(stdz), psi), m_held, t0)}
     m = cfg.mi
     steps = int(args.steps or m.eval_steps)
     fit = lambda **sizes: fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,

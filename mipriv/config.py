@@ -364,6 +364,12 @@ class ReparamMIConfig:
     # Algorithm 3's raw actions); mi.eval_standardize is the evaluation's own switch
     standardize: bool = False
     standardize_momentum: float = 0.9
+    # the training predictor reads the pre-tanh actions atanh(a) (before mi.standardize, whose statistics
+    # are then theirs): the same MI (tanh is invertible), but the MI term's gradient reaches the policy's
+    # Gaussian undamped (d atanh(tanh(x)) / dx = 1) where tanh is flat: with mi.standardize alone the toy's
+    # training predictor read the leak (0.57-0.69 nats, lambda 34-59) while the policy, at tanh slope
+    # 0.008-0.024, could not move it (RESULTS.md, session 53). Not the paper's
+    pre_tanh: bool = False
     # mi.context=episode: episode prefixes per gradient step for the predictor's likelihood, drawn
     # among the minibatch's 2n (n envs' current and new episodes) that hold a step to train on; null:
     # all 2n. Each is trained on at all its recorded steps; on the split pusher 32 x T = 100 positions

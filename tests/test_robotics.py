@@ -1274,3 +1274,43 @@ def test_a_standardised_training_predictor_learns_u_from_tanh_saturated_actions(
 
     raw, std = float(jax.jit(lambda: reading(None))()), float(jax.jit(lambda: reading(stats_standardizer(stats)))())
     assert std > 0.5 and std > raw + 0.2, (raw, std)
+
+
+def test_mi_pre_tanh_reads_atanh_of_the_actions_so_the_mi_gradient_survives_tanh_saturation():
+    """mi.pre_tanh: the training predictor reads atanh(a) (then standardised, mi.standardize, by statistics
+    of atanh(a)). Through the policy's tanh that is the identity: the gradient of the predictor's output
+    with respect to the pre-tanh action equals that of the predictor fed the pre-tanh action itself, at
+    x = 4 where tanh's slope is 1.3e-3, and the raw reading's gradient there is under 1/100 of it. The training
+    reading of evaluation episodes applies atanh too."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.estimators.predictor import standardized_at, stats_standardizer
+
+    member = toy_member(lam0=1.0)
+    sizes = {"ppo.num_minibatches": 1, "ppo.update_epochs": 1, "mi.standardize": True}
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**sizes, **{"mi.pre_tanh": True}))
+    raw_algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.num_minibatches": 1, "ppo.update_epochs": 1}))
+    state = jax.jit(algo.init)(member)
+    new, _ = jax.jit(algo.update)(state, member)
+    k_roll = jax.random.split(state.key, 5)[1]
+    _, tr = jax.jit(algo.collect)(state.policy_params, state.critic_params, state.env_state, k_roll)
+    np.testing.assert_allclose(np.asarray(new.action_norm["mean"][tr.t[0, 0]]),  # statistics of atanh(a) = pre-tanh
+                               np.asarray(tr.raw[tr.t == tr.t[0, 0]].mean(0)), rtol=1e-3, atol=1e-4)
+    stdz = stats_standardizer(new.action_norm)
+    psi = with_random_predictor_head(new.predictor_params, jax.random.PRNGKey(4))
+    t = jnp.arange(3)[None]
+    x = jnp.full((1, 3, 2), 4.0)
+    score = lambda apply_fn, inp: jnp.sum(apply_fn(psi, inp, t)[..., 0])
+    g_pt = jax.grad(lambda z: score(algo.predictor_apply(stdz), jnp.tanh(z)))(x)
+    g_id = jax.grad(lambda z: score(lambda p, a, tt: algo.predictor.apply(p, standardized_at(stdz, a, tt), tt), z))(x)
+    g_raw = jax.grad(lambda z: score(raw_algo.predictor_apply(stdz), jnp.tanh(z)))(x)
+    assert float(jnp.abs(g_id).max()) > 1e-3
+    np.testing.assert_allclose(np.asarray(g_pt), np.asarray(g_id), rtol=2e-3, atol=1e-6)
+    assert float(jnp.abs(g_raw).max()) < 1e-2 * float(jnp.abs(g_id).max())  # 1/190 here
+
+    saved = algo.eval_params(new.replace(predictor_params=psi))["predictor"]
+    a = jnp.tanh(jax.random.normal(jax.random.PRNGKey(5), (16, 8, 2)) * 2.0)
+    u, alive = jnp.arange(16) % 2, jnp.ones((16, 8))
+    read = np.asarray(algo.training_predictor_mi(saved, a, u, alive))
+    pre = standardized_at(stdz, jnp.arctanh(a), jnp.arange(8))
+    np.testing.assert_allclose(read, np.asarray(raw_algo.training_predictor_mi({"params": psi["params"]}, pre, u, alive)),
+                               rtol=1e-4, atol=1e-5)

@@ -70,6 +70,7 @@ from mipriv.estimators.reparameterized import truncated_mi_curve, truncated_mi_t
 from mipriv.lagrange import PIDState, init_pid, pid_hold, pid_update
 
 LOG_2PI = float(jnp.log(2 * jnp.pi))
+PRE_TANH_CLIP = 1.0 - 1e-6  # mi.pre_tanh: |a| clipped here before atanh (atanh 7.25)
 
 
 class SwishMLP(nn.Module):
@@ -272,6 +273,7 @@ class MIPPO:
         self.grad_temperature = float(m.grad_temperature)  # its gradient's predictor temperature (1: Algorithm 3)
         self.standardize = bool(m.standardize) and self.mi_on  # the training predictor reads standardised actions
         self.standardize_momentum = float(m.standardize_momentum)
+        self.pre_tanh = bool(m.pre_tanh) and self.mi_on  # the training predictor reads atanh(a)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.mi_hold_pid = bool(m.hold_pid)
@@ -407,13 +409,21 @@ class MIPPO:
         loss = loss_pi + p.value_cost * loss_v - p.entropy_cost * entropy
         return loss, (loss_pi, loss_v, entropy, jax.lax.stop_gradient(approx_kl(log_ratio)))
 
+    def predictor_input(self, actions):
+        """What the training predictor reads of tanh actions before any standardisation: the actions
+        (Algorithm 3), or with ``mi.pre_tanh`` the pre-tanh ones, atanh(a) (a clipped to 1 - 1e-6 in
+        magnitude, atanh 7.25: float32 tanh rounds to 1 beyond ~9), whose derivative through the policy's
+        tanh is 1: d atanh(tanh(x)) / dx = 1, so the MI term's gradient does not vanish where tanh is flat."""
+        if not self.pre_tanh:
+            return actions
+        return jnp.arctanh(jnp.clip(actions, -PRE_TANH_CLIP, PRE_TANH_CLIP))
+
     def predictor_apply(self, standardizer=None, **kwargs):
-        """The training predictor as ``apply(psi, actions, t_index)``, reading the actions standardised
-        per timestep with ``standardizer`` (``mi.standardize``: :meth:`action_standardizer`; None: raw,
-        Algorithm 3); ``kwargs`` go to flax's apply (dropout)."""
-        if standardizer is None:
-            return lambda p, a, t: self.predictor.apply(p, a, t, **kwargs)
-        return lambda p, a, t: self.predictor.apply(p, standardized_at(standardizer, a, t), t, **kwargs)
+        """The training predictor as ``apply(psi, actions, t_index)`` of tanh actions: it reads
+        :meth:`predictor_input` of them, standardised per timestep with ``standardizer`` (``mi.standardize``:
+        :meth:`action_standardizer`; None: unstandardised, Algorithm 3); ``kwargs`` go to flax's apply (dropout)."""
+        return lambda p, a, t: self.predictor.apply(p, standardized_at(standardizer, self.predictor_input(a), t), t,
+                                                    **kwargs)
 
     def action_standardizer(self, action_norm):
         """(shift, scale) [T, A] of the running action statistics with ``mi.standardize``, else None."""
@@ -522,7 +532,8 @@ class MIPPO:
         last_value = self.value(state.critic_params, norm, env_state.env.obs)
         adv, target = gae(tr, last_value, p.gamma, p.gae_lambda, p.reward_scaling)
         # mi.standardize: this batch moves the predictor's action statistics before its gradient steps
-        action_norm = (update_position_stats(state.action_norm, tr.action, tr.t, self.standardize_momentum)
+        action_norm = (update_position_stats(state.action_norm, self.predictor_input(tr.action), tr.t,
+                                             self.standardize_momentum)
                        if self.standardize else state.action_norm)
         stdz = self.action_standardizer(action_norm)
         eps = member.eps[0]
@@ -789,7 +800,8 @@ class MIPPO:
         stats = psi.get("action_norm") if isinstance(psi, dict) else None  # mi.standardize (eval_params)
         standardizer = None if stats is None else stats_standardizer(stats)
         psi = {k: v for k, v in psi.items() if k != "action_norm"}
-        return reading_mi_per_t(FittedPredictor(self.predictor, psi, None, standardizer=standardizer), a, u,
+        return reading_mi_per_t(FittedPredictor(self.predictor, psi, None, standardizer=standardizer),
+                                self.predictor_input(a), u,
                                 -jnp.log(float(self.num_u)),
                                 window=window, mask=alive, term=self.term)
 
