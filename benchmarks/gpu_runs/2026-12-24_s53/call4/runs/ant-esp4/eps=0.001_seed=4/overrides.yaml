@@ -1,0 +1,15 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=470
+- mi.every=32
+- train.log_every=10
+- mi.hold_pid=true
+- eval.episodes=4096
+- mi.eval_standardize=true
+- mi.context=episode
+- mi.standardize=true
+- mi.pre_tanh=true
+- seed=4
+- train.epochs=430
+- (sweep member eps=0.001 seed=4)
