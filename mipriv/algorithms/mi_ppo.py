@@ -37,6 +37,14 @@ every q-th iteration only (``run_chunk`` alternates ``update(..., unroll=True)``
 ``unroll=False`` iterations), and ``mi.hold`` carries its d I / d phi over the iterations between in
 ``TrainState.mi_held`` (at most q iterations stale); their metrics repeat the last unroll's MI.
 
+What the training predictor reads (not in the paper; off by default): ``mi.pre_tanh`` feeds it atanh(a),
+the pre-tanh action, so that d I / d phi is not damped by tanh's slope where the policy saturates; and
+``mi.standardize`` feeds it each (pre-tanh) action standardised per timestep and dimension by running
+statistics of the training batches (``TrainState.action_norm``, moved once per iteration before its
+gradient steps), so that u-dependent differences far below the actions' scale are visible to it. Both are
+invertible maps of each a_t: the MI they constrain is the same. The statistics are saved with the
+predictor (``eval_params``), so its reading of evaluation episodes applies them too.
+
 The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
 uses the Gaussian log-density of the pre-tanh sample (the tanh Jacobian does not depend on phi
 and cancels), the entropy bonus the Gaussian entropy. Observations are normalised by running
@@ -443,8 +451,8 @@ class MIPPO:
             idx = jax.random.randint(k_idx, (self.r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
         prefix = {"history": s.history, "valid": valid[idx]} if self.context == "episode" else {}
-        mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor_apply(standardizer), psi, s.env, s.t,
-                                  s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, term=self.term,
+        mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor_apply(standardizer), psi,
+                                  s.env, s.t, s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, term=self.term,
                                   grad_temperature=self.grad_temperature, **prefix)
         return mi
 
@@ -453,9 +461,9 @@ class MIPPO:
         k_idx, k_roll = jax.random.split(key)
         idx = jax.random.randint(k_idx, (self.r,), 0, starts.t.shape[0])
         s = jax.tree.map(lambda x: x[idx], starts)
-        return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor_apply(standardizer), psi, s.env, s.t,
-                                  s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll, self.mi_remat,
-                                  term=self.term)
+        return truncated_mi_curve(self.env.env, self.policy_action(net, norm), self.predictor_apply(standardizer), psi,
+                                  s.env, s.t, s.env.info["u"], tuple(self.grad_norm_ks), self.T, self.num_u, k_roll,
+                                  self.mi_remat, term=self.term)
 
     def predictor_loss(self, psi, mb: Transition, key, windows: int | None = None, episodes=None, standardizer=None):
         """L_psi: NLL of u on ``windows`` (default W) windows (a_{t..t+k-1}, t) of the batch ``mb``
