@@ -23,6 +23,7 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
                ``mi.standardize``: the training predictor (so the MI term and
                the constraint) reads each a_t standardised per timestep with running batch statistics, as
                ``--standardize`` has the fresh one read them (session 53)
+  every16_holdpid_episode  the ant's GPU schedule with the prefix predictor on raw actions (likelihood term)
   *_std_pt     the same with ``mi.pre_tanh``: the training predictor reads atanh(a), so the MI gradient does not
                vanish where the policy's tanh is flat (session 53)
 
@@ -79,6 +80,7 @@ SCHEDULES = {
     "episode_pkl_std": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl", "mi.standardize": True},
     "every16_holdpid_episode_pkl_std": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
                                         "mi.term": "posterior_kl", "mi.standardize": True},
+    "every16_holdpid_episode": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode"},
     "every1_std_pt": {"mi.every": 1, "mi.standardize": True, "mi.pre_tanh": True},
     "episode_std_pt": {"mi.every": 1, "mi.context": "episode", "mi.standardize": True, "mi.pre_tanh": True},
     "episode_pkl_std_pt": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl", "mi.standardize": True,

@@ -90,3 +90,17 @@ def test_lagrange_lam_init_starts_a_runs_budget_arms_as_it_starts_a_sweeps_membe
     cfg, _, _ = compose_config("pusher", ["lagrange.lam_init=10", "arms.constrained.lam=[2.0]"])
     assert selected_arms(cfg)["constrained"]["lam"] == [2.0] * 100
     assert selected_arms(compose_config("pusher", [])[0])["constrained"]["lam"] == [0.0] * 100
+
+
+def test_robotics_prefix_preset_is_robotics_fast_with_the_whole_prefix_predictor():
+    """+preset=robotics_prefix (session 53's ant recipe): robotics_fast's sizes, then the prefix predictor on
+    standardised pre-tanh actions with session 51's held schedule, evaluated standardised on 4,096 episodes;
+    a later override still wins, and the result validates."""
+    fast, _, _ = compose_config("ant", ["+preset=robotics_fast"])
+    cfg, _, _ = compose_config("ant", ["+preset=robotics_prefix", "mi.pre_tanh=false"])
+    assert (cfg.ppo.num_envs, cfg.mi.rollouts, cfg.mi.d_model, cfg.mi.hold) == (
+        fast.ppo.num_envs, fast.mi.rollouts, fast.mi.d_model, True)
+    assert (cfg.mi.every, cfg.mi.hold_pid, cfg.mi.context, cfg.mi.standardize, cfg.mi.eval_standardize) == (
+        32, True, "episode", True, True)
+    assert cfg.mi.pre_tanh is False and cfg.eval.episodes == 4096 and fast.mi.context == "window"
+    validate(cfg)
