@@ -328,12 +328,15 @@ def bench_mi_parts(label, experiment, overrides, rs, repeats=5):
     row["ppo_grad"] = timed(jax.jit(jax.grad(lambda a, b: algo.ppo_loss(a, b, norm, mb, adv, adv)[0], argnums=(0, 1))),
                             net, state.critic_params)
     episodes = (starts, starts) if algo.context == "episode" else None  # (the end states' shapes are the same)
-    row["predictor_grad"] = timed(jax.jit(jax.grad(lambda psi: algo.predictor_loss(psi, mb, key, episodes=episodes))),
+    stdz = algo.action_standardizer(state.action_norm)  # mi.standardize (None: off)
+    row["predictor_grad"] = timed(jax.jit(jax.grad(lambda psi: algo.predictor_loss(psi, mb, key, episodes=episodes,
+                                                                                   standardizer=stdz))),
                                   state.predictor_params)
     row["mi_grad"] = {}
     for r in rs:
         algo.r = int(r)  # read at trace time: a fresh jit per r
-        row["mi_grad"][str(r)] = timed(jax.jit(jax.grad(lambda w: algo.mi_loss(w, norm, state.predictor_params, starts, key))), net)
+        row["mi_grad"][str(r)] = timed(jax.jit(jax.grad(lambda w: algo.mi_loss(w, norm, state.predictor_params, starts, key,
+                                                                               stdz))), net)
     algo.r = int(cfg.mi.rollouts)
     print(json.dumps(row), flush=True)
     return row

@@ -115,6 +115,10 @@ def main(argv=None) -> int:
     p.add_argument("--catchup", type=int, default=0, help="then, the policy frozen, this many more likelihood "
                    "steps of the training predictor on fresh batches (window-context schedules), and its reading again")
     p.add_argument("--catchup-windows", type=int, default=0, help="windows per catch-up step (0: mi.windows)")
+    p.add_argument("--init-blind", type=int, default=0, help="first train a u-blind policy (env.observe_u=false, MI "
+                   "off) this many iterations per seed and start every schedule from it (train.init_from's warm "
+                   "start: it acts exactly as the blind policy, MI 0, until training moves its u weights); adds the "
+                   "rows blind_N (the start) and blind_N+I (the blind policy trained on as long as the schedules)")
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
     if args.iterations % 2:
@@ -122,6 +126,8 @@ def main(argv=None) -> int:
     unknown = [s for s in args.schedules.split(",") if s not in SCHEDULES]
     if unknown:
         raise SystemExit(f"--schedules: unknown {', '.join(unknown)} (use {', '.join(SCHEDULES)})")
+    if args.init_blind < 0 or args.init_blind % 2:
+        raise SystemExit("--init-blind must be an even number >= 0 of iterations")
     if not 1 <= args.k <= args.horizon or args.episodes < 4 or args.episodes % 2:
         raise SystemExit("need 1 <= --k <= --horizon and an even --episodes >= 4")
 
@@ -167,10 +173,27 @@ def main(argv=None) -> int:
         stdz = algo.action_standardizer(state.action_norm)  # mi.standardize: the final statistics, held
         (psi, _, _), _ = jax.lax.scan(body, (psi0, tx.init(psi0), state.env_state), jax.random.split(key, steps))
         return psi
-    for name in args.schedules.split(","):
-        algo = MIPPO(EpisodeEnv(ToyTurning(), T), toy_config(**{**base, **SCHEDULES[name]}))
+    def blind_algo(iterations: int):
+        over = {"mi.enabled": False, "env.observe_u": False, "train.epochs": iterations, "train.log_every": iterations}
+        return MIPPO(EpisodeEnv(ToyTurning(observe_u=False), T), toy_config(**{**base, **over})), over
+
+    jobs = [(name, None, SCHEDULES[name]) for name in args.schedules.split(",")]
+    blind_start = None
+    if args.init_blind:
+        source, _ = blind_algo(args.init_blind)
+        blind_start = jax.jit(jax.vmap(source.run_chunk))(jax.jit(jax.vmap(source.init))(members), members)[0]
+        jobs = [(f"blind_{n}", blind_algo(n), None) for n in (args.init_blind, args.init_blind + args.iterations)] + jobs
+    for name, blind, overrides in jobs:
+        if blind is not None:  # a u-blind reference row (MI 0 by construction)
+            algo, overrides = blind
+        else:
+            algo = MIPPO(EpisodeEnv(ToyTurning(), T), toy_config(**{**base, **overrides}))
         t0 = time.perf_counter()
         state = jax.jit(jax.vmap(algo.init))(members)
+        if blind_start is not None and blind is None:  # --init-blind: every schedule starts as the blind policy
+            started = jax.vmap(lambda pp, cp: algo.warm_start({"policy_params": pp, "critic_params": cp}, False))(
+                blind_start.policy_params, blind_start.critic_params)
+            state = state.replace(**started)
         state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
         jax.block_until_ready(state)
         train_s = time.perf_counter() - t0
@@ -193,7 +216,7 @@ def main(argv=None) -> int:
         gap = [float(np.linalg.norm(x[m][u[m] == 0].mean(0) - x[m][u[m] == 1].mean(0))) for m in range(args.seeds)]
         a = np.asarray(ev["trajectories"]["a"])  # [seeds, episodes, T, A] tanh actions
         slope = (1.0 - a**2).reshape(args.seeds, -1).mean(1)  # the tanh squashing's mean slope d a / d pre-tanh
-        row = {"schedule": name, "overrides": SCHEDULES[name], "seeds": args.seeds, "iterations": args.iterations,
+        row = {"schedule": name, "overrides": overrides, "init_blind": args.init_blind, "seeds": args.seeds, "iterations": algo.epochs,
                "eps": args.eps, "lam0": args.lam0, "standardize": bool(args.standardize), "horizon": T, "k": args.k, "episodes": args.episodes, "full_mi": mi.tolist(),
                "training_predictor_mi": None if seen is None else np.asarray(seen).mean(1).tolist(),
                # per t, mean over seeds: where in the episode u leaks (fresh) and what the training predictor saw
@@ -210,8 +233,8 @@ def main(argv=None) -> int:
                # |d I / d phi| of the unrolls (with an unroll every 2nd iteration, the held one's repeated
                # between) and the training predictor's NLL on its likelihood steps: a saturated, confident
                # predictor has an NLL near 0 and a small gradient (None with the MI term off)
-               "mi_grad_norm_last10": last10(metrics, "mi_grad_norm", SCHEDULES[name]),
-               "loss_predictor_last10": last10(metrics, "loss_predictor", SCHEDULES[name]),
+               "mi_grad_norm_last10": last10(metrics, "mi_grad_norm", overrides),
+               "loss_predictor_last10": last10(metrics, "loss_predictor", overrides),
                "compile_and_train_s": train_s}
         rows.append(row)
         print(json.dumps(row), flush=True)

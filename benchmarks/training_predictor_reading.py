@@ -83,7 +83,8 @@ def reading(run_dir: Path, episodes: int | None, training_layouts: bool = False,
         es = state.env_state
         t = np.asarray(es.t)
         recorded = (np.arange(algo.T)[None] < t[:, None]) & (np.asarray(es.history_from) == 0)[:, None]
-        seen = np.asarray(jax.jit(algo.training_predictor_mi)(state.predictor_params, es.history, es.env.info["u"],
+        psi = algo.eval_params(state)["predictor"]  # with mi.standardize, the statistics it reads by
+        seen = np.asarray(jax.jit(algo.training_predictor_mi)(psi, es.history, es.env.info["u"],
                                                                jax.numpy.asarray(recorded, jax.numpy.float32)))
         out["recorded_prefixes"] = {"envs": int(t.size), "steps": int(recorded.sum()),
                                     "mi_training_mean": float((seen * recorded.sum(0)).sum() / max(recorded.sum(), 1)),

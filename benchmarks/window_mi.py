@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         sys.exit("window_mi: --episodes >= 4, --per-episode >= 1 and --steps >= 1")
     import jax
 
-    from mipriv.estimators.predictor import episode_windows, fit_predictor, predictor_log_prob
+    from mipriv.estimators.predictor import episode_windows, fit_predictor, predictor_log_prob, standardized_at
 
     cfg, algo, policy, state, iteration = restore(args.run)
     psi = state.predictor_params
@@ -97,19 +97,21 @@ def main(argv=None) -> int:
     log_prior = -np.log(float(algo.num_u))
     h = (args.episodes // 2) * args.per_episode  # windows of the first half of the episodes
     t0 = np.asarray(ts[h:, 0])
-    held = lambda apply_fn, params: np.asarray(predictor_log_prob(apply_fn, params, acts[h:], ts[h:], us[h:])) - log_prior
+    # what the training predictor reads of the windows (mi.pre_tanh / mi.standardize; the actions as they are without)
+    read = standardized_at(stdz, algo.predictor_input(acts), ts)
+    held = lambda apply_fn, params, x=acts: np.asarray(predictor_log_prob(apply_fn, params, x[h:], ts[h:], us[h:])) - log_prior
     m_held = np.asarray(mask[h:])
 
     rows = {"training predictor (checkpoint)": by_start(held(algo.predictor_apply(stdz), psi), m_held, t0)}
     m = cfg.mi
     steps = int(args.steps or m.eval_steps)
-    fit = lambda **sizes: fit_predictor(k_fit, acts[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,
+    fit = lambda x=acts, **sizes: fit_predictor(k_fit, x[:h], ts[:h], us[:h], num_u=algo.num_u, horizon=algo.T, steps=steps,
                                         lr=float(m.eval_lr), num_heads=int(m.num_heads), mask=mask[:h],
                                         validation=float(m.eval_validation), **sizes)
     fitted = fit(d_model=int(m.eval_d_model), num_layers=int(m.eval_layers))
     rows["fresh predictor (evaluation's sizes)"] = by_start(held(fitted.model.apply, fitted.params), m_held, t0)
-    tuned = fit(d_model=int(m.d_model), num_layers=int(m.num_layers), init_params=psi)
-    rows["training predictor fine-tuned on these windows"] = by_start(held(tuned.model.apply, tuned.params), m_held, t0)
+    tuned = fit(read, d_model=int(m.d_model), num_layers=int(m.num_layers), init_params=psi)  # on what it was trained to read
+    rows["training predictor fine-tuned on these windows"] = by_start(held(tuned.model.apply, tuned.params, read), m_held, t0)
     out = {"run": str(args.run), "iteration": iteration, "k": k, "episodes": args.episodes,
            "windows_scored": int(len(t0)), "reward_mean": float(np.asarray(r).sum(1).mean()),
            "training_predictor": {"d_model": int(m.d_model), "num_layers": int(m.num_layers)},

@@ -357,11 +357,12 @@ class ReparamMIConfig:
     # the TRAINING predictor (its likelihood steps, the MI term's unrolls, hence the constraint) reads each
     # a_t standardised per timestep and dimension, (a - mean_t) / sqrt(var_t + 1e-4^2), with running
     # statistics of the training batches (updated once per iteration before its gradient steps, an
-    # exponential average of momentum mi.standardize_momentum; the first batch's exactly). The same MI
-    # (an invertible map of each a_t), but the predictor can resolve u-dependent differences far below
-    # the actions' scale, and the MI gradient is not flattened by tanh saturation: both predictors
-    # missed the toy's saturated leak on raw actions (RESULTS.md, session 52). Not the paper's (false =
-    # Algorithm 3's raw actions); mi.eval_standardize is the evaluation's own switch
+    # exponential average of momentum mi.standardize_momentum; the first batch's exactly at the timesteps
+    # it visits). The same MI (an invertible map of each a_t), but the predictor can resolve u-dependent
+    # differences far below the actions' scale (both predictors missed the toy's saturated leak on raw
+    # actions, RESULTS.md, session 52); the MI gradient is still damped by tanh's slope (mi.pre_tanh
+    # removes that). Not the paper's (false = Algorithm 3's raw actions); mi.eval_standardize is the
+    # evaluation's own switch
     standardize: bool = False
     standardize_momentum: float = 0.9
     # the training predictor reads the pre-tanh actions atanh(a) (before mi.standardize, whose statistics

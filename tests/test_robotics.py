@@ -1004,15 +1004,15 @@ def test_checkpoint_without_environment_states_restores_the_learned_state(tmp_pa
 
 
 def test_checkpoint_from_before_the_held_mi_fields_still_resumes(tmp_path, degenerate_run):
-    """A checkpoint written before MI-PPO's state gained mi_held / mi_last (its late_fields) resumes:
+    """A checkpoint written before MI-PPO's state gained mi_held / mi_last / action_norm (its late_fields) resumes:
     those start from the fresh state, the rest is the checkpoint's; a checkpoint with them keeps them."""
     from mipriv.checkpoint import save_checkpoint
     from mipriv.runner import checkpointed_part, missing_late_fields, restore_checkpoint
 
     algo, _, _, fresh, trained, _, _ = degenerate_run
     trained = trained.replace(mi_last={"mi": trained.mi_last["mi"] + 1.0, "grad_norm": trained.mi_last["grad_norm"]})
-    save_checkpoint(tmp_path, checkpointed_part(trained, ("env_state", "mi_held", "mi_last")), 4)
-    assert missing_late_fields(tmp_path, algo) == ("mi_held", "mi_last")
+    save_checkpoint(tmp_path, checkpointed_part(trained, ("env_state", "mi_held", "mi_last", "action_norm")), 4)
+    assert missing_late_fields(tmp_path, algo) == ("mi_held", "mi_last", "action_norm")
     resumed, it = restore_checkpoint(tmp_path, fresh, algo, keep_env=False)
     assert it == 4
     np.testing.assert_array_equal(np.asarray(resumed.mi_last["mi"]), np.asarray(fresh.mi_last["mi"]))
@@ -1222,10 +1222,12 @@ def test_mi_standardize_has_the_training_predictor_read_actions_standardised_by_
     a = jax.random.uniform(jax.random.PRNGKey(5), (16, 8, 2), minval=-1.0, maxval=1.0)
     u, alive = jnp.arange(16) % 2, jnp.ones((16, 8))
     read = np.asarray(algo.training_predictor_mi(saved, a, u, alive))
-    pre_read = np.asarray(algo.training_predictor_mi({"params": psi["params"]}, standardized_at(stdz, a, jnp.arange(8)), u, alive))
-    np.testing.assert_allclose(read, pre_read, rtol=1e-5, atol=1e-6)
-
     off = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**sizes))
+    pre_read = np.asarray(off.training_predictor_mi({"params": psi["params"]}, standardized_at(stdz, a, jnp.arange(8)), u, alive))
+    np.testing.assert_allclose(read, pre_read, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="carry no 'action_norm'"):  # the statistics are not optional
+        algo.training_predictor_mi({"params": psi["params"]}, a, u, alive)
+
     s_off = jax.jit(off.update)(jax.jit(off.init)(member), member)[0]
     np.testing.assert_array_equal(np.asarray(s_off.action_norm["var"]), 1.0)
     assert "action_norm" not in off.eval_params(s_off)["predictor"]
@@ -1314,3 +1316,33 @@ def test_mi_pre_tanh_reads_atanh_of_the_actions_so_the_mi_gradient_survives_tanh
     pre = standardized_at(stdz, jnp.arctanh(a), jnp.arange(8))
     np.testing.assert_allclose(read, np.asarray(raw_algo.training_predictor_mi({"params": psi["params"]}, pre, u, alive)),
                                rtol=1e-4, atol=1e-5)
+
+
+def test_mi_standardize_reaches_the_mi_terms_unrolls_and_the_prefix_predictors_likelihood():
+    """+preset=robotics_prefix's path on the toy (mi.context=episode, mi.standardize, mi.pre_tanh): every MI
+    unroll and every likelihood step of an iteration is given the running statistics' standardizer (not
+    None), and two iterations train finitely with a predictor that has data."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    cfg = toy_config(**{"mi.context": "episode", "mi.standardize": True, "mi.pre_tanh": True, "ppo.num_envs": 16,
+                        "train.epochs": 2, "train.log_every": 2})
+    algo = MIPPO(EpisodeEnv(ToyTurning(), 8), cfg)
+    given = {"mi": [], "psi": []}
+    mi_loss, prefix_loss = algo.mi_loss, algo.prefix_predictor_loss
+
+    def mi_spy(*args):
+        given["mi"].append(args[5])
+        return mi_loss(*args)
+
+    def psi_spy(*args):
+        given["psi"].append(args[5])
+        return prefix_loss(*args)
+
+    algo.mi_loss, algo.prefix_predictor_loss = mi_spy, psi_spy  # read at trace time
+    member = toy_member(lam0=1.0)
+    state, metrics, _ = jax.jit(algo.run_chunk)(jax.jit(algo.init)(member), member)
+    assert given["mi"] and given["psi"]
+    assert all(isinstance(s, tuple) and s[0].shape == (8, 2) for s in given["mi"] + given["psi"])
+    m = jax.device_get(metrics)
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in m.values())
+    assert np.all(np.asarray(m["loss_predictor"])[1:] > 0.3) and float(state.action_norm["count"]) == 2.0

@@ -42,7 +42,9 @@ the pre-tanh action, so that d I / d phi is not damped by tanh's slope where the
 ``mi.standardize`` feeds it each (pre-tanh) action standardised per timestep and dimension by running
 statistics of the training batches (``TrainState.action_norm``, moved once per iteration before its
 gradient steps), so that u-dependent differences far below the actions' scale are visible to it. Both are
-invertible maps of each a_t: the MI they constrain is the same. The statistics are saved with the
+invertible maps of each a_t (pre_tanh up to its clip at |a| = 1 - 1e-6, atanh 7.25, and float32's rounding
+of tanh near 1, which quantises the rebuilt pre-tanh value by up to ~1e-3 at x = 5 and ~0.07 at x = 7): the MI
+they constrain is the same. The statistics are saved with the
 predictor (``eval_params``), so its reading of evaluation episodes applies them too.
 
 The policy is a tanh-squashed Gaussian (Brax's default; softplus scale + 1e-3). The PPO ratio
@@ -806,6 +808,9 @@ class MIPPO:
         (:meth:`evaluate`): where psi is far below it, psi was blind to what the policy tells of u."""
         window = None if self.context == "episode" else self.k
         stats = psi.get("action_norm") if isinstance(psi, dict) else None  # mi.standardize (eval_params)
+        if self.standardize and stats is None:
+            raise ValueError("training_predictor_mi: mi.standardize is on but these predictor parameters carry no "
+                             "'action_norm' statistics; pass eval_params(state)['predictor']")
         standardizer = None if stats is None else stats_standardizer(stats)
         psi = {k: v for k, v in psi.items() if k != "action_norm"}
         return reading_mi_per_t(FittedPredictor(self.predictor, psi, None, standardizer=standardizer),

@@ -199,8 +199,9 @@ class FittedPredictor(NamedTuple):
     # the initial ones: a fresh predictor that never beat them on validation is the uniform prior, and
     # its MI bound reads exactly 0 whatever the actions tell of u (not measured, not "no MI")
     best_step: jax.Array | None = None
-    # (shift, scale) float [K, act_dim] each (``fit_predictor(standardize=True)``): the predictor reads
-    # (a - shift) / scale; None: raw actions
+    # (shift, scale) float [K, act_dim] each: the predictor reads (a - shift) / scale (row j: sequence
+    # position j; ``fit_predictor(standardize=True)``'s, or the training predictor's running [T, A]
+    # statistics, :func:`stats_standardizer`, for whole episodes); None: raw actions
     standardizer: tuple | None = None
 
 
@@ -248,7 +249,9 @@ def update_position_stats(stats: dict, actions, t_index, momentum: float) -> dic
     timesteps t_index int [...]. Per timestep t the batch's mean m_b and variance v_b of the actions taken
     there, then mean <- beta mean + (1 - beta) m_b and var <- beta var + (1 - beta) v_b + beta (1 - beta)
     (m_b - mean)^2 (the variance of that mixture) with beta = ``momentum``; the first batch replaces the
-    initial values (beta = 0), and a timestep the batch has no action at keeps its statistics."""
+    initial values (beta = 0), and a timestep the batch has no action at keeps its statistics (one the
+    first batch misses is later mixed with the initial identity; with ~200 actions per timestep per
+    batch on the ant and pusher, none is missed)."""
     horizon, act_dim = stats["mean"].shape
     a = jnp.asarray(actions, jnp.float32).reshape(-1, act_dim)
     t = jnp.clip(jnp.asarray(t_index, jnp.int32).reshape(-1), 0, horizon - 1)
