@@ -177,26 +177,32 @@ def main(argv=None) -> int:
         over = {"mi.enabled": False, "env.observe_u": False, "train.epochs": iterations, "train.log_every": iterations}
         return MIPPO(EpisodeEnv(ToyTurning(observe_u=False), T), toy_config(**{**base, **over})), over
 
-    jobs = [(name, None, SCHEDULES[name]) for name in args.schedules.split(",")]
-    blind_start = None
-    if args.init_blind:
-        source, _ = blind_algo(args.init_blind)
-        blind_start = jax.jit(jax.vmap(source.run_chunk))(jax.jit(jax.vmap(source.init))(members), members)[0]
-        jobs = [(f"blind_{n}", blind_algo(n), None) for n in (args.init_blind, args.init_blind + args.iterations)] + jobs
-    for name, blind, overrides in jobs:
-        if blind is not None:  # a u-blind reference row (MI 0 by construction)
-            algo, overrides = blind
-        else:
-            algo = MIPPO(EpisodeEnv(ToyTurning(), T), toy_config(**{**base, **overrides}))
+    def train(algo, start=None):
+        """(state, metrics, seconds) of ``algo`` trained from its init, or from the u-blind ``start``'s
+        policy and value networks (--init-blind: it starts acting exactly as the blind policy)."""
         t0 = time.perf_counter()
         state = jax.jit(jax.vmap(algo.init))(members)
-        if blind_start is not None and blind is None:  # --init-blind: every schedule starts as the blind policy
+        if start is not None:
             started = jax.vmap(lambda pp, cp: algo.warm_start({"policy_params": pp, "critic_params": cp}, False))(
-                blind_start.policy_params, blind_start.critic_params)
+                start.policy_params, start.critic_params)
             state = state.replace(**started)
         state, metrics, _ = jax.jit(jax.vmap(algo.run_chunk))(state, members)
         jax.block_until_ready(state)
-        train_s = time.perf_counter() - t0
+        return state, metrics, time.perf_counter() - t0
+
+    # (row name, algo, its overrides, its training already done or None)
+    jobs = [(name, MIPPO(EpisodeEnv(ToyTurning(), T), toy_config(**{**base, **SCHEDULES[name]})), SCHEDULES[name], None)
+            for name in args.schedules.split(",")]
+    blind_start = None
+    if args.init_blind:  # a u-blind reference row each (MI 0 by construction); the first is the schedules' start
+        source, over = blind_algo(args.init_blind)
+        trained = train(source)
+        blind_start = trained[0]
+        jobs = [(f"blind_{args.init_blind}", source, over, trained),
+                (f"blind_{args.init_blind + args.iterations}", *blind_algo(args.init_blind + args.iterations), None)] + jobs
+    for name, algo, overrides, trained in jobs:
+        sighted = algo.env.observe_u  # the blind rows train from their own init
+        state, metrics, train_s = trained or train(algo, blind_start if sighted else None)
         ev = jax.jit(jax.vmap(lambda prm, k: algo.evaluate(prm, k, args.episodes, 64)))(
             jax.vmap(algo.eval_params)(state), members.key)
         mi = np.asarray(ev["mi_per_t"]).mean(1)  # full-trajectory MI per seed, mean over t

@@ -807,7 +807,7 @@ class MIPPO:
         k-action windows it was trained on). Beside the fresh predictor's lower bound
         (:meth:`evaluate`): where psi is far below it, psi was blind to what the policy tells of u."""
         window = None if self.context == "episode" else self.k
-        stats = psi.get("action_norm") if isinstance(psi, dict) else None  # mi.standardize (eval_params)
+        stats = psi.get("action_norm")  # mi.standardize (eval_params)
         if self.standardize and stats is None:
             raise ValueError("training_predictor_mi: mi.standardize is on but these predictor parameters carry no "
                              "'action_norm' statistics; pass eval_params(state)['predictor']")

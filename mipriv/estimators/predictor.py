@@ -221,11 +221,8 @@ def position_standardizer(actions, mask=None, floor: float = 1e-6):
 
 def standardized(standardizer, actions):
     """actions [N, K, A] as a predictor with ``standardizer`` (:func:`position_standardizer`'s (shift,
-    scale), or None: as they are) reads them."""
-    if standardizer is None:
-        return actions
-    shift, scale = standardizer
-    return (actions - shift[: actions.shape[1]]) / scale[: actions.shape[1]]
+    scale), or None: as they are) reads them: sequence position j by row j (:func:`standardized_at`)."""
+    return standardized_at(standardizer, actions, jnp.arange(actions.shape[1]))
 
 
 def predictor_inputs(fitted: "FittedPredictor", actions):
@@ -276,7 +273,7 @@ def standardized_at(standardizer, actions, t_index):
     """actions [..., K, A] at episode timesteps t_index int [..., K] standardised with a per-timestep
     ``standardizer`` ((shift, scale) [T, A]; None: unchanged): (a - shift[t]) / scale[t], t clipped to
     [0, T - 1] as the predictor's timestep embedding clips it. For windows (a_{t-k+1..t}) as well as whole
-    episodes, where it equals :func:`standardized`."""
+    episodes (:func:`standardized`)."""
     if standardizer is None:
         return actions
     shift, scale = standardizer
