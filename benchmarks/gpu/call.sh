@@ -101,6 +101,10 @@
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
 # need a call of their own; gradnorm fits beside nothing else either.
 # A sweep stopped by its time limit checkpoints and is marked partial; the same command resumes it.
+# KEEP=1 also copies each job's run folder, checkpoints included, to /tmp/keep/JOB (KEEP_DIR), which lives as long
+# as the machine stays warm (it idles back 30 s after a call): a next call can start from it, e.g. the u-blind
+# ant as a warm start, train.init_from=/tmp/keep/ant-blind/eps=inf_seed=0 (a cold machine has no such folder, and
+# the run refuses it in one line; CKPT=1 brings the checkpoint back here as well, to carry next time).
 # SNAP=1 also packs the runs' policy snapshots (snapshots/, for `mipriv evaluate RUN --at ITER`; left out by default).
 # PAR=1 runs the listed jobs at once (one GPU, memory not preallocated; their compiles overlap the
 # others' training; never for bench/brax, whose timings that would pollute), each logging to its file.
@@ -225,6 +229,10 @@ pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints
           # policy snapshots unless SNAP=1 (1.1 MB per pusher member per checkpoint: hundreds of MB for a sweep)
   local job=$1 f=$OUT/$1.tgz
   [ -d "$OUT/runs/$job" ] || [ -f "$OUT/$job.log" ] || return 0
+  if [ "${KEEP:-0}" = 1 ] && [ -d "$OUT/runs/$job" ]; then  # for a later call on the same warm machine
+    mkdir -p "${KEEP_DIR:-/tmp/keep}" && rm -rf "${KEEP_DIR:-/tmp/keep}/$job" && cp -r "$OUT/runs/$job" "${KEEP_DIR:-/tmp/keep}/$job" \
+      && echo "kept $job in ${KEEP_DIR:-/tmp/keep}/$job"
+  fi
   tar czf "$f" $( [ "${CKPT:-0}" = 1 ] || echo --exclude=checkpoint) $( [ "${SNAP:-0}" = 1 ] || echo --exclude=snapshots) -C "$OUT" $( [ -d "$OUT/runs/$job" ] && echo "runs/$job") \
     $( [ -f "$OUT/$job.log" ] && echo "$job.log") && rm -rf "$OUT/runs/$job" "$OUT/$job.log"
   if [ "$(stat -c %s "$f")" -gt 15000000 ]; then split -b 15000000 -d "$f" "$f."; rm "$f"; fi

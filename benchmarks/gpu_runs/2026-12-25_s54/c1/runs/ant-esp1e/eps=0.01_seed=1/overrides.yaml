@@ -1,0 +1,15 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=420
+- mi.every=32
+- train.log_every=10
+- mi.hold_pid=true
+- train.epochs=430
+- eval.episodes=4096
+- mi.eval_standardize=true
+- seed=1
+- mi.context=episode
+- mi.standardize=true
+- mi.pre_tanh=true
+- (sweep member eps=0.01 seed=1)
