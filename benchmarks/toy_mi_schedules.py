@@ -26,6 +26,8 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
   every16_holdpid_episode  the ant's GPU schedule with the prefix predictor on raw actions (likelihood term)
   *_std_pt     the same with ``mi.pre_tanh``: the training predictor reads atanh(a), so the MI gradient does not
                vanish where the policy's tanh is flat (session 53)
+  *_kl         the same with ``ppo.target_kl=0.1`` (each iteration's policy change capped; the ant's session 54
+               warm-start recipe is every16_holdpid_episode_std_pt_kl with ``--init-blind``)
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
@@ -87,6 +89,9 @@ SCHEDULES = {
                            "mi.pre_tanh": True},
     "every16_holdpid_episode_std_pt": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
                                        "mi.standardize": True, "mi.pre_tanh": True},
+    "every16_holdpid_episode_std_pt_kl": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
+                                          "mi.standardize": True, "mi.pre_tanh": True, "ppo.target_kl": 0.1},
+    "unconstrained_kl": {"mi.enabled": False, "ppo.target_kl": 0.1},
 }
 
 
