@@ -603,7 +603,9 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
     iteration's approx_kl beside the median over training, and the training return over the last
     ``last`` iterations that logged one. "warnings": the members whose last approx_kl exceeds
     ``kl_warn`` (``ppo.final_kl_warn``) or is not finite, with their evaluated reward: the update
-    that ends training can collapse the policy that is then evaluated and reported.
+    that ends training can collapse the policy that is then evaluated and reported. Members of a
+    constrained arm (finite ``eps``) with the MI term's reading ``mi_batch`` also get "constraint_tail"
+    (:func:`constraint_tail`), and a warning where it says the PID had not reached the budget.
     """
     by_member: dict = {}
     for row in read_metric_rows(metrics_path):
@@ -621,6 +623,16 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
         m = {"arm": label, "seed": seed, "iteration": rows[-1]["iteration"], "approx_kl": finite(kl),
              "approx_kl_median": float(np.median(kls)) if kls else None,
              "return_last": float(np.mean(tail)) if tail else None, "last": len(tail)}
+        tail_mi = constraint_tail(rows, _mean_or_nan(arms.get(label, {}).get("eps")))
+        if tail_mi is not None:
+            m["constraint_tail"] = tail_mi
+            if tail_mi["unmet"]:
+                warnings.append(
+                    f"{label} seed {seed}: the MI term's own reading averaged {tail_mi['mi_mean']:.4f} ± "
+                    f"{tail_mi['mi_se']:.4f} nats over the last {tail_mi['iterations']} iterations, "
+                    f"{tail_mi['mi_mean'] / tail_mi['eps']:.1f}x the budget eps={tail_mi['eps']:g}, and lambda was still "
+                    f"rising ({tail_mi['lam_start']:.3g} -> {tail_mi['lam_end']:.3g}): the PID had not brought the "
+                    f"constraint to its budget when training stopped (a longer run gives up more reward for it)")
         members.append(m)
         if kl_warn is not None and not kl <= kl_warn:  # NaN warns too
             evaluated = next((r.get("reward_sampled") for r in arms.get(label, {}).get("per_seed", [])
@@ -633,6 +645,33 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
                 f"metrics.csv iteration {m['iteration']}, median {median}){reward}{ret}: the "
                 f"reported policy may have collapsed in that update (ppo.target_kl caps an iteration's change)")
     return {"members": members, "warnings": warnings, "kl_warn": kl_warn}
+
+
+CONSTRAINT_TAIL_BLOCKS = 5  # batch means over the tail: the MI reading is autocorrelated (held unrolls repeat it)
+
+
+def constraint_tail(rows: list[dict], eps: float, fraction: float = 0.25, min_iterations: int = 10) -> dict | None:
+    """Where a constrained member's training ended against its budget: over the last ``fraction`` of its
+    iterations (metrics rows in order; at least ``min_iterations``), the mean of the MI term's reading
+    ``mi_batch`` (Algorithm 3's I on the unroll's batch, what Algorithm 4's PID compares with eps), its
+    standard error from :data:`CONSTRAINT_TAIL_BLOCKS` batch means, and lambda (``lam``) at the tail's start
+    and end. "unmet": the reading is over twice the budget, over it by more than two standard errors,
+    and lambda still rose over the tail, i.e. the PID had not converged. None for an unconstrained member
+    (eps not finite or <= 0), rows without ``mi_batch`` / ``lam``, or too short a run."""
+    if not (np.isfinite(eps) and eps > 0):
+        return None
+    rows = [r for r in rows if np.isfinite(r.get("mi_batch", np.nan)) and np.isfinite(r.get("lam", np.nan))]
+    n = max(min_iterations, int(len(rows) * fraction))
+    if len(rows) < max(n, CONSTRAINT_TAIL_BLOCKS * 2):
+        return None
+    tail = rows[-n:]
+    mi = np.array([r["mi_batch"] for r in tail], float)
+    blocks = np.array([b.mean() for b in np.array_split(mi, CONSTRAINT_TAIL_BLOCKS)])
+    mean, se = float(mi.mean()), float(blocks.std(ddof=1) / np.sqrt(CONSTRAINT_TAIL_BLOCKS))
+    lam0, lam1 = float(tail[0]["lam"]), float(tail[-1]["lam"])
+    unmet = bool(mean > 2 * eps and mean - eps > 2 * se and lam1 > lam0)
+    return {"iterations": n, "mi_mean": mean, "mi_se": se, "eps": float(eps), "lam_start": lam0, "lam_end": lam1,
+            "unmet": unmet}
 
 
 def attach_final_update(results: dict, metrics_path: Path, kl_warn: float | None) -> list[str]:

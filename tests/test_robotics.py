@@ -694,6 +694,46 @@ def test_final_update_block_warns_only_of_a_members_large_last_approx_kl(tmp_pat
     assert attach_final_update(fresh, tmp_path / "tabular.csv", 1.0) == [] and "final_update" not in fresh
 
 
+def test_constraint_tail_warns_where_the_pid_had_not_reached_the_budget_when_training_stopped(tmp_path):
+    """final_update's "constraint_tail" (mipriv.runner.constraint_tail): over the last quarter of a constrained
+    member's iterations, the mean of the MI term's reading (mi_batch), its standard error from 5 batch means,
+    and lambda at the tail's ends; a warning only where the reading is over 2 x eps, over it by more than two
+    standard errors, and lambda still rose (the PID had not converged; the ant at eps 0.001, session 54).
+    Iterations before the tail, unconstrained arms and rows without mi_batch do not count."""
+    from mipriv.loggers import MetricsCSV
+    from mipriv.runner import constraint_tail, final_update_block
+
+    tail = [0.01, 0.01, 0.02, 0.02, 0.01, 0.01, 0.02, 0.02, 0.01, 0.01]  # 5 blocks of 2: 0.01, 0.02, 0.01, 0.02, 0.01
+    series = {"unmet": (tail, 2.0, 3.0), "lam_flat": (tail, 3.0, 3.0), "near_budget": ([0.0015] * 10, 2.0, 3.0),
+              "noisy": ([0.2, 0.2, -0.2, -0.2, 0.2, 0.2, -0.2, -0.2, 0.05, 0.05], 2.0, 3.0),
+              "unconstrained": (tail, 2.0, 3.0)}
+    csv_path = tmp_path / "metrics.csv"
+    log = MetricsCSV(csv_path, horizon=2)
+    for label, (mi, lam_start, lam_end) in series.items():
+        rows = [{"arm": label, "seed": 0, "iteration": i, "approx_kl": 0.01, "return": 1.0, "mi_batch": 0.5,
+                 "lam": 0.0} for i in range(30)]  # before the tail: a large reading that must not count
+        rows += [{"arm": label, "seed": 0, "iteration": 30 + j, "approx_kl": 0.01, "return": 1.0, "mi_batch": x,
+                  "lam": lam_start + (lam_end - lam_start) * j / 9} for j, x in enumerate(mi)]
+        log.write(rows)
+    log.close()
+    arms = {label: {"eps": [0.001, 0.001]} for label in series}
+    arms["unconstrained"] = {"eps": None}
+    block = final_update_block(csv_path, arms, kl_warn=1.0)
+    got = {m["arm"]: m.get("constraint_tail") for m in block["members"]}
+    t = got["unmet"]
+    assert t["iterations"] == 10 and t["mi_mean"] == pytest.approx(0.014) and t["eps"] == pytest.approx(0.001)
+    assert t["mi_se"] == pytest.approx(np.sqrt(3e-5 / 5)) and (t["lam_start"], t["lam_end"]) == (2.0, 3.0)
+    assert t["unmet"] and not got["lam_flat"]["unmet"] and not got["near_budget"]["unmet"] and not got["noisy"]["unmet"]
+    assert got["unconstrained"] is None
+    warned = [w for w in block["warnings"] if "budget" in w]
+    assert len(warned) == 1 and warned[0].startswith("unmet seed 0: the MI term's own reading averaged 0.0140")
+    assert "14.0x the budget eps=0.001" in warned[0] and "(2 -> 3)" in warned[0]
+    json.dumps(block, allow_nan=False)
+    # too short a run, or rows without the reading: no tail
+    assert constraint_tail([{"mi_batch": 0.1, "lam": 1.0}] * 9, 0.001) is None
+    assert constraint_tail([{"lam": 1.0}] * 40, 0.001) is None
+
+
 def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_results_and_table():
     """runner.mi_caveats (results.json "mi_caveats", the table's WARNING lines): a seed whose fresh
     predictor kept its initial parameters (best step 0) reads MI exactly 0 because nothing was
