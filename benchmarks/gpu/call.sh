@@ -101,6 +101,11 @@
 # and bench / brax (up to 540 s: bench compiles 4 PPO variants, ~60-120 s each on an H200) each
 # need a call of their own; gradnorm fits beside nothing else either.
 # A sweep stopped by its time limit checkpoints and is marked partial; the same command resumes it.
+# AT='100 200' (pusher / ant jobs): after training, each member's policy snapshot at those iterations (kept at every
+# checkpoint: set checkpoint_every so that they exist) is evaluated by `mipriv evaluate MEMBER --at ITER` (AT_EPISODES,
+# default the run's eval.episodes; TL_AT s each, default 90), its results.json copied to MEMBER/at-ITER.json (packed
+# without SNAP=1). Where the warm-started ant's training return peaked (iterations 58-131, session 54), e.g.
+# EXTRA='... checkpoint_every=25' AT='50 75 100 125 150 200 300'.
 # KEEP=1 also copies each job's run folder, checkpoints included, to /tmp/keep/JOB (KEEP_DIR), which lives as long
 # as the machine stays warm (it idles back 30 s after a call): a next call can start from it, e.g. the u-blind
 # ant as a warm start, train.init_from=/tmp/keep/ant-blind/eps=inf_seed=0 (a cold machine has no such folder, and
@@ -194,7 +199,21 @@ run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's
       # --force: on a fresh machine no member's process can still be alive, even if one was killed
       # mid-run last time (its status still reads "running")
       timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$eps" ${RESUME:+--force} hydra.sweep.dir="$OUT/runs/$name" \
-        "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} $more ;;
+        "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} $more
+      local rc=$? member it members
+      if [ -n "${AT:-}" ]; then  # the policy snapshots at these iterations, evaluated after training (one process each)
+        set +f; members=("$OUT/runs/$name"/eps=*); set -f  # (globbing is off for the overrides)
+        for member in "${members[@]}"; do [ -d "$member" ] || continue
+          for it in $AT; do
+            timeout "${TL_AT:-90}" python3 -m mipriv.cli evaluate "$member" --at "$it" ${AT_EPISODES:+--episodes $AT_EPISODES} \
+              > "$member/at-$it.log" 2>&1
+            echo "=== $(basename "$member") at $it rc=$?"
+            cp "$member/snapshots/at-$it/results.json" "$member/at-$it.json" 2>/dev/null \
+              && python3 -c "import json,sys; a=next(iter(json.load(open(sys.argv[1]))['arms'].values())); print(f\"   reward {a['reward_mean']:.2f}  full MI {a['mi_mean']:.4f}\")" "$member/at-$it.json"
+          done
+        done
+      fi
+      return $rc ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;
     bench) if [ "${PRECOMPILE:-0}" = 1 ]; then  # benchmarks/bench_precompiled.py: the compiles side by side
