@@ -102,10 +102,13 @@
 # need a call of their own; gradnorm fits beside nothing else either.
 # A sweep stopped by its time limit checkpoints and is marked partial; the same command resumes it.
 # AT='100 200' (pusher / ant jobs): after training, each member's policy snapshot at those iterations (kept at every
-# checkpoint: set checkpoint_every so that they exist) is evaluated by `mipriv evaluate MEMBER --at ITER` (AT_EPISODES,
-# default the run's eval.episodes; TL_AT s each, default 90), its results.json copied to MEMBER/at-ITER.json (packed
-# without SNAP=1). Where the warm-started ant's training return peaked (iterations 58-131, session 54), e.g.
-# EXTRA='... checkpoint_every=25' AT='50 75 100 125 150 200 300'.
+# checkpoint, i.e. at multiples of checkpoint_every rounded up to train.log_every's: set it so that they exist) is
+# evaluated by `mipriv evaluate MEMBER --at ITER` (AT_EPISODES, default the run's eval.episodes;
+# TL_AT s each, default 90), its results.json kept as MEMBER/at-ITER.json (packed without SNAP=1). E.g. where the
+# warm-started ant's training return peaked (iterations 58-131, session 54): EXTRA='... checkpoint_every=20' AT='60 100 160'.
+# EVAL_AT='60 100' makes the evaluate job evaluate the snapshots of each EVAL_DIRS member (a run, or a sweep's
+# eps=..._seed=... folder, e.g. one that KEEP=1 kept in /tmp/keep by the previous call) into runs/evaluate/NAME-at-ITER.json
+# (NAME: the run folder's, or JOB_eps=..._seed=... for a sweep member).
 # KEEP=1 also copies each job's run folder, checkpoints included, to /tmp/keep/JOB (KEEP_DIR), which lives as long
 # as the machine stays warm (it idles back 30 s after a call): a next call can start from it, e.g. the u-blind
 # ant as a warm start, train.init_from=/tmp/keep/ant-blind/eps=inf_seed=0 (a cold machine has no such folder, and
@@ -187,6 +190,17 @@ VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:
 VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
 set -f  # no globbing of the overrides below (EXTRA='mi.k=[1]' stays as written)
+eval_snapshots() {  # MEMBER "I J ..." PREFIX: `mipriv evaluate MEMBER --at I` for each I (one process each, TL_AT s,
+  # AT_EPISODES episodes or the run's; into MEMBER/snapshots/at-I/), whose results.json is kept as PREFIX-I.json (with PREFIX-I.log)
+  local member=$1 it
+  for it in $2; do
+    timeout "${TL_AT:-90}" python3 -m mipriv.cli evaluate "$member" --at "$it" \
+      ${AT_EPISODES:+--episodes $AT_EPISODES} > "$3-$it.log" 2>&1
+    echo "=== $(basename "$member") at $it rc=$?"
+    cp "$member/snapshots/at-$it/results.json" "$3-$it.json" 2>/dev/null \
+      && python3 -c "import json,sys; a=next(iter(json.load(open(sys.argv[1]))['arms'].values())); print(f\"   reward {a['reward_mean']:.2f}  full MI {a['mi_mean']:.4f}\")" "$3-$it.json"
+  done
+}
 run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's overrides after $EXTRA's
   local name=$1 job=${1%%-*} tl more= eps=$EPS
   if [ "$name" != "$job" ]; then local var=EXTRA_${name#*-} evar=EPS_${name#*-}; more=${!var}; eps=${!evar:-$EPS}; fi
@@ -200,18 +214,10 @@ run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's
       # mid-run last time (its status still reads "running")
       timeout $((tl + 150)) python3 -m mipriv.cli sweep "$job" --eps "$eps" ${RESUME:+--force} hydra.sweep.dir="$OUT/runs/$name" \
         "${SIZE[@]}" train.time_limit_s="$tl" ${EXTRA:-} $more
-      local rc=$? member it members
-      if [ -n "${AT:-}" ]; then  # the policy snapshots at these iterations, evaluated after training (one process each)
+      local rc=$? member members
+      if [ -n "${AT:-}" ]; then  # the policy snapshots at these iterations, evaluated after training
         set +f; members=("$OUT/runs/$name"/eps=*); set -f  # (globbing is off for the overrides)
-        for member in "${members[@]}"; do [ -d "$member" ] || continue
-          for it in $AT; do
-            timeout "${TL_AT:-90}" python3 -m mipriv.cli evaluate "$member" --at "$it" ${AT_EPISODES:+--episodes $AT_EPISODES} \
-              > "$member/at-$it.log" 2>&1
-            echo "=== $(basename "$member") at $it rc=$?"
-            cp "$member/snapshots/at-$it/results.json" "$member/at-$it.json" 2>/dev/null \
-              && python3 -c "import json,sys; a=next(iter(json.load(open(sys.argv[1]))['arms'].values())); print(f\"   reward {a['reward_mean']:.2f}  full MI {a['mi_mean']:.4f}\")" "$member/at-$it.json"
-          done
-        done
+        for member in "${members[@]}"; do [ -d "$member" ] && eval_snapshots "$member" "$AT" "$member/at"; done
       fi
       return $rc ;;
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
@@ -234,6 +240,11 @@ run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's
     evaluate) local dirs=${EVAL_DIRS:-$(find .gpu_eval -mindepth 1 -maxdepth 1 -type d 2>/dev/null | sort)} d name rc
       [ -n "$dirs" ] || { echo "evaluate: no run folders (carry .gpu_eval, or set EVAL_DIRS)"; return 1; }
       mkdir -p "$OUT/runs/evaluate"
+      if [ -n "${EVAL_AT:-}" ]; then  # their policy snapshots at these iterations instead of the final policies
+        for d in $dirs; do d=${d%/}; name=$(basename "$d")
+          [[ $name == eps=* ]] && name=$(basename "$(dirname "$d")")_$name  # a sweep member: JOB_eps=..._seed=...
+          eval_snapshots "$d" "$EVAL_AT" "$OUT/runs/evaluate/$name-at"; done
+        return; fi
       for d in $dirs; do d=${d%/}; name=$(basename "$d"); local copy=$OUT/runs/evaluate/$name  # the original stays as it was
         cp -r "$d" "$copy" || { echo "cannot copy $d"; return 1; }
         timeout "${TL_EVAL:-120}" python3 -m mipriv.cli evaluate "$copy" --episodes "${EVAL_EPISODES:-$EVAL_DEFAULT}" \
