@@ -89,10 +89,9 @@ SCHEDULES = {
                            "mi.pre_tanh": True},
     "every16_holdpid_episode_std_pt": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
                                        "mi.standardize": True, "mi.pre_tanh": True},
-    "every16_holdpid_episode_std_pt_kl": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
-                                          "mi.standardize": True, "mi.pre_tanh": True, "ppo.target_kl": 0.1},
-    "unconstrained_kl": {"mi.enabled": False, "ppo.target_kl": 0.1},
 }
+SCHEDULES["every16_holdpid_episode_std_pt_kl"] = {**SCHEDULES["every16_holdpid_episode_std_pt"], "ppo.target_kl": 0.1}
+SCHEDULES["unconstrained_kl"] = {**SCHEDULES["unconstrained"], "ppo.target_kl": 0.1}
 
 
 def last10(metrics, key, overrides):

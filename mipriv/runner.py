@@ -629,7 +629,7 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
             if tail_mi["unmet"]:
                 warnings.append(
                     f"{label} seed {seed}: the MI term's own reading averaged {tail_mi['mi_mean']:.4f} ± "
-                    f"{tail_mi['mi_se']:.4f} nats over the last {tail_mi['iterations']} iterations, "
+                    f"{tail_mi['mi_se']:.4f} nats over its last {tail_mi['iterations']} logged iterations, "
                     f"{tail_mi['mi_mean'] / tail_mi['eps']:.1f}x the budget eps={tail_mi['eps']:g}, and lambda was still "
                     f"rising ({tail_mi['lam_start']:.3g} -> {tail_mi['lam_end']:.3g}): the PID had not brought the "
                     f"constraint to its budget when training stopped (a longer run gives up more reward for it)")
@@ -652,7 +652,8 @@ CONSTRAINT_TAIL_BLOCKS = 5  # batch means over the tail: the MI reading is autoc
 
 def constraint_tail(rows: list[dict], eps: float, fraction: float = 0.25, min_iterations: int = 10) -> dict | None:
     """Where a constrained member's training ended against its budget: over the last ``fraction`` of its
-    iterations (metrics rows in order; at least ``min_iterations``), the mean of the MI term's reading
+    iterations that logged the reading (metrics rows in order; at least ``min_iterations``; MI-PPO logs it
+    on every iteration, a held one repeating the last unroll's), the mean of the MI term's reading
     ``mi_batch`` (Algorithm 3's I on the unroll's batch, what Algorithm 4's PID compares with eps), its
     standard error from :data:`CONSTRAINT_TAIL_BLOCKS` batch means, and lambda (``lam``) at the tail's start
     and end. "unmet": the reading is over twice the budget, over it by more than two standard errors,

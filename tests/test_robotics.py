@@ -703,17 +703,21 @@ def test_constraint_tail_warns_where_the_pid_had_not_reached_the_budget_when_tra
     from mipriv.loggers import MetricsCSV
     from mipriv.runner import constraint_tail, final_update_block
 
-    tail = [0.01, 0.01, 0.02, 0.02, 0.01, 0.01, 0.02, 0.02, 0.01, 0.01]  # 5 blocks of 2: 0.01, 0.02, 0.01, 0.02, 0.01
+    tail = [0.01, 0.01, 0.02, 0.02, 0.01, 0.01, 0.02, 0.02, 0.01, 0.01]  # each logged twice: 5 blocks of 4, means
+    # 0.01, 0.02, 0.01, 0.02, 0.01
     series = {"unmet": (tail, 2.0, 3.0), "lam_flat": (tail, 3.0, 3.0), "near_budget": ([0.0015] * 10, 2.0, 3.0),
               "noisy": ([0.2, 0.2, -0.2, -0.2, 0.2, 0.2, -0.2, -0.2, 0.05, 0.05], 2.0, 3.0),
               "unconstrained": (tail, 2.0, 3.0)}
     csv_path = tmp_path / "metrics.csv"
     log = MetricsCSV(csv_path, horizon=2)
     for label, (mi, lam_start, lam_end) in series.items():
+        # 60 rows before the tail of 20 (a quarter of 80): a large reading that must not count, and 10 rows
+        # without the reading, which are not iterations that logged one
         rows = [{"arm": label, "seed": 0, "iteration": i, "approx_kl": 0.01, "return": 1.0, "mi_batch": 0.5,
-                 "lam": 0.0} for i in range(30)]  # before the tail: a large reading that must not count
-        rows += [{"arm": label, "seed": 0, "iteration": 30 + j, "approx_kl": 0.01, "return": 1.0, "mi_batch": x,
-                  "lam": lam_start + (lam_end - lam_start) * j / 9} for j, x in enumerate(mi)]
+                 "lam": 0.0} for i in range(60)]
+        rows += [{"arm": label, "seed": 0, "iteration": 60 + i, "approx_kl": 0.01, "return": 1.0} for i in range(10)]
+        rows += [{"arm": label, "seed": 0, "iteration": 70 + j, "approx_kl": 0.01, "return": 1.0, "mi_batch": x,
+                  "lam": lam_start + (lam_end - lam_start) * j / 19} for j, x in enumerate(np.repeat(mi, 2))]
         log.write(rows)
     log.close()
     arms = {label: {"eps": [0.001, 0.001]} for label in series}
@@ -721,7 +725,7 @@ def test_constraint_tail_warns_where_the_pid_had_not_reached_the_budget_when_tra
     block = final_update_block(csv_path, arms, kl_warn=1.0)
     got = {m["arm"]: m.get("constraint_tail") for m in block["members"]}
     t = got["unmet"]
-    assert t["iterations"] == 10 and t["mi_mean"] == pytest.approx(0.014) and t["eps"] == pytest.approx(0.001)
+    assert t["iterations"] == 20 and t["mi_mean"] == pytest.approx(0.014) and t["eps"] == pytest.approx(0.001)
     assert t["mi_se"] == pytest.approx(np.sqrt(3e-5 / 5)) and (t["lam_start"], t["lam_end"]) == (2.0, 3.0)
     assert t["unmet"] and not got["lam_flat"]["unmet"] and not got["near_budget"]["unmet"] and not got["noisy"]["unmet"]
     assert got["unconstrained"] is None

@@ -104,7 +104,8 @@
 # AT='100 200' (pusher / ant jobs): after training, each member's policy snapshot at those iterations (kept at every
 # checkpoint, i.e. at multiples of checkpoint_every rounded up to train.log_every's: set it so that they exist) is
 # evaluated by `mipriv evaluate MEMBER --at ITER` (AT_EPISODES, default the run's eval.episodes;
-# TL_AT s each, default 90), its results.json kept as MEMBER/at-ITER.json (packed without SNAP=1). E.g. where the
+# TL_AT s each, default 90; none that could not end before AT_UNTIL s of the call, default 550), its results.json
+# kept as MEMBER/at-ITER.json (packed without SNAP=1). E.g. where the
 # warm-started ant's training return peaked (iterations 58-131, session 54): EXTRA='... checkpoint_every=20' AT='60 100 160'.
 # EVAL_AT='60 100' makes the evaluate job evaluate the snapshots of each EVAL_DIRS member (a run, or a sweep's
 # eps=..._seed=... folder, e.g. one that KEEP=1 kept in /tmp/keep by the previous call) into runs/evaluate/NAME-at-ITER.json
@@ -191,15 +192,27 @@ VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
 set -f  # no globbing of the overrides below (EXTRA='mi.k=[1]' stays as written)
 eval_snapshots() {  # MEMBER "I J ..." PREFIX: `mipriv evaluate MEMBER --at I` for each I (one process each, TL_AT s,
-  # AT_EPISODES episodes or the run's; into MEMBER/snapshots/at-I/), whose results.json is kept as PREFIX-I.json (with PREFIX-I.log)
-  local member=$1 it
+  # AT_EPISODES episodes or the run's; into MEMBER/snapshots/at-I/), whose results.json is kept as PREFIX-I.json (with
+  # PREFIX-I.log); an evaluation that could not end before AT_UNTIL s of the call (default 550) is skipped, so that the
+  # call still packs its outputs within the 600 s limit. Returns 1 if any evaluation failed or was skipped.
+  local member=$1 it rc failed=0 tl_at=${TL_AT:-90}
   for it in $2; do
-    timeout "${TL_AT:-90}" python3 -m mipriv.cli evaluate "$member" --at "$it" \
+    if [ $((SECONDS + tl_at)) -gt "${AT_UNTIL:-550}" ]; then
+      echo "=== $(basename "$member") at $it skipped: ${SECONDS} s of the call gone, TL_AT=$tl_at, AT_UNTIL=${AT_UNTIL:-550}"
+      failed=1; continue
+    fi
+    rm -rf "$member/snapshots/at-$it"  # (an earlier evaluation's folder: never taken for this one's)
+    timeout "$tl_at" python3 -m mipriv.cli evaluate "$member" --at "$it" \
       ${AT_EPISODES:+--episodes $AT_EPISODES} > "$3-$it.log" 2>&1
-    echo "=== $(basename "$member") at $it rc=$?"
-    cp "$member/snapshots/at-$it/results.json" "$3-$it.json" 2>/dev/null \
-      && python3 -c "import json,sys; a=next(iter(json.load(open(sys.argv[1]))['arms'].values())); print(f\"   reward {a['reward_mean']:.2f}  full MI {a['mi_mean']:.4f}\")" "$3-$it.json"
+    rc=$?
+    echo "=== $(basename "$member") at $it rc=$rc"
+    if [ $rc = 0 ] && cp "$member/snapshots/at-$it/results.json" "$3-$it.json"; then
+      python3 -c "import json,sys; a=next(iter(json.load(open(sys.argv[1]))['arms'].values())); print(f\"   reward {a['reward_mean']:.2f}  full MI {a['mi_mean']:.4f}\")" "$3-$it.json"
+    else
+      failed=1; tail -2 "$3-$it.log"
+    fi
   done
+  return $failed
 }
 run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's overrides after $EXTRA's
   local name=$1 job=${1%%-*} tl more= eps=$EPS
@@ -217,9 +230,11 @@ run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's
       local rc=$? member members
       if [ -n "${AT:-}" ]; then  # the policy snapshots at these iterations, evaluated after training
         set +f; members=("$OUT/runs/$name"/eps=*); set -f  # (globbing is off for the overrides)
-        for member in "${members[@]}"; do [ -d "$member" ] && eval_snapshots "$member" "$AT" "$member/at"; done
+        for member in "${members[@]}"; do
+          [ -d "$member" ] && { eval_snapshots "$member" "$AT" "$member/at" || { [ $rc = 0 ] && rc=3; }; }
+        done
       fi
-      return $rc ;;
+      return $rc ;;  # the sweep's status, else 3 where a snapshot evaluation failed
     gradnorm) timeout $((${TL_GRAD:-300} + 150)) python3 -m mipriv.cli run ant hydra.run.dir="$OUT/runs/gradnorm" \
         "${SIZE[@]}" "mi.grad_norm_ks=$KS" train.time_limit_s="${TL_GRAD:-300}" ${GRAD_SIZE:-} ${EXTRA:-} ;;
     bench) if [ "${PRECOMPILE:-0}" = 1 ]; then  # benchmarks/bench_precompiled.py: the compiles side by side
@@ -241,10 +256,12 @@ run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's
       [ -n "$dirs" ] || { echo "evaluate: no run folders (carry .gpu_eval, or set EVAL_DIRS)"; return 1; }
       mkdir -p "$OUT/runs/evaluate"
       if [ -n "${EVAL_AT:-}" ]; then  # their policy snapshots at these iterations instead of the final policies
+        rc=0
         for d in $dirs; do d=${d%/}; name=$(basename "$d")
-          [[ $name == eps=* ]] && name=$(basename "$(dirname "$d")")_$name  # a sweep member: JOB_eps=..._seed=...
-          eval_snapshots "$d" "$EVAL_AT" "$OUT/runs/evaluate/$name-at"; done
-        return; fi
+          if [[ $name == eps=* ]]; then name=$(basename "$(dirname "$d")")_$name; fi  # a sweep member: JOB_eps=..._seed=...
+          eval_snapshots "$d" "$EVAL_AT" "$OUT/runs/evaluate/$name-at" || rc=1
+        done
+        return $rc; fi
       for d in $dirs; do d=${d%/}; name=$(basename "$d"); local copy=$OUT/runs/evaluate/$name  # the original stays as it was
         cp -r "$d" "$copy" || { echo "cannot copy $d"; return 1; }
         timeout "${TL_EVAL:-120}" python3 -m mipriv.cli evaluate "$copy" --episodes "${EVAL_EPISODES:-$EVAL_DEFAULT}" \
@@ -260,8 +277,8 @@ pack() {  # $OUT/runs/JOB -> $OUT/JOB.tgz (+ the job's log), without checkpoints
   local job=$1 f=$OUT/$1.tgz
   [ -d "$OUT/runs/$job" ] || [ -f "$OUT/$job.log" ] || return 0
   if [ "${KEEP:-0}" = 1 ] && [ -d "$OUT/runs/$job" ]; then  # for a later call on the same warm machine
-    mkdir -p "${KEEP_DIR:-/tmp/keep}" && rm -rf "${KEEP_DIR:-/tmp/keep}/$job" && cp -r "$OUT/runs/$job" "${KEEP_DIR:-/tmp/keep}/$job" \
-      && echo "kept $job in ${KEEP_DIR:-/tmp/keep}/$job"
+    local keep=${KEEP_DIR:-/tmp/keep}
+    mkdir -p "$keep" && rm -rf "$keep/$job" && cp -r "$OUT/runs/$job" "$keep/$job" && echo "kept $job in $keep/$job"
   fi
   tar czf "$f" $( [ "${CKPT:-0}" = 1 ] || echo --exclude=checkpoint) $( [ "${SNAP:-0}" = 1 ] || echo --exclude=snapshots) -C "$OUT" $( [ -d "$OUT/runs/$job" ] && echo "runs/$job") \
     $( [ -f "$OUT/$job.log" ] && echo "$job.log") && rm -rf "$OUT/runs/$job" "$OUT/$job.log"

@@ -48,7 +48,7 @@ def main(argv=None):
                 s, alive = carry
                 x = jax.vmap(lambda o, z: sum_loc_scale(algo.dist(net, norm, o), z))(s.obs, zeta)
                 s2 = jax.vmap(inner.step)(s, jnp.tanh(x))
-                return (s2, alive * (1.0 - s2.done)), (x, alive)
+                return (s2, alive * (1.0 - s2.done)), (x, alive)  # alive before this step: x was acted
 
             _, (x, alive) = jax.lax.scan(step, (s0, jnp.ones((n,))), jax.random.normal(k_act, (algo.T, n, algo.A)))
             return x, alive
@@ -67,7 +67,7 @@ def main(argv=None):
         r = rows[d.name]
         print(f"{d.name:14s} median|x| {r['median_abs_x']:.2f}  p99 {r['p99_abs_x']:.2f}  max {r['max_abs_x']:.2f}  "
               f">3 {r['share_gt_3']:.4f}  >5 {r['share_gt_5']:.5f}  >7.25 {r['share_gt_7.25']:.5f}  "
-              f"rebuild err max {r['rebuild_err_max']:.2e} (|x|<=5: {r['rebuild_err_max_below_5']:.2e})", flush=True)
+              f"rebuild err max {r['rebuild_err_max']:.2e}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1))
     return 0
