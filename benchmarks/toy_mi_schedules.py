@@ -76,20 +76,15 @@ SCHEDULES = {
     "episode_pkl": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl"},
     "every16_holdpid_episode_pkl": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
                                     "mi.term": "posterior_kl"},
-    "every1_std": {"mi.every": 1, "mi.standardize": True},
-    "every16_holdpid_std": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.standardize": True},
-    "episode_std": {"mi.every": 1, "mi.context": "episode", "mi.standardize": True},
-    "episode_pkl_std": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl", "mi.standardize": True},
-    "every16_holdpid_episode_pkl_std": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
-                                        "mi.term": "posterior_kl", "mi.standardize": True},
-    "every16_holdpid_episode": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode"},
-    "every1_std_pt": {"mi.every": 1, "mi.standardize": True, "mi.pre_tanh": True},
-    "episode_std_pt": {"mi.every": 1, "mi.context": "episode", "mi.standardize": True, "mi.pre_tanh": True},
-    "episode_pkl_std_pt": {"mi.every": 1, "mi.context": "episode", "mi.term": "posterior_kl", "mi.standardize": True,
-                           "mi.pre_tanh": True},
-    "every16_holdpid_episode_std_pt": {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode",
-                                       "mi.standardize": True, "mi.pre_tanh": True},
 }
+# session 53's input maps (mi.standardize, then mi.pre_tanh as well) on the schedules above, and session 54's KL guard
+STD, PT = {"mi.standardize": True}, {"mi.pre_tanh": True}
+for base in ("every1", "every16_holdpid", "episode", "episode_pkl", "every16_holdpid_episode_pkl"):
+    SCHEDULES[f"{base}_std"] = {**SCHEDULES[base], **STD}
+SCHEDULES["every16_holdpid_episode"] = {"mi.every": 16, "mi.hold": True, "mi.hold_pid": True, "mi.context": "episode"}
+for base in ("every1", "episode", "episode_pkl"):
+    SCHEDULES[f"{base}_std_pt"] = {**SCHEDULES[f"{base}_std"], **PT}
+SCHEDULES["every16_holdpid_episode_std_pt"] = {**SCHEDULES["every16_holdpid_episode"], **STD, **PT}
 SCHEDULES["every16_holdpid_episode_std_pt_kl"] = {**SCHEDULES["every16_holdpid_episode_std_pt"], "ppo.target_kl": 0.1}
 SCHEDULES["unconstrained_kl"] = {**SCHEDULES["unconstrained"], "ppo.target_kl": 0.1}
 
