@@ -525,6 +525,8 @@ def _vector(values, horizon: int, what: str) -> List[float]:
 
 def selected_arms(cfg) -> Dict[str, dict]:
     """The arms to train, as plain dicts with full-length ``lam`` and ``eps`` vectors."""
+    from mipriv.lagrange import starting_multipliers  # (jax: not at import, the CLI's help stays quick)
+
     horizon = int(cfg.env.horizon)
     unknown = [a for a in cfg.only if a not in cfg.arms]
     if unknown:
@@ -539,7 +541,7 @@ def selected_arms(cfg) -> Dict[str, dict]:
         lam = _vector(arm.lam, horizon, f"arms.{key}.lam")
         eps = None if arm.eps is None else _vector(arm.eps, horizon, f"arms.{key}.eps")
         if eps is not None and not any(lam) and cfg.lagrange.lam_init:  # as a sweep's members start
-            lam = [float(cfg.lagrange.lam_init)] * horizon
+            lam = starting_multipliers(cfg.lagrange.lam_init, eps)
         arms[label] = {"key": key, "lam": lam, "eps": eps}
     return arms
 

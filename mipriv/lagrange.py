@@ -7,10 +7,19 @@ multipliers follow projected dual ascent on  min_{lam>=0} max_phi E[R] - sum_t l
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+
+def starting_multipliers(lam_init: float, eps) -> list[float]:
+    """The multipliers a budget arm or sweep member starts at, per timestep: ``lagrange.lam_init``, but 0
+    where eps_t = inf. An unconstrained (eps = inf) member's lambda is never updated (``pid_update``:
+    no constraint), so starting it at lam_init would train it at that lambda throughout (session 55's
+    eps=inf member of a lam_init=7 sweep did: reward 113.9, not an unconstrained policy)."""
+    return [0.0 if math.isinf(float(e)) else float(lam_init) for e in eps]
 
 
 class LagrangeState(NamedTuple):

@@ -19,6 +19,7 @@ from omegaconf import OmegaConf
 
 from mipriv.config import ArmConfig
 from mipriv.errors import UserError, warn
+from mipriv.lagrange import starting_multipliers
 from mipriv.checkpoint import checkpoint_iteration
 from mipriv.runner import (
     RESULTS,
@@ -59,7 +60,7 @@ def member_config(cfg, label: str, eps: float, seed: int):
     member.seed = seed
     member.seeds = 1
     member.only = []
-    member.arms = {label: ArmConfig(label=label, lam=[float(cfg.lagrange.lam_init)], eps=[float(eps)])}
+    member.arms = {label: ArmConfig(label=label, lam=starting_multipliers(cfg.lagrange.lam_init, [eps]), eps=[float(eps)])}
     return member
 
 
@@ -137,7 +138,7 @@ def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, mem
         mdir.mkdir(exist_ok=True)
         out = RunOutput(mdir, member_config(cfg, label, eps, seed), [*overrides, f"(sweep member eps={eps:g} seed={seed})"],
                         horizon, module.NAME, resume_iteration=resume)
-        specs.append(MemberSpec(label=label, seed=seed, lam=[float(cfg.lagrange.lam_init)] * horizon, eps=[eps] * horizon,
+        specs.append(MemberSpec(label=label, seed=seed, lam=starting_multipliers(cfg.lagrange.lam_init, [eps] * horizon), eps=[eps] * horizon,
                                 out=out))
     try:
         timing = train_members(algo, cfg, specs, module.NAME)

@@ -92,6 +92,24 @@ def test_lagrange_lam_init_starts_a_runs_budget_arms_as_it_starts_a_sweeps_membe
     assert selected_arms(compose_config("pusher", [])[0])["constrained"]["lam"] == [0.0] * 100
 
 
+def test_lagrange_lam_init_leaves_an_unconstrained_member_at_lambda_0():
+    """eps = inf members (a sweep's unconstrained one, or the eps = inf steps of a run's arm) start at
+    lambda 0 whatever lagrange.lam_init says: their lambda is never updated, so lam_init would hold
+    for the whole run (session 55's eps=inf member of a lam_init=7 sweep trained at lambda 7)."""
+    from mipriv.lagrange import starting_multipliers
+    from mipriv.sweep import member_config
+
+    inf = float("inf")
+    assert starting_multipliers(7, [0.01, inf, 0.1]) == [7.0, 0.0, 7.0]
+    cfg, _, _ = compose_config("ant", ["lagrange.lam_init=7"])
+    horizon = int(cfg.env.horizon)
+    assert selected_arms(member_config(cfg, "eps=inf", inf, 0))["eps=inf"]["lam"] == [0.0] * horizon
+    assert selected_arms(member_config(cfg, "eps=0.01", 0.01, 0))["eps=0.01"]["lam"] == [7.0] * horizon
+    steps = ",".join(["0.01", "inf"] * (horizon // 2))  # a per-timestep budget with free steps
+    cfg, _, _ = compose_config("ant", ["lagrange.lam_init=7", f"arms.constrained.eps=[{steps}]"])
+    assert selected_arms(cfg)["constrained"]["lam"] == [7.0, 0.0] * (horizon // 2)
+
+
 def test_robotics_prefix_preset_is_robotics_fast_with_the_whole_prefix_predictor():
     """+preset=robotics_prefix (session 53's ant recipe): robotics_fast's sizes, then the prefix predictor on
     standardised pre-tanh actions with session 51's held schedule, evaluated standardised on 4,096 episodes;
