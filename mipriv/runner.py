@@ -733,12 +733,40 @@ def over_budget(arm: dict) -> list[dict]:
     return out
 
 
-def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True) -> list[str]:
+def under_read(arm: dict) -> list[dict]:
+    """[{"seed", "fresh", "training", "bound"}] of the seeds of an MI-PPO arm whose training predictor reads
+    the held-out evaluation episodes above the fresh predictor, by more than :data:`MI_OVER_BUDGET_NATS`
+    on average over t. With ``mi.term=likelihood`` both readings are held-out cross-entropy lower bounds on
+    the same I(a_1:t; u_t), so the larger is the tighter: "bound" is mean_t max(fresh_t, training_t). Seed by
+    seed (``per_seed``'s per-t readings; the arm's own where it has none); unreadable entries are skipped.
+    Session 55: warm-started ant policies at eps 0.1 / 0.3 read 0.024-0.035 / 0.140 by the fresh predictor
+    (4,096 episodes) and 0.053-0.122 / 0.252 by the training one."""
+    rows = [(r.get("seed"), r.get("mi_sampled_per_t"), r.get("mi_per_t_training_predictor"))
+            for r in arm.get("per_seed") or [] if isinstance(r, dict)]
+    if not rows:
+        rows = [(None, arm.get("mi_per_t"), arm.get("mi_per_t_training_predictor"))]
+    out = []
+    for seed, fresh, training in rows:
+        try:
+            fresh, training = np.asarray(fresh, float).ravel(), np.asarray(training, float).ravel()
+        except (TypeError, ValueError):
+            continue
+        if not fresh.size or fresh.shape != training.shape or not np.all(np.isfinite(fresh + training)):
+            continue
+        if training.mean() > fresh.mean() + MI_OVER_BUDGET_NATS:
+            out.append({"seed": seed, "fresh": float(fresh.mean()), "training": float(training.mean()),
+                        "bound": float(np.maximum(fresh, training).mean())})
+    return out
+
+
+def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True, training_bounds: bool = False) -> list[str]:
     """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
     whose MI was not measured (:func:`unmeasured_seeds`), seeds of constrained arms whose
     full-trajectory MI is above their budget (:func:`over_budget`: whether the training predictor's
     reading held it or not; only where ``budget_enforced``, i.e. lagrange.dual_lr > 0: with 0 the PID
-    is off and lambda stays fixed), and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
+    is off and lambda stays fixed), seeds whose fresh predictor reads less than the training predictor
+    (:func:`under_read`; only where ``training_bounds``, i.e. mi.term=likelihood, whose reading is a lower
+    bound too), and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
     u-blind arms are left out: their MI is 0 by construction."""
     out = []
     sighted = {label: arm for label, arm in arms.items() if arm.get("observes_u", True)}
@@ -759,6 +787,12 @@ def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True) -> l
                                                     "(mi.k-action windows unless mi.context=episode), not for the "
                                                     "whole trajectory" if held else ", above it too: the constraint "
                                                     "was not held"))
+    for label, arm in sighted.items() if training_bounds else ():
+        for low in under_read(arm):
+            who = label if low["seed"] is None else f"{label} seed {low['seed']}"
+            out.append(f"{who}: the fresh predictor under-reads the MI: the training predictor reads the same held-out "
+                       f"episodes at {low['training']:.3f} nats against its {low['fresh']:.3f}; both are lower bounds "
+                       f"on I(a_1:t;u_t), so the MI is at least {low['bound']:.3f} (mean over t of the larger)")
     fewest = min((arm["eval_episodes"] for arm in sighted.values() if "eval_episodes" in arm), default=None)
     if min_episodes and fewest is not None and fewest < min_episodes:
         out.append(f"full MI measured on {fewest} evaluation episodes (half fit the fresh predictor), under "
@@ -767,15 +801,17 @@ def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True) -> l
     return out
 
 
-def mi_caveat_options(cfg) -> tuple[int, bool]:
-    """(min_episodes, budget_enforced) of :func:`mi_caveats` for a run's config: mi.eval_min_episodes,
-    and whether the PID enforces the budget (lagrange.dual_lr > 0)."""
-    return int(cfg.mi.eval_min_episodes), float(cfg.lagrange.dual_lr) > 0
+def mi_caveat_options(cfg) -> tuple[int, bool, bool]:
+    """(min_episodes, budget_enforced, training_bounds) of :func:`mi_caveats` for a run's config:
+    mi.eval_min_episodes, whether the PID enforces the budget (lagrange.dual_lr > 0), and whether the
+    training predictor's reading is a lower bound on the MI (mi.term=likelihood)."""
+    return int(cfg.mi.eval_min_episodes), float(cfg.lagrange.dual_lr) > 0, str(cfg.mi.term) == "likelihood"
 
 
-def attach_mi_caveats(results: dict, min_episodes: int, budget_enforced: bool = True) -> list[str]:
+def attach_mi_caveats(results: dict, min_episodes: int, budget_enforced: bool = True,
+                      training_bounds: bool = False) -> list[str]:
     """Set ``results["mi_caveats"]`` (:func:`mi_caveats`; the table prints them), or drop a stale one."""
-    caveats = mi_caveats(results["arms"], min_episodes, budget_enforced)
+    caveats = mi_caveats(results["arms"], min_episodes, budget_enforced, training_bounds)
     if caveats:
         results["mi_caveats"] = caveats
     else:

@@ -1230,6 +1230,40 @@ def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_t
     assert f"WARNING: {caveats[0]}" in results_table(results).splitlines() and results["mi_caveats"] == caveats
 
 
+def test_mi_caveats_say_when_the_fresh_predictor_reads_less_than_the_training_one():
+    """runner.under_read: with mi.term=likelihood both readings of the held-out episodes are lower bounds on
+    the same MI, so a training reading above the fresh one by more than MI_OVER_BUDGET_NATS gets a caveat
+    giving the tighter bound mean_t max(fresh_t, training_t); seed by seed, only with training_bounds
+    (not for mi.term=posterior_kl, whose score is no bound), never for u-blind arms."""
+    from mipriv.runner import MI_OVER_BUDGET_NATS, MemberSpec, attach_mi_caveats, mi_caveats, results_table, summarize_arm, under_read
+
+    fresh, training = [0.02, 0.04, 0.03, 0.03], [0.0, 0.10, 0.12, 0.14]  # means 0.03 / 0.09; per-t max mean 0.095
+    arm = {"eps": [0.1] * 4, "mi_mean": 0.03, "mi_per_t": fresh, "mi_per_t_training_predictor": training,
+           "reward_mean": 1.0}
+    assert under_read(arm) == [{"seed": None, "fresh": pytest.approx(0.03), "training": pytest.approx(0.09),
+                                "bound": pytest.approx(0.095)}]
+    (text,) = mi_caveats({"eps=0.1": arm}, 0, training_bounds=True)
+    assert text == ("eps=0.1: the fresh predictor under-reads the MI: the training predictor reads the same held-out "
+                    "episodes at 0.090 nats against its 0.030; both are lower bounds on I(a_1:t;u_t), so the MI is "
+                    "at least 0.095 (mean over t of the larger)")
+    assert mi_caveats({"eps=0.1": arm}, 0) == []  # training_bounds off (mi.term=posterior_kl): no bound to compare
+    assert mi_caveats({"eps=0.1": {**arm, "observes_u": False}}, 0, training_bounds=True) == []
+    near = {**arm, "mi_per_t_training_predictor": [x + MI_OVER_BUDGET_NATS - 1e-3 for x in fresh]}
+    assert under_read(near) == [] and under_read({**arm, "mi_per_t_training_predictor": [0.1]}) == []  # margin; t mismatch
+    two = {**arm, "per_seed": [{"seed": 1, "mi_sampled_per_t": fresh, "mi_per_t_training_predictor": fresh},
+                               {"seed": 4, "mi_sampled_per_t": fresh, "mi_per_t_training_predictor": training}]}
+    assert [r["seed"] for r in under_read(two)] == [4]  # the arm's mean would not name the seed
+    spec = MemberSpec(label="eps=0.1", seed=4, lam=0.0, eps=np.full(4, 0.1, np.float32), out=None)
+    spec.result = {"lam_final": 1.6, "evaluation": {
+        "return_mean": np.float32(200.2), "return_std": np.float32(50.0), "eval_episodes": np.int32(4096),
+        "mi_per_t": np.asarray(fresh, np.float32), "predictor_best_step": np.int32(60),
+        "mi_per_t_training_predictor": np.asarray(training, np.float32)}}
+    results = {"arms": {"eps=0.1": summarize_arm([spec])}}  # as a run writes it
+    (caveat,) = attach_mi_caveats(results, 0, True, True)
+    assert caveat.startswith("eps=0.1 seed 4: the fresh predictor under-reads the MI") and "at least 0.095" in caveat
+    assert f"WARNING: {caveat}" in results_table(results).splitlines()
+
+
 def test_mi_standardize_has_the_training_predictor_read_actions_standardised_by_running_batch_statistics():
     """mi.standardize: each iteration first moves the running per-timestep action statistics by its batch
     (update_position_stats of the very transitions it collects); the predictor's likelihood reads the
