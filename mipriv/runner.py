@@ -733,14 +733,9 @@ def over_budget(arm: dict) -> list[dict]:
     return out
 
 
-def under_read(arm: dict) -> list[dict]:
-    """[{"seed", "fresh", "training", "bound"}] of the seeds of an MI-PPO arm whose training predictor reads
-    the held-out evaluation episodes above the fresh predictor, by more than :data:`MI_OVER_BUDGET_NATS`
-    on average over t. With ``mi.term=likelihood`` both readings are held-out cross-entropy lower bounds on
-    the same I(a_1:t; u_t), so the larger is the tighter: "bound" is mean_t max(fresh_t, training_t). Seed by
-    seed (``per_seed``'s per-t readings; the arm's own where it has none); unreadable entries are skipped.
-    Session 55: warm-started ant policies at eps 0.1 / 0.3 read 0.024-0.035 / 0.140 by the fresh predictor
-    (4,096 episodes) and 0.053-0.122 / 0.252 by the training one."""
+def _paired_readings(arm: dict) -> list[tuple]:
+    """[(seed, fresh [T], training [T])] of an MI-PPO arm's seeds with both per-t readings of the held-out
+    evaluation episodes (``per_seed``'s; the arm's own where it has none); unreadable entries are skipped."""
     rows = [(r.get("seed"), r.get("mi_sampled_per_t"), r.get("mi_per_t_training_predictor"))
             for r in arm.get("per_seed") or [] if isinstance(r, dict)]
     if not rows:
@@ -751,12 +746,28 @@ def under_read(arm: dict) -> list[dict]:
             fresh, training = np.asarray(fresh, float).ravel(), np.asarray(training, float).ravel()
         except (TypeError, ValueError):
             continue
-        if not fresh.size or fresh.shape != training.shape or not np.all(np.isfinite(fresh + training)):
-            continue
-        if training.mean() > fresh.mean() + MI_OVER_BUDGET_NATS:
-            out.append({"seed": seed, "fresh": float(fresh.mean()), "training": float(training.mean()),
-                        "bound": float(np.maximum(fresh, training).mean())})
+        if fresh.size and fresh.shape == training.shape and np.all(np.isfinite(fresh + training)):
+            out.append((seed, fresh, training))
     return out
+
+
+def under_read(arm: dict) -> list[dict]:
+    """[{"seed", "fresh", "training", "bound"}] of the seeds of an MI-PPO arm whose training predictor reads
+    the held-out evaluation episodes above the fresh predictor, by more than :data:`MI_OVER_BUDGET_NATS`
+    on average over t. With ``mi.term=likelihood`` both readings are held-out cross-entropy lower bounds on
+    the same I(a_1:t; u_t), so the larger is the tighter: "bound" is mean_t max(fresh_t, training_t), seed
+    by seed. Session 55: warm-started ant policies at eps 0.1 / 0.3 read 0.024-0.035 / 0.140 by the fresh
+    predictor (4,096 episodes) and 0.053-0.122 / 0.252 by the training one."""
+    return [{"seed": seed, "fresh": float(fresh.mean()), "training": float(training.mean()),
+             "bound": float(np.maximum(fresh, training).mean())}
+            for seed, fresh, training in _paired_readings(arm) if training.mean() > fresh.mean() + MI_OVER_BUDGET_NATS]
+
+
+def tighter_mi_bound(arm: dict) -> float | None:
+    """The mean over an arm's seeds of mean_t max(fresh_t, training_t), the tighter of the two held-out
+    lower bounds per t (:func:`under_read`; mi.term=likelihood only), or None without both readings."""
+    rows = _paired_readings(arm)
+    return float(np.mean([np.maximum(f, t).mean() for _, f, t in rows])) if rows else None
 
 
 def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True, training_bounds: bool = False) -> list[str]:

@@ -146,3 +146,28 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     assert not (tmp_path / "runs" / "blind" / "figures").exists()
     experiment_figures(Spy, *figure_runs(completed_runs(tmp_path / "runs" / "blind", "pusher")), tmp_path / "figs2")
     assert seen["run"].parent == tmp_path / "runs" / "blind" and len(seen["refs"]) == 1
+
+
+def test_figure_4_adds_the_tighter_mi_bound_where_the_fresh_predictor_under_read(tmp_path):
+    """plots.robotics.tighter_bounds: per budget the mean over members of the larger of the fresh and the
+    training predictor's per-t readings (runner.tighter_mi_bound), a member without the training reading
+    or with mi.term=posterior_kl (no bound) counting with its fresh reading; None (no second series) unless
+    some member was under-read (session 55's eps 0.1 / 0.3 ant members)."""
+    from mipriv.plots.robotics import tighter_bounds
+
+    def member(eps, seed, fresh, training=None, term="likelihood"):
+        d = _member(tmp_path / "ant", eps, seed, 100.0, fresh, episodes=False)
+        res = json.loads((d / "results.json").read_text())
+        if training is not None:
+            res["arms"][f"eps={eps:g}"]["mi_per_t_training_predictor"] = [training] * T
+        (d / "results.json").write_text(json.dumps(res))
+        (d / "config.yaml").write_text(f"mi:\n  term: {term}\n")
+        return d
+
+    member(0.001, 0, 0.001, training=-0.005)
+    member(0.1, 1, 0.03)  # no training reading: its fresh one
+    under = member(0.1, 0, 0.03, training=0.09)
+    assert tighter_bounds(*_by_eps(under)) == pytest.approx([0.001, 0.06])
+    assert "robotics_mi_reward_ant.png" in {p.name for p in plot_robotics(under, tmp_path / "figs", "ant")}
+    (under / "config.yaml").write_text("mi:\n  term: posterior_kl\n")  # its score is no bound on the MI
+    assert tighter_bounds(*_by_eps(under)) is None

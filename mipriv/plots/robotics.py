@@ -111,6 +111,36 @@ def blind_reference(references) -> dict | None:
             "policies": len(arms), "iterations": iterations}
 
 
+def _reads_a_bound(member_dir: Path) -> bool:
+    """Whether the member's training predictor reading is a lower bound on the MI (``mi.term=likelihood``,
+    the default, also of configs from before the option; not ``posterior_kl``)."""
+    try:
+        from omegaconf import OmegaConf
+
+        return str(OmegaConf.select(OmegaConf.load(Path(member_dir) / "config.yaml"), "mi.term",
+                                    default="likelihood")) == "likelihood"
+    except OSError:
+        return False
+
+
+def tighter_bounds(by_eps: dict, order: list) -> list[float] | None:
+    """Figure 4's second MI series, per budget the mean over members of :func:`runner.tighter_mi_bound`
+    (a member without it, or whose reading is no bound, counts with its fresh reading); None unless
+    the fresh predictor under-read at least one member (:func:`runner.under_read`), where the two series
+    would lie on each other."""
+    from mipriv.runner import tighter_mi_bound, under_read
+
+    bounds, under = [], False
+    for e in order:
+        values = []
+        for _, arm, mdir in by_eps[e]:
+            b = tighter_mi_bound(arm) if arm.get("observes_u", True) and _reads_a_bound(mdir) else None
+            under = under or (b is not None and bool(under_read(arm)))
+            values.append(arm["mi_mean"] if b is None else b)
+        bounds.append(float(np.mean(values)))
+    return bounds if under else None
+
+
 def iterations_text(iterations: list) -> str:
     """", 305 iterations" / ", 300-600 iterations" for a legend; "" when unknown."""
     if not iterations:
@@ -132,8 +162,12 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
     # axes by an offset, they met the two-line ticks and the axis labels)
     fig, grid = plt.subplots(2, 2, figsize=(9, 5.2), gridspec_kw={"height_ratios": [3.5, 1]})
     axes, legend_axes = grid[0], grid[1]
+    tighter = tighter_bounds(by_eps, order)
     axes[0].errorbar(x, [stat(e, "mi_mean", np.mean) for e in order], yerr=[stat(e, "mi_mean", np.std) for e in order],
-                     marker="o", capsize=3)
+                     marker="o", capsize=3, label=None if tighter is None else "fresh predictor's held-out bound")
+    if tighter is not None:  # the fresh predictor under-read some policy (runner.under_read)
+        axes[0].plot(x, tighter, marker="s", ls="--", color="tab:red",
+                     label="tighter bound: per t the larger of it and the training predictor's reading")
     axes[0].axhline(0.0, color="gray", lw=0.8)
     axes[0].set_ylabel("full-trajectory MI (nats)\nmean_t I(a_1:t; u_t)")
     axes[1].errorbar(x, [stat(e, "reward_mean", np.mean) for e in order],
