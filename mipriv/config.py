@@ -165,7 +165,8 @@ class LagrangeConfig:
     dual_lr: float = 0.05  # step size of projected dual ascent on lambda (0.5 over-shoots: eps=0 seeds then stall at 6.25)
     dual_every: int = 1  # iterations between dual steps
     # initial lambda of budget (eps) arms: every member of a sweep, and each budget arm of a run whose
-    # arms.NAME.lam is left at 0 (an arm's own non-zero lam wins)
+    # arms.NAME.lam is left at 0 (an arm's own non-zero lam wins); eps = inf members and steps start at 0
+    # (lagrange.starting_multipliers: nothing would ever move an unconstrained member's lambda)
     lam_init: float = 0.0
     lam_max: float = 100.0  # cap for dual ascent
     # estimate of I(a_t;u_t) the dual step compares to eps: plug-in on the batch,
@@ -625,6 +626,12 @@ def model_free_arms(cfg) -> Dict[str, dict]:
 
 def validate_robotics(cfg) -> None:
     p, m = cfg.ppo, cfg.mi
+    for key, arm in cfg.arms.items():  # MI-PPO holds one budget and one multiplier per arm (Algorithm 4)
+        for name in ("eps", "lam"):
+            values = getattr(arm, name)
+            if values is not None and len({float(v) for v in values}) > 1:
+                raise UserError(f"arms.{key}.{name} has per-timestep values; MI-PPO (pusher, ant) takes one "
+                                f"{name} per arm (Algorithm 4's single constraint): give a single value")
     if cfg.env.backend not in ("mjx", "generalized", "positional"):
         raise UserError(f"env.backend must be one of ('mjx', 'generalized', 'positional'), got {cfg.env.backend!r}")
     if cfg.env.ball_layout not in ("shared", "split") or (cfg.env.kind != "pusher" and cfg.env.ball_layout != "shared"):

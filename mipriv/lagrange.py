@@ -16,10 +16,11 @@ import jax.numpy as jnp
 
 def starting_multipliers(lam_init: float, eps) -> list[float]:
     """The multipliers a budget arm or sweep member starts at, per timestep: ``lagrange.lam_init``, but 0
-    where eps_t = inf. An unconstrained (eps = inf) member's lambda is never updated (``pid_update``:
-    no constraint), so starting it at lam_init would train it at that lambda throughout (session 55's
-    eps=inf member of a lam_init=7 sweep did: reward 113.9, not an unconstrained policy)."""
-    return [0.0 if math.isinf(float(e)) else float(lam_init) for e in eps]
+    where eps_t is not finite (inf: unconstrained). MI-PPO holds an unconstrained member's PID state at
+    ``init_pid(lam0)`` on every step (``pid_select``), so a starting lam_init would train it at that
+    lambda throughout (session 55's eps=inf member of a lam_init=7 sweep did: reward 113.9, not an
+    unconstrained policy); dual ascent would only take it to 0 at its first step."""
+    return [float(lam_init) if math.isfinite(float(e)) else 0.0 for e in eps]
 
 
 class LagrangeState(NamedTuple):

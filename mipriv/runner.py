@@ -712,36 +712,40 @@ def _mean_or_nan(x) -> float:
         return float("nan")
 
 
-def over_budget(arm: dict) -> list[dict]:
+def _seed_rows(arm: dict) -> list[tuple]:
+    """[(seed, fresh full MI mean, fresh per t, training predictor per t)] of an MI-PPO arm, seed by seed
+    (``per_seed``; the arm's own figures, seed None, where it has none); entries may be missing (None)."""
+    rows = [(r.get("seed"), r.get("mi_sampled_mean"), r.get("mi_sampled_per_t"), r.get("mi_per_t_training_predictor"))
+            for r in arm.get("per_seed") or [] if isinstance(r, dict)]
+    return rows or [(None, arm.get("mi_mean"), arm.get("mi_per_t"), arm.get("mi_per_t_training_predictor"))]
+
+
+def over_budget(arm: dict, tighter: bool = False) -> list[dict]:
     """[{"seed", "eps", "mi", "training"}] of the seeds of a constrained MI-PPO arm (finite ``eps``,
     with the training predictor's reading ``mi_per_t_training_predictor``) whose full-trajectory MI
     exceeds the mean budget by more than :data:`MI_OVER_BUDGET_NATS`, seed by seed (``per_seed``; the
     arm's own figures where it has none). The budget bounds the truncated MI the training predictor
-    reads (Algorithm 3), not the full-trajectory MI. Unreadable entries count as not over budget."""
+    reads (Algorithm 3), not the full-trajectory MI. ``tighter`` (mi.term=likelihood, whose reading is a
+    lower bound too): "mi" is the larger of the two readings' means (:func:`under_read`). Unreadable
+    entries count as not over budget."""
     eps = _mean_or_nan(arm.get("eps"))
     if not np.isfinite(eps):
         return []
-    rows = [(r.get("seed"), r.get("mi_sampled_mean"), r.get("mi_per_t_training_predictor"))
-            for r in arm.get("per_seed") or [] if isinstance(r, dict)]
-    if not rows:
-        rows = [(None, arm.get("mi_mean"), arm.get("mi_per_t_training_predictor"))]
     out = []
-    for seed, mi, reading in rows:
+    for seed, mi, _, reading in _seed_rows(arm):
         mi, training = _mean_or_nan(mi), _mean_or_nan(reading)
+        if tighter and np.isfinite(training):
+            mi = max(mi, training)
         if np.isfinite(mi) and np.isfinite(training) and mi > eps + MI_OVER_BUDGET_NATS:
             out.append({"seed": seed, "eps": eps, "mi": mi, "training": training})
     return out
 
 
 def _paired_readings(arm: dict) -> list[tuple]:
-    """[(seed, fresh [T], training [T])] of an MI-PPO arm's seeds with both per-t readings of the held-out
-    evaluation episodes (``per_seed``'s; the arm's own where it has none); unreadable entries are skipped."""
-    rows = [(r.get("seed"), r.get("mi_sampled_per_t"), r.get("mi_per_t_training_predictor"))
-            for r in arm.get("per_seed") or [] if isinstance(r, dict)]
-    if not rows:
-        rows = [(None, arm.get("mi_per_t"), arm.get("mi_per_t_training_predictor"))]
+    """[(seed, fresh [T], training [T])] of the arm's seeds (:func:`_seed_rows`) with both per-t readings
+    of the held-out evaluation episodes, readable and of one length."""
     out = []
-    for seed, fresh, training in rows:
+    for seed, _, fresh, training in _seed_rows(arm):
         try:
             fresh, training = np.asarray(fresh, float).ravel(), np.asarray(training, float).ravel()
         except (TypeError, ValueError):
@@ -752,30 +756,38 @@ def _paired_readings(arm: dict) -> list[tuple]:
 
 
 def under_read(arm: dict) -> list[dict]:
-    """[{"seed", "fresh", "training", "bound"}] of the seeds of an MI-PPO arm whose training predictor reads
-    the held-out evaluation episodes above the fresh predictor, by more than :data:`MI_OVER_BUDGET_NATS`
-    on average over t. With ``mi.term=likelihood`` both readings are held-out cross-entropy lower bounds on
-    the same I(a_1:t; u_t), so the larger is the tighter: "bound" is mean_t max(fresh_t, training_t), seed
-    by seed. Session 55: warm-started ant policies at eps 0.1 / 0.3 read 0.024-0.035 / 0.140 by the fresh
-    predictor (4,096 episodes) and 0.053-0.122 / 0.252 by the training one."""
-    return [{"seed": seed, "fresh": float(fresh.mean()), "training": float(training.mean()),
-             "bound": float(np.maximum(fresh, training).mean())}
+    """[{"seed", "fresh", "training"}] (means over t) of the seeds of an MI-PPO arm whose training predictor
+    reads the held-out evaluation episodes above the fresh predictor by more than :data:`MI_OVER_BUDGET_NATS`.
+    With ``mi.term=likelihood`` both are held-out cross-entropy estimates of lower bounds on I(a_1:t; u_t)
+    (the training predictor's through what it reads: the prefix with mi.context=episode, else k-action
+    windows), so the larger is the tighter. Session 55: warm-started ant policies at eps 0.1 / 0.3 read
+    0.024-0.035 / 0.140 by the fresh predictor (4,096 episodes) and 0.053-0.122 / 0.252 by the training one."""
+    return [{"seed": seed, "fresh": float(fresh.mean()), "training": float(training.mean())}
             for seed, fresh, training in _paired_readings(arm) if training.mean() > fresh.mean() + MI_OVER_BUDGET_NATS]
 
 
 def tighter_mi_bound(arm: dict) -> float | None:
-    """The mean over an arm's seeds of mean_t max(fresh_t, training_t), the tighter of the two held-out
-    lower bounds per t (:func:`under_read`; mi.term=likelihood only), or None without both readings."""
+    """The mean over an arm's seeds of the larger of the two readings' means over t (:func:`under_read`;
+    mi.term=likelihood only), or None without both readings. (Not the mean of the per-t larger: of two
+    noisy readings that is biased upwards.)"""
     rows = _paired_readings(arm)
-    return float(np.mean([np.maximum(f, t).mean() for _, f, t in rows])) if rows else None
+    return float(np.mean([max(f.mean(), t.mean()) for _, f, t in rows])) if rows else None
+
+
+def training_reads_a_bound(cfg) -> bool:
+    """Whether a run's training predictor reading (``mi_per_t_training_predictor``) is a lower bound on the MI:
+    ``mi.term=likelihood`` (the default, also of configs from before the option), not ``posterior_kl``."""
+    from omegaconf import OmegaConf
+
+    return str(OmegaConf.select(cfg, "mi.term", default="likelihood")) == "likelihood"
 
 
 def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True, training_bounds: bool = False) -> list[str]:
     """What limits the fresh predictor's full-MI figures of ``arms`` (results.json's): arms with seeds
     whose MI was not measured (:func:`unmeasured_seeds`), seeds of constrained arms whose
-    full-trajectory MI is above their budget (:func:`over_budget`: whether the training predictor's
-    reading held it or not; only where ``budget_enforced``, i.e. lagrange.dual_lr > 0: with 0 the PID
-    is off and lambda stays fixed), seeds whose fresh predictor reads less than the training predictor
+    full-trajectory MI is above their budget (:func:`over_budget`, on the larger of the two readings
+    where ``training_bounds``: whether the training predictor's reading held it or not; only where
+    ``budget_enforced``, i.e. lagrange.dual_lr > 0: with 0 the PID is off and lambda stays fixed), seeds whose fresh predictor reads less than the training predictor
     (:func:`under_read`; only where ``training_bounds``, i.e. mi.term=likelihood, whose reading is a lower
     bound too), and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
     u-blind arms are left out: their MI is 0 by construction."""
@@ -789,7 +801,7 @@ def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True, trai
                        f"validation episodes and kept its initial parameters, so its MI reads exactly 0 whatever the "
                        f"actions tell of u; re-evaluate on more episodes (mipriv evaluate RUN --episodes N)")
     for label, arm in sighted.items() if budget_enforced else ():
-        for over in over_budget(arm):
+        for over in over_budget(arm, tighter=training_bounds):
             held = over["training"] <= over["eps"] + MI_OVER_BUDGET_NATS
             who = label if over["seed"] is None else f"{label} seed {over['seed']}"
             out.append(f"{who}: full-trajectory MI {over['mi']:.3f} nats is above the budget eps={over['eps']:g}, which "
@@ -802,8 +814,8 @@ def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True, trai
         for low in under_read(arm):
             who = label if low["seed"] is None else f"{label} seed {low['seed']}"
             out.append(f"{who}: the fresh predictor under-reads the MI: the training predictor reads the same held-out "
-                       f"episodes at {low['training']:.3f} nats against its {low['fresh']:.3f}; both are lower bounds "
-                       f"on I(a_1:t;u_t), so the MI is at least {low['bound']:.3f} (mean over t of the larger)")
+                       f"episodes at {low['training']:.3f} nats against its {low['fresh']:.3f}; both estimate lower "
+                       f"bounds on I(a_1:t;u_t), so take the MI as about {low['training']:.3f} or more")
     fewest = min((arm["eval_episodes"] for arm in sighted.values() if "eval_episodes" in arm), default=None)
     if min_episodes and fewest is not None and fewest < min_episodes:
         out.append(f"full MI measured on {fewest} evaluation episodes (half fit the fresh predictor), under "
@@ -816,7 +828,7 @@ def mi_caveat_options(cfg) -> tuple[int, bool, bool]:
     """(min_episodes, budget_enforced, training_bounds) of :func:`mi_caveats` for a run's config:
     mi.eval_min_episodes, whether the PID enforces the budget (lagrange.dual_lr > 0), and whether the
     training predictor's reading is a lower bound on the MI (mi.term=likelihood)."""
-    return int(cfg.mi.eval_min_episodes), float(cfg.lagrange.dual_lr) > 0, str(cfg.mi.term) == "likelihood"
+    return int(cfg.mi.eval_min_episodes), float(cfg.lagrange.dual_lr) > 0, training_reads_a_bound(cfg)
 
 
 def attach_mi_caveats(results: dict, min_episodes: int, budget_enforced: bool = True,

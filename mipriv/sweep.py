@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from mipriv.config import ArmConfig
+from mipriv.config import ArmConfig, selected_arms
 from mipriv.errors import UserError, warn
 from mipriv.lagrange import starting_multipliers
 from mipriv.checkpoint import checkpoint_iteration
@@ -125,6 +125,21 @@ def plan_members(root: Path, eps_list: list, seeds: int, seed0: int, again: bool
     return rows, pending
 
 
+def _warn_if_start_changed(mdir: Path, label: str, lam: list) -> None:
+    """A resumed member whose saved config.yaml started it at another lambda than this code does (an eps=inf
+    member of a lam_init sweep begun before session 55's fix): say so, since its unconstrained PID state
+    is reset to the new starting lambda at every step."""
+    try:
+        saved = OmegaConf.load(mdir / "config.yaml").arms[label].lam
+        before = float(np.mean([float(v) for v in saved]))
+    except Exception:
+        return  # no readable record of how it started: nothing to compare
+    now = float(np.mean(lam))
+    if abs(before - now) > 1e-9:
+        warn(f"{mdir.name}: it was started at lambda {before:g} (its config.yaml) and resumes at lambda {now:g} "
+             f"(lagrange.starting_multipliers: unconstrained members start at 0)")
+
+
 def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, members: list) -> dict:
     """Train members [(eps, seed)] of the sweep in ROOT as one vmapped program and write each
     member's run directory (results.json last). A member with a checkpoint resumes from it.
@@ -136,10 +151,13 @@ def train_sweep_members(module, cfg, env, algo, root: Path, overrides: list, mem
         mdir = root / f"{label}_seed={seed}"
         resume = checkpoint_iteration(mdir) if mdir.exists() else None
         mdir.mkdir(exist_ok=True)
-        out = RunOutput(mdir, member_config(cfg, label, eps, seed), [*overrides, f"(sweep member eps={eps:g} seed={seed})"],
+        mcfg = member_config(cfg, label, eps, seed)
+        arm = selected_arms(mcfg)[label]  # its starting lambda (lagrange.starting_multipliers) and budget per t
+        if resume is not None:
+            _warn_if_start_changed(mdir, label, arm["lam"])
+        out = RunOutput(mdir, mcfg, [*overrides, f"(sweep member eps={eps:g} seed={seed})"],
                         horizon, module.NAME, resume_iteration=resume)
-        specs.append(MemberSpec(label=label, seed=seed, lam=starting_multipliers(cfg.lagrange.lam_init, [eps] * horizon), eps=[eps] * horizon,
-                                out=out))
+        specs.append(MemberSpec(label=label, seed=seed, lam=arm["lam"], eps=arm["eps"], out=out))
     try:
         timing = train_members(algo, cfg, specs, module.NAME)
     except BaseException as e:

@@ -105,9 +105,51 @@ def test_lagrange_lam_init_leaves_an_unconstrained_member_at_lambda_0():
     horizon = int(cfg.env.horizon)
     assert selected_arms(member_config(cfg, "eps=inf", inf, 0))["eps=inf"]["lam"] == [0.0] * horizon
     assert selected_arms(member_config(cfg, "eps=0.01", 0.01, 0))["eps=0.01"]["lam"] == [7.0] * horizon
-    steps = ",".join(["0.01", "inf"] * (horizon // 2))  # a per-timestep budget with free steps
-    cfg, _, _ = compose_config("ant", ["lagrange.lam_init=7", f"arms.constrained.eps=[{steps}]"])
-    assert selected_arms(cfg)["constrained"]["lam"] == [7.0, 0.0] * (horizon // 2)
+
+
+def test_robotics_arms_take_one_budget_and_one_multiplier_each():
+    """MI-PPO reads eps[0] and lam[0] of an arm (Algorithm 4's single constraint): per-timestep values for the
+    pusher or the ant are refused in one line instead of being cut to their first entry."""
+    per_t = ",".join(["0.01"] * 99 + ["inf"])
+    for override in (f"arms.constrained.eps=[{per_t}]", f"arms.constrained.lam=[{','.join(['1.0'] * 99 + ['2.0'])}]"):
+        cfg, _, _ = compose_config("ant", [override])
+        with pytest.raises(UserError, match="per-timestep values; MI-PPO"):
+            validate(cfg)
+    validate(compose_config("ant", [f"arms.constrained.eps=[{','.join(['0.01'] * 100)}]"])[0])  # constant: fine
+
+
+def test_a_sweep_trains_its_unconstrained_member_from_lambda_0_and_says_when_a_resumed_one_started_elsewhere(
+        tmp_path, monkeypatch, capsys):
+    """sweep.train_sweep_members: the MemberSpecs it trains start at lagrange.starting_multipliers' lambda
+    (lam_init, 0 for eps = inf); a member resumed from a checkpoint whose config.yaml says it was started
+    at another lambda (an eps=inf member of a lam_init sweep begun before the fix) gets a warning."""
+    from types import SimpleNamespace
+
+    import mipriv.sweep as sweep
+
+    cfg, _, _ = compose_config("ant", ["lagrange.lam_init=7"])
+    horizon = int(cfg.env.horizon)
+    taken = []
+
+    class Stop(Exception):
+        pass
+
+    def capture(algo, cfg, specs, name):
+        taken.extend(specs)
+        raise Stop
+
+    monkeypatch.setattr(sweep, "train_members", capture)
+    old = tmp_path / "eps=inf_seed=0"  # begun before the fix: at lambda 7, with a checkpoint
+    old.mkdir()
+    (old / "config.yaml").write_text("arms:\n  eps=inf:\n    lam: [7.0]\n")
+    monkeypatch.setattr(sweep, "checkpoint_iteration", lambda d: 50 if d == old else None)
+    with pytest.raises(Stop):
+        sweep.train_sweep_members(SimpleNamespace(NAME="ant"), cfg, SimpleNamespace(horizon=horizon), None, tmp_path,
+                                  [], [(0.01, 0), (float("inf"), 0)])
+    assert [(s.label, s.lam) for s in taken] == [("eps=0.01", [7.0] * horizon), ("eps=inf", [0.0] * horizon)]
+    err = capsys.readouterr().err
+    assert "eps=inf_seed=0: it was started at lambda 7 (its config.yaml) and resumes at lambda 0" in err
+    assert "eps=0.01_seed=0: it was started" not in err
 
 
 def test_robotics_prefix_preset_is_robotics_fast_with_the_whole_prefix_predictor():

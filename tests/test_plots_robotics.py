@@ -148,9 +148,9 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     assert seen["run"].parent == tmp_path / "runs" / "blind" and len(seen["refs"]) == 1
 
 
-def test_figure_4_adds_the_tighter_mi_bound_where_the_fresh_predictor_under_read(tmp_path):
+def test_figure_4_adds_the_tighter_mi_bound_where_the_fresh_predictor_under_read(tmp_path, monkeypatch):
     """plots.robotics.tighter_bounds: per budget the mean over members of the larger of the fresh and the
-    training predictor's per-t readings (runner.tighter_mi_bound), a member without the training reading
+    training predictor's readings (runner.tighter_mi_bound), drawn as a second series; a member without the training reading
     or with mi.term=posterior_kl (no bound) counting with its fresh reading; None (no second series) unless
     some member was under-read (session 55's eps 0.1 / 0.3 ant members)."""
     from mipriv.plots.robotics import tighter_bounds
@@ -168,6 +168,12 @@ def test_figure_4_adds_the_tighter_mi_bound_where_the_fresh_predictor_under_read
     member(0.1, 1, 0.03)  # no training reading: its fresh one
     under = member(0.1, 0, 0.03, training=0.09)
     assert tighter_bounds(*_by_eps(under)) == pytest.approx([0.001, 0.06])
+    import matplotlib.axes
+
+    drawn = []  # the labels of the lines Figure 4 draws
+    plot = matplotlib.axes.Axes.plot
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", lambda ax, *a, **k: drawn.append(k.get("label")) or plot(ax, *a, **k))
     assert "robotics_mi_reward_ant.png" in {p.name for p in plot_robotics(under, tmp_path / "figs", "ant")}
+    assert "tighter bound: the larger of it and the training predictor's reading" in drawn
     (under / "config.yaml").write_text("mi:\n  term: posterior_kl\n")  # its score is no bound on the MI
     assert tighter_bounds(*_by_eps(under)) is None

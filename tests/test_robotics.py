@@ -1231,28 +1231,38 @@ def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_t
 
 
 def test_mi_caveats_say_when_the_fresh_predictor_reads_less_than_the_training_one():
-    """runner.under_read: with mi.term=likelihood both readings of the held-out episodes are lower bounds on
-    the same MI, so a training reading above the fresh one by more than MI_OVER_BUDGET_NATS gets a caveat
-    giving the tighter bound mean_t max(fresh_t, training_t); seed by seed, only with training_bounds
-    (not for mi.term=posterior_kl, whose score is no bound), never for u-blind arms."""
-    from mipriv.runner import MI_OVER_BUDGET_NATS, MemberSpec, attach_mi_caveats, mi_caveats, results_table, summarize_arm, under_read
+    """runner.under_read: with mi.term=likelihood both readings of the held-out episodes estimate lower
+    bounds on the MI, so a training reading above the fresh one by more than MI_OVER_BUDGET_NATS gets a
+    caveat, and the over-budget check uses the larger (the tighter bound, runner.tighter_mi_bound: the
+    larger of the two means over t); seed by seed, only with training_bounds (mi_caveat_options: not for
+    mi.term=posterior_kl, whose score is no bound), never for u-blind arms."""
+    from mipriv.cli import compose_config
+    from mipriv.runner import (MI_OVER_BUDGET_NATS, MemberSpec, attach_mi_caveats, mi_caveat_options, mi_caveats,
+                               results_table, summarize_arm, tighter_mi_bound, under_read)
 
-    fresh, training = [0.02, 0.04, 0.03, 0.03], [0.0, 0.10, 0.12, 0.14]  # means 0.03 / 0.09; per-t max mean 0.095
+    fresh, training = [0.02, 0.04, 0.03, 0.03], [0.0, 0.10, 0.12, 0.14]  # means 0.03 / 0.09
     arm = {"eps": [0.1] * 4, "mi_mean": 0.03, "mi_per_t": fresh, "mi_per_t_training_predictor": training,
            "reward_mean": 1.0}
-    assert under_read(arm) == [{"seed": None, "fresh": pytest.approx(0.03), "training": pytest.approx(0.09),
-                                "bound": pytest.approx(0.095)}]
+    assert under_read(arm) == [{"seed": None, "fresh": pytest.approx(0.03), "training": pytest.approx(0.09)}]
+    assert tighter_mi_bound(arm) == pytest.approx(0.09)  # not the mean of the per-t larger (0.095)
     (text,) = mi_caveats({"eps=0.1": arm}, 0, training_bounds=True)
     assert text == ("eps=0.1: the fresh predictor under-reads the MI: the training predictor reads the same held-out "
-                    "episodes at 0.090 nats against its 0.030; both are lower bounds on I(a_1:t;u_t), so the MI is "
-                    "at least 0.095 (mean over t of the larger)")
+                    "episodes at 0.090 nats against its 0.030; both estimate lower bounds on I(a_1:t;u_t), so take "
+                    "the MI as about 0.090 or more")
     assert mi_caveats({"eps=0.1": arm}, 0) == []  # training_bounds off (mi.term=posterior_kl): no bound to compare
     assert mi_caveats({"eps=0.1": {**arm, "observes_u": False}}, 0, training_bounds=True) == []
     near = {**arm, "mi_per_t_training_predictor": [x + MI_OVER_BUDGET_NATS - 1e-3 for x in fresh]}
     assert under_read(near) == [] and under_read({**arm, "mi_per_t_training_predictor": [0.1]}) == []  # margin; t mismatch
+    # over budget on the tighter bound only: eps 0.05 + margin 0.02 < 0.09, but > the fresh 0.03
+    tight = {**arm, "eps": [0.05] * 4}
+    over = [c for c in mi_caveats({"eps=0.05": tight}, 0, training_bounds=True) if "above the budget" in c]
+    assert len(over) == 1 and over[0].startswith("eps=0.05: full-trajectory MI 0.090 nats is above the budget eps=0.05")
+    assert "above it too: the constraint was not held" in over[0]
+    assert not [c for c in mi_caveats({"eps=0.05": tight}, 0) if "above the budget" in c]
     two = {**arm, "per_seed": [{"seed": 1, "mi_sampled_per_t": fresh, "mi_per_t_training_predictor": fresh},
                                {"seed": 4, "mi_sampled_per_t": fresh, "mi_per_t_training_predictor": training}]}
     assert [r["seed"] for r in under_read(two)] == [4]  # the arm's mean would not name the seed
+    assert tighter_mi_bound(two) == pytest.approx((0.03 + 0.09) / 2)
     spec = MemberSpec(label="eps=0.1", seed=4, lam=0.0, eps=np.full(4, 0.1, np.float32), out=None)
     spec.result = {"lam_final": 1.6, "evaluation": {
         "return_mean": np.float32(200.2), "return_std": np.float32(50.0), "eval_episodes": np.int32(4096),
@@ -1260,8 +1270,11 @@ def test_mi_caveats_say_when_the_fresh_predictor_reads_less_than_the_training_on
         "mi_per_t_training_predictor": np.asarray(training, np.float32)}}
     results = {"arms": {"eps=0.1": summarize_arm([spec])}}  # as a run writes it
     (caveat,) = attach_mi_caveats(results, 0, True, True)
-    assert caveat.startswith("eps=0.1 seed 4: the fresh predictor under-reads the MI") and "at least 0.095" in caveat
+    assert caveat.startswith("eps=0.1 seed 4: the fresh predictor under-reads the MI") and "about 0.090 or more" in caveat
     assert f"WARNING: {caveat}" in results_table(results).splitlines()
+    # the run's config decides: mi.term=likelihood (the default) reads a bound, posterior_kl does not
+    assert mi_caveat_options(compose_config("ant", [])[0])[2] is True
+    assert mi_caveat_options(compose_config("ant", ["mi.term=posterior_kl"])[0])[2] is False
 
 
 def test_mi_standardize_has_the_training_predictor_read_actions_standardised_by_running_batch_statistics():

@@ -112,22 +112,22 @@ def blind_reference(references) -> dict | None:
 
 
 def _reads_a_bound(member_dir: Path) -> bool:
-    """Whether the member's training predictor reading is a lower bound on the MI (``mi.term=likelihood``,
-    the default, also of configs from before the option; not ``posterior_kl``)."""
-    try:
-        from omegaconf import OmegaConf
+    """:func:`runner.training_reads_a_bound` of the member's config.yaml; False where it cannot be read."""
+    from omegaconf import OmegaConf
 
-        return str(OmegaConf.select(OmegaConf.load(Path(member_dir) / "config.yaml"), "mi.term",
-                                    default="likelihood")) == "likelihood"
-    except OSError:
+    from mipriv.runner import training_reads_a_bound
+
+    try:
+        return training_reads_a_bound(OmegaConf.load(Path(member_dir) / "config.yaml"))
+    except Exception:  # missing or malformed: no claim that its reading bounds anything
         return False
 
 
 def tighter_bounds(by_eps: dict, order: list) -> list[float] | None:
     """Figure 4's second MI series, per budget the mean over members of :func:`runner.tighter_mi_bound`
     (a member without it, or whose reading is no bound, counts with its fresh reading); None unless
-    the fresh predictor under-read at least one member (:func:`runner.under_read`), where the two series
-    would lie on each other."""
+    the fresh predictor under-read at least one member (:func:`runner.under_read`): otherwise the two
+    series differ by less than that margin, and one is drawn."""
     from mipriv.runner import tighter_mi_bound, under_read
 
     bounds, under = [], False
@@ -167,7 +167,7 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
                      marker="o", capsize=3, label=None if tighter is None else "fresh predictor's held-out bound")
     if tighter is not None:  # the fresh predictor under-read some policy (runner.under_read)
         axes[0].plot(x, tighter, marker="s", ls="--", color="tab:red",
-                     label="tighter bound: per t the larger of it and the training predictor's reading")
+                     label="tighter bound: the larger of it and the training predictor's reading")
     axes[0].axhline(0.0, color="gray", lw=0.8)
     axes[0].set_ylabel("full-trajectory MI (nats)\nmean_t I(a_1:t; u_t)")
     axes[1].errorbar(x, [stat(e, "reward_mean", np.mean) for e in order],
