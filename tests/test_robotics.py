@@ -1190,6 +1190,19 @@ def test_init_from_a_u_blind_run_starts_acting_exactly_as_it_did_then_learns_to_
         warm_start(fresh, sighted.cfg, sighted)
 
 
+def _summarized_run(label, seed, eps, fresh, training, reward, reward_std, lam_final, best_step) -> dict:
+    """results.json's {"arms": ...} of one MI-PPO member evaluated on 4,096 episodes with these per-t
+    readings (fresh predictor, training predictor), summarized as a run writes it (runner.summarize_arm)."""
+    from mipriv.runner import MemberSpec, summarize_arm
+
+    spec = MemberSpec(label=label, seed=seed, lam=0.0, eps=np.full(4, eps, np.float32), out=None)
+    spec.result = {"lam_final": lam_final, "evaluation": {
+        "return_mean": np.float32(reward), "return_std": np.float32(reward_std), "eval_episodes": np.int32(4096),
+        "mi_per_t": np.asarray(fresh, np.float32), "predictor_best_step": np.int32(best_step),
+        "mi_per_t_training_predictor": np.asarray(training, np.float32)}}
+    return {"arms": {label: summarize_arm([spec])}}
+
+
 def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_the_training_reading_held_it():
     """A constrained MI-PPO arm whose full-trajectory MI exceeds its budget by more than
     MI_OVER_BUDGET_NATS gets a caveat, which tells the truncation gap (the training predictor reads
@@ -1217,14 +1230,8 @@ def test_mi_caveats_say_when_the_full_trajectory_mi_is_over_budget_and_whether_t
                                                   {"seed": 4, "mi_sampled_mean": 0.01, "mi_per_t_training_predictor": [0.0] * 4}]}
     named = mi_caveats({"eps=0.001": two}, 0)  # seed by seed: the mean over seeds does not hide one
     assert len(named) == 1 and named[0].startswith("eps=0.001 seed 3: full-trajectory MI 0.170 nats")
-    from mipriv.runner import MemberSpec, summarize_arm  # through a summarized arm, as a run writes it
-
-    spec = MemberSpec(label="eps=0.001", seed=0, lam=0.0, eps=np.full(4, 0.001, np.float32), out=None)
-    spec.result = {"lam_final": 1.9, "evaluation": {
-        "return_mean": np.float32(146.6), "return_std": np.float32(59.0), "eval_episodes": np.int32(4096),
-        "mi_per_t": np.full(4, 0.158, np.float32), "predictor_best_step": np.int32(85),
-        "mi_per_t_training_predictor": np.zeros(4, np.float32)}}
-    results = {"arms": {"eps=0.001": summarize_arm([spec])}}
+    # through a summarized arm, as a run writes it
+    results = _summarized_run("eps=0.001", 0, 0.001, [0.158] * 4, [0.0] * 4, 146.6, 59.0, 1.9, 85)
     caveats = attach_mi_caveats(results, 0)
     assert caveats == [gap[0].replace("eps=0.001:", "eps=0.001 seed 0:", 1)]
     assert f"WARNING: {caveats[0]}" in results_table(results).splitlines() and results["mi_caveats"] == caveats
@@ -1237,8 +1244,8 @@ def test_mi_caveats_say_when_the_fresh_predictor_reads_less_than_the_training_on
     larger of the two means over t); seed by seed, only with training_bounds (mi_caveat_options: not for
     mi.term=posterior_kl, whose score is no bound), never for u-blind arms."""
     from mipriv.cli import compose_config
-    from mipriv.runner import (MI_OVER_BUDGET_NATS, MemberSpec, attach_mi_caveats, mi_caveat_options, mi_caveats,
-                               results_table, summarize_arm, tighter_mi_bound, under_read)
+    from mipriv.runner import (MI_OVER_BUDGET_NATS, attach_mi_caveats, mi_caveat_options, mi_caveats, results_table,
+                               tighter_mi_bound, under_read)
 
     fresh, training = [0.02, 0.04, 0.03, 0.03], [0.0, 0.10, 0.12, 0.14]  # means 0.03 / 0.09
     arm = {"eps": [0.1] * 4, "mi_mean": 0.03, "mi_per_t": fresh, "mi_per_t_training_predictor": training,
@@ -1263,12 +1270,7 @@ def test_mi_caveats_say_when_the_fresh_predictor_reads_less_than_the_training_on
                                {"seed": 4, "mi_sampled_per_t": fresh, "mi_per_t_training_predictor": training}]}
     assert [r["seed"] for r in under_read(two)] == [4]  # the arm's mean would not name the seed
     assert tighter_mi_bound(two) == pytest.approx((0.03 + 0.09) / 2)
-    spec = MemberSpec(label="eps=0.1", seed=4, lam=0.0, eps=np.full(4, 0.1, np.float32), out=None)
-    spec.result = {"lam_final": 1.6, "evaluation": {
-        "return_mean": np.float32(200.2), "return_std": np.float32(50.0), "eval_episodes": np.int32(4096),
-        "mi_per_t": np.asarray(fresh, np.float32), "predictor_best_step": np.int32(60),
-        "mi_per_t_training_predictor": np.asarray(training, np.float32)}}
-    results = {"arms": {"eps=0.1": summarize_arm([spec])}}  # as a run writes it
+    results = _summarized_run("eps=0.1", 4, 0.1, fresh, training, 200.2, 50.0, 1.6, 60)  # as a run writes it
     (caveat,) = attach_mi_caveats(results, 0, True, True)
     assert caveat.startswith("eps=0.1 seed 4: the fresh predictor under-reads the MI") and "about 0.090 or more" in caveat
     assert f"WARNING: {caveat}" in results_table(results).splitlines()
