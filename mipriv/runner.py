@@ -789,7 +789,8 @@ def mi_caveats(arms: dict, min_episodes: int, budget_enforced: bool = True, trai
     where ``training_bounds``: whether the training predictor's reading held it or not; only where
     ``budget_enforced``, i.e. lagrange.dual_lr > 0: with 0 the PID is off and lambda stays fixed),
     seeds whose fresh predictor reads less than the training predictor (:func:`under_read`; only where
-    ``training_bounds``, i.e. mi.term=likelihood, whose reading is a lower bound too), and evaluation on fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
+    ``training_bounds``, i.e. mi.term=likelihood, whose reading is a lower bound too), and evaluation on
+    fewer than ``min_episodes`` episodes (``mi.eval_min_episodes``; 0 = never).
     u-blind arms are left out: their MI is 0 by construction."""
     out = []
     sighted = {label: arm for label, arm in arms.items() if arm.get("observes_u", True)}
