@@ -311,6 +311,24 @@ def _parse_floats(text: str, what: str) -> list[float]:
     return values
 
 
+def _parse_iterations(text: str, what: str) -> list[int]:
+    from mipriv.errors import UserError
+
+    items = [v.strip() for v in text.split(",")]
+    if "" in items:
+        raise UserError(f"{what} has an empty item in {text!r}; give iterations like 350,390,430")
+    try:
+        values = [int(v) for v in items]
+    except ValueError:
+        raise UserError(f"{what} must be an iteration or a comma-separated list of them, got {text!r}") from None
+    if any(v < 0 for v in values):
+        raise UserError(f"{what} must be >= 0, got {text!r}")
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        raise UserError(f"{what} names iteration {', '.join(map(str, twice))} more than once")
+    return values
+
+
 def cmd_sweep(args) -> int:
     from mipriv.sweep import run_sweep
 
@@ -328,6 +346,8 @@ def cmd_audit(args) -> int:
 def cmd_evaluate(args) -> int:
     from mipriv.evaluate import evaluate_command
 
+    if args.at is not None:
+        args.at = _parse_iterations(args.at, "--at")
     return evaluate_command(args)
 
 
@@ -377,10 +397,12 @@ def build_parser() -> _Parser:
     ev = sub.add_parser("evaluate", help="evaluate a completed run's (or sweep's) saved policies again with the current code")
     ev.add_argument("run_dir")
     ev.add_argument("--episodes", type=int, default=None, help="evaluation episodes per policy (default: the run's eval.episodes)")
-    ev.add_argument("--at", type=int, default=None, metavar="ITERATION",
-                    help="evaluate the policy snapshot the run kept at this checkpoint instead (into --out)")
+    ev.add_argument("--at", default=None, metavar="ITERATION[,ITERATION...]",
+                    help="evaluate the policy snapshot the run kept at this checkpoint instead (into --out); "
+                         "a comma-separated list evaluates several in one program")
     ev.add_argument("--out", default=None, metavar="DIR",
-                    help="with --at: where its evaluation goes (default RUN/snapshots/at-ITERATION)")
+                    help="with --at: where its evaluation goes (default RUN/snapshots/at-ITERATION); "
+                         "with a list, the folder of their at-ITERATION directories")
     ev.set_defaults(func=cmd_evaluate)
     rp = sub.add_parser("report", help="paper results beside ours, with verdicts, into RUNS/report.md")
     rp.add_argument("--runs", default="outputs", help="folder of runs (default: outputs)")

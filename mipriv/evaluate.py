@@ -13,6 +13,9 @@ episodes where the environment code is unchanged), and rewrites ``results.json``
 ``RUN/snapshots/at-ITERATION``; RUN is untouched): for a run whose last updates spoiled the final
 policy (results.json ``"final_update"`` warns of that). Its results.json says so under
 ``"snapshot"``, beside the final policy's numbers; plots and reports skip such directories.
+``--at I,J,...`` evaluates several snapshots in one compiled, vmapped program (each with the keys
+``--at I`` alone would use), each into ``RUN/snapshots/at-I`` (with ``--out DIR``: ``DIR/at-I``),
+and ends with a table of their reward and MI.
 """
 
 from __future__ import annotations
@@ -50,17 +53,23 @@ def _run_dirs(path: Path) -> tuple[list[Path], bool]:
     return [path], False
 
 
-def reevaluate(path: Path, episodes: int | None = None, source: str | None = None) -> list[Path]:
-    """Re-evaluate every policy of the run / sweep at PATH (one compiled, vmapped program); ``source``
-    names where the policies came from in the progress line (default PATH)."""
+def reevaluate(path: Path, episodes: int | None = None) -> list[Path]:
+    """Re-evaluate every policy of the run / sweep at PATH (one compiled, vmapped program)."""
+    path = Path(path)
+    run_dirs, is_sweep = _run_dirs(path)
+    return reevaluate_runs(run_dirs, episodes, source=str(path), sweep=path if is_sweep else None)
+
+
+def reevaluate_runs(run_dirs: list[Path], episodes: int | None, source: str, sweep: Path | None = None) -> list[Path]:
+    """Re-evaluate every policy of ``run_dirs`` (completed runs of one config) in one compiled, vmapped
+    program, each with the evaluation key of its seed; ``source`` names them in the progress line.
+    With ``sweep`` (their sweep directory) their warnings go to stderr and its summary is rebuilt."""
     from mipriv.audit import load_params_group, load_policies
     from mipriv.config import typed_config, validate
     from mipriv.experiments import load_experiment
     from mipriv.runner import (RESULTS, MemberSpec, _take, attach_final_update, attach_mi_caveats, evaluate_members, mi_caveat_options,
                                run_state, save_member_arrays, summarize_arm, write_json_atomic)
 
-    path = Path(path)
-    run_dirs, is_sweep = _run_dirs(path)
     for d in run_dirs:
         if run_state(d) != "completed":
             raise UserError(f"{d} is not completed (status {run_state(d)}); finish or resume it first")
@@ -91,7 +100,7 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
     stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *inputs)
     keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), 2**31 - 1) for _, _, seed, _ in entries])
     print(f"[{cfg.name}] evaluating {len(entries)} saved polic{'y' if len(entries) == 1 else 'ies'} "
-          f"({n} episodes each) from {source or path}", file=sys.stderr)
+          f"({n} episodes each) from {source}", file=sys.stderr)
     t0 = time.time()
     evaluation = jax.device_get(jax.jit(evaluate_members(lambda p, k: algo.evaluate(p, k, n, keep), getattr(algo, "eval_chunk", 0)))(stacked, keys))
     print(f"[{cfg.name}] evaluated in {time.time() - t0:.1f}s", file=sys.stderr)
@@ -132,13 +141,13 @@ def reevaluate(path: Path, episodes: int | None = None, source: str | None = Non
         # single run's come under the table evaluate_command prints, a sweep's (no table) on stderr
         warnings = attach_final_update(results, d / "metrics.csv", cfg.ppo.final_kl_warn)
         warnings += attach_mi_caveats(results, *mi_caveat_options(cfg))
-        for text in warnings if is_sweep else []:
+        for text in warnings if sweep else []:
             warn(f"{d.name}: {text}")
         save_member_arrays(d, specs, arrays)
         write_json_atomic(d / RESULTS, results)
         written.append(d)
-    if is_sweep:
-        _rebuild_sweep_summary(path, run_dirs, cfg.name, getattr(algo, "MI_QUANTITY", "mean I(a_t;u_t)"))
+    if sweep:
+        _rebuild_sweep_summary(sweep, run_dirs, cfg.name, getattr(algo, "MI_QUANTITY", "mean I(a_t;u_t)"))
     return written
 
 
@@ -224,8 +233,10 @@ def _snapshot_run_dir(run_dir: Path, iteration: int, out: Path) -> dict:
     return block
 
 
-def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, episodes: int | None = None) -> Path:
-    """Evaluate the policy snapshot RUN kept at ``iteration`` into ``out`` (see the module docstring)."""
+def evaluate_snapshots(run_dir: Path, iterations: list[int], out: Path | None = None,
+                       episodes: int | None = None) -> list[Path]:
+    """Evaluate the policy snapshots RUN kept at ``iterations`` in one program, each into a directory
+    of its own (see the module docstring); returns them in the order of ``iterations``."""
     from mipriv.runner import RESULTS, SNAPSHOTS, run_state, snapshot_iterations, write_json_atomic
     from mipriv.sweep import SWEEP_MARKER
 
@@ -240,37 +251,54 @@ def evaluate_snapshot(run_dir: Path, iteration: int, out: Path | None = None, ep
     if source.get("snapshot"):
         raise UserError(f"{run_dir} is itself a snapshot's evaluation; name the run it came from")
     have = snapshot_iterations(run_dir)
-    if iteration not in have:
+    missing = [i for i in iterations if i not in have]
+    if missing:
         kept = ", ".join(map(str, have)) if have else (
             "none (they are written at each checkpoint by runs with snapshot_policies=true)")
-        raise UserError(f"{run_dir} has no policy snapshot at iteration {iteration}; it has: {kept}")
-    out = (Path(out) if out is not None else run_dir / SNAPSHOTS / f"at-{iteration}").resolve()
-    _check_snapshot_out(out, run_dir)
+        at = f"iteration{'s' * (len(missing) > 1)} {', '.join(map(str, missing))}"
+        raise UserError(f"{run_dir} has no policy snapshot at {at}; it has: {kept}")
+    if out is None:
+        outs = [run_dir / SNAPSHOTS / f"at-{i}" for i in iterations]
+    elif len(iterations) == 1:
+        outs = [Path(out)]
+    else:  # several: --out is the folder of their at-ITERATION directories
+        outs = [Path(out) / f"at-{i}" for i in iterations]
+    outs = [o.resolve() for o in outs]
+    for o in outs:
+        _check_snapshot_out(o, run_dir)
     # the final policy's numbers it is compared with came from this many episodes (by default the same)
     final_episodes = source.get("reevaluation", {}).get("episodes") or OmegaConf.load(run_dir / "config.yaml").eval.episodes
     episodes = episodes or final_episodes
     if int(episodes) != int(final_episodes):
         warn(f"the snapshot is evaluated on {episodes} episodes, the final policy's numbers came from {final_episodes}")
-    # built beside its place and moved there whole: an interrupted evaluation leaves no half-made run
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    # each built beside its place and moved there whole: an interrupted evaluation leaves no half-made run
+    tmps = []
     try:
-        block = _snapshot_run_dir(run_dir, iteration, tmp)
-        reevaluate(tmp, episodes, source=f"{run_dir}'s snapshot at iteration {iteration}")
-        results = json.loads((tmp / RESULTS).read_text())
-        # what reevaluate kept as "previous" is the source run's numbers for its final policy
-        done = results.pop("reevaluation")
-        block["final_policy"], block["episodes"] = done["previous"], done["episodes"]
-        block["final_episodes"] = int(final_episodes)
-        results["snapshot"] = block
-        write_json_atomic(tmp / RESULTS, results)
+        blocks = []
+        for i, o in zip(iterations, outs):
+            o.parent.mkdir(parents=True, exist_ok=True)
+            tmps.append(Path(tempfile.mkdtemp(dir=o.parent, prefix=f".{o.name}.")))
+            blocks.append(_snapshot_run_dir(run_dir, i, tmps[-1]))
+        which = (f"snapshot at iteration {iterations[0]}" if len(iterations) == 1
+                 else f"snapshots at iterations {', '.join(map(str, iterations))}")
+        reevaluate_runs(tmps, episodes, source=f"{run_dir}'s {which}")
+        for tmp, block in zip(tmps, blocks):
+            results = json.loads((tmp / RESULTS).read_text())
+            # what reevaluate kept as "previous" is the source run's numbers for its final policy
+            done = results.pop("reevaluation")
+            block["final_policy"], block["episodes"] = done["previous"], done["episodes"]
+            block["final_episodes"] = int(final_episodes)
+            results["snapshot"] = block
+            write_json_atomic(tmp / RESULTS, results)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        for tmp in tmps:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if out.exists():
-        shutil.rmtree(out)  # an earlier evaluation of this run's snapshot (_check_snapshot_out)
-    os.replace(tmp, out)
-    return out
+    for tmp, o in zip(tmps, outs):
+        if o.exists():
+            shutil.rmtree(o)  # an earlier evaluation of this run's snapshot (_check_snapshot_out)
+        os.replace(tmp, o)
+    return outs
 
 
 def _check_snapshot_out(out: Path, run_dir: Path) -> None:
@@ -292,6 +320,8 @@ def _check_snapshot_out(out: Path, run_dir: Path) -> None:
             raise UserError(f"--out {out} is not empty and is not an earlier evaluation of {run_dir}'s snapshots; "
                             "give a new or empty directory")
     parent = out.parent
+    if parent.exists() and not parent.is_dir():
+        raise UserError(f"--out {out}: {parent} is a file; give a new or empty directory")
     if (parent / SWEEP_MARKER).is_file():
         raise UserError(f"--out {out} is inside the sweep directory {parent}, where it would count as a member")
     if (parent / RESULTS).is_file() or (parent / "config.yaml").is_file():
@@ -313,16 +343,40 @@ def snapshot_comparison(results: dict) -> str:
     return "\n".join(lines)
 
 
+def snapshots_table(snapshots: list[dict]) -> str:
+    """Reward and MI of each evaluated snapshot (results.json of each) per arm, their mean and spread
+    over the snapshots, then the final policy's: how noisy the last checkpoints are."""
+    def cells(arm):
+        return ["-" if arm.get(k) is None else f"{arm[k]:.{d}f}" for k, d in (("reward_mean", 2), ("mi_mean", 4))]
+
+    rows = [["iteration", "arm", "reward", "MI"]]
+    rows += [[str(r["snapshot"]["iteration"]), label, *cells(arm)] for r in snapshots for label, arm in r["arms"].items()]
+    for label in dict.fromkeys(label for r in snapshots for label in r["arms"]):
+        values = np.array([[r["arms"][label].get(k, np.nan) for k in ("reward_mean", "mi_mean")]
+                           for r in snapshots if label in r["arms"]], dtype=float)
+        if len(values) > 1:
+            m, sd = np.nanmean(values, 0), np.nanstd(values, 0)
+            rows.append([f"mean of {len(values)}", label, f"{m[0]:.2f} ± {sd[0]:.2f}", f"{m[1]:.4f} ± {sd[1]:.4f}"])
+    last = snapshots[-1]["snapshot"]
+    rows += [[f"{last['final_iteration']} (final)", label, *cells(arm)] for label, arm in last.get("final_policy", {}).items()]
+    widths = [max(len(r[c]) for r in rows) for c in range(4)]
+    return "\n".join(" | ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows)
+
+
 def evaluate_command(args) -> int:
     from mipriv.runner import results_table
     from mipriv.sweep import SWEEP_MARKER
 
-    if args.at is not None:
-        out = evaluate_snapshot(Path(args.run_dir), int(args.at), args.out, args.episodes)
-        results = json.loads((out / "results.json").read_text())
-        print(results_table(results))
-        print(snapshot_comparison(results))
-        print(f"[evaluate] wrote the snapshot's evaluation to {out} ({args.run_dir} untouched)", file=sys.stderr)
+    if args.at is not None:  # a list of iterations (cli._parse_iterations)
+        outs = evaluate_snapshots(Path(args.run_dir), args.at, args.out, args.episodes)
+        snapshots = [json.loads((out / "results.json").read_text()) for out in outs]
+        for results in snapshots:
+            print(results_table(results))
+            print(snapshot_comparison(results))
+        if len(snapshots) > 1:
+            print(snapshots_table(snapshots))
+        for out in outs:
+            print(f"[evaluate] wrote the snapshot's evaluation to {out} ({args.run_dir} untouched)", file=sys.stderr)
         return 0
     if args.out is not None:
         raise UserError("--out goes with --at ITERATION (plain `mipriv evaluate` rewrites the run in place)")

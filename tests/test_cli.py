@@ -536,13 +536,29 @@ def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the
     assert (run / "results.json").read_text() == before
     assert run in completed_runs(root) and not any("snapshots" in str(r) for r in completed_runs(root))
 
+    # a list: all in one program, each with the numbers it gets alone; with --out DIR, at DIR/at-I
+    both = mipriv("evaluate", str(run), "--at", "100,200", "--out", str(tmp_path / "both"))
+    assert both.returncode == 0, both.stderr
+    assert "evaluating 2 saved policies" in both.stderr and "at iterations 100, 200" in both.stderr, both.stderr
+    assert both.stderr.count("wrote the snapshot's evaluation to") == 2
+    for i, alone in [(100, out), (200, tmp_path / "at200")]:
+        listed = json.loads((tmp_path / "both" / f"at-{i}" / "results.json").read_text())
+        single = json.loads((alone / "results.json").read_text())
+        assert listed["snapshot"]["iteration"] == i and list(listed["arms"]) == list(single["arms"])
+        a, b = listed["arms"]["eps=0.05"], single["arms"]["eps=0.05"]
+        for x, y in [(a, b), (a["sampled"], b["sampled"])]:  # the same episodes, up to the batch's float rounding
+            for key in ("reward_mean", "mi_mean", "mi_per_t", "lam_final"):
+                np.testing.assert_allclose(x.get(key, 0.0), y.get(key, 0.0), rtol=1e-4, atol=1e-6, err_msg=key)
+    table = both.stdout.rsplit("\niteration ", 1)[1].splitlines()  # the table of the snapshots, last
+    assert [ln.split(" | ")[0].strip() for ln in table[1:]] == ["100", "200", "mean of 2", "200 (final)"], both.stdout
+    rewards = [json.loads((tmp_path / "both" / f"at-{i}" / "results.json").read_text())["arms"]["eps=0.05"]["reward_mean"]
+               for i in (100, 200)]
+    assert table[3].split(" | ")[2].strip() == f"{np.mean(rewards):.2f} ± {np.std(rewards):.2f}", table
+
     # bad input: exit 2 with one error line (in-process: the same main() the subprocesses run; the
     # messages come before anything is compiled)
     def refused(*args, message):
-        capsys.readouterr()
-        code, err = main(["evaluate", *map(str, args)]), capsys.readouterr().err
-        lines = [ln for ln in err.splitlines() if ln.startswith("mipriv: error:")]
-        assert code == 2 and len(lines) == 1 and message in lines[0] and "Traceback" not in err, err
+        _refused(capsys, *args, message=message)
 
     refused(run, "--at", "150", message="it has: 100, 200")
     refused(run, "--out", "x", message="--out goes with --at")
@@ -577,6 +593,40 @@ def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the
     other = mipriv("evaluate", os.path.relpath(run, root), "--at", "100", cwd=root)
     assert other.returncode == 0, other.stderr
     assert not [p for p in (run / "snapshots").iterdir() if p.name.startswith(".")]  # no temp dir left
+
+
+def _refused(capsys, *args, message):
+    """``mipriv evaluate ARGS`` exits 2 with one error line holding ``message``."""
+    capsys.readouterr()
+    code, err = main(["evaluate", *map(str, args)]), capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("mipriv: error:")]
+    assert code == 2 and len(lines) == 1 and message in lines[0] and "Traceback" not in err, err
+
+
+def test_evaluate_at_a_list_refuses_bad_input_before_making_anything(tmp_path, capsys):
+    """`mipriv evaluate RUN --at I,J`: bad syntax, an iteration the run has no snapshot of, an unreadable
+    snapshot or a bad --out DIR is one error line, and leaves no directory behind."""
+    from mipriv.runner import snapshot_path
+
+    run = tmp_path / "run"
+    (run / "snapshots").mkdir(parents=True)
+    (run / "metrics.csv").write_text("arm,seed,iteration\nc,0,0\nc,0,1\nc,0,2\nc,0,3\n")
+    (run / "status.json").write_text(json.dumps({"state": "completed", "iteration": 4}))
+    (run / "results.json").write_text(json.dumps({"experiment": "pusher", "training": {"iterations": 4},
+                                                  "arms": {"c": {"per_seed": [{"seed": 0, "lam_final": 9.0}]}}}))
+    (run / "config.yaml").write_text("eval:\n  episodes: 8\n")
+    np.savez(snapshot_path(run, 2), **{"c::0::policy/w": np.ones(2), "c::0::lam": np.asarray(0.5)})
+    snapshot_path(run, 4).write_bytes(b"junk")
+    for at, message in [("2,,4", "--at has an empty item in '2,,4'"), ("2,x", "comma-separated list"),
+                        ("2,2", "names iteration 2 more than once"), ("-1,2", "--at must be >= 0")]:
+        _refused(capsys, run, f"--at={at}", message=message)
+    _refused(capsys, run, "--at", "2,3,5", message="no policy snapshot at iterations 3, 5; it has: 2, 4")
+    _refused(capsys, run, "--at", "2,4", message="params-000000004.npz cannot be read")
+    (tmp_path / "file").write_text("")
+    for where, message in [(run, "inside the run"), (tmp_path / "file", "is a file")]:
+        _refused(capsys, run, "--at", "2,4", "--out", where, message=message)
+    assert sorted(p.name for p in (run / "snapshots").iterdir()) == ["params-000000002.npz", "params-000000004.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "run"]
 
 
 def test_mcap_logger_needs_no_compression_library(tmp_path, monkeypatch):
