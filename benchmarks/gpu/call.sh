@@ -103,8 +103,8 @@
 # A sweep stopped by its time limit checkpoints and is marked partial; the same command resumes it.
 # AT='100 200' (pusher / ant jobs): after training, each member's policy snapshot at those iterations (kept at every
 # checkpoint, i.e. at multiples of checkpoint_every rounded up to train.log_every's: set it so that they exist) is
-# evaluated by `mipriv evaluate MEMBER --at ITER` (AT_EPISODES, default the run's eval.episodes;
-# TL_AT s each, default 90; none that could not end before AT_UNTIL s of the call, default 550), its results.json
+# evaluated by one `mipriv evaluate MEMBER --at I,J,...` (AT_EPISODES, default the run's eval.episodes;
+# TL_AT s, default 60 + 30 per snapshot; none that could not end before AT_UNTIL s of the call, default 550), each results.json
 # kept as MEMBER/at-ITER.json (packed without SNAP=1). E.g. where the
 # warm-started ant's training return peaked (iterations 58-131, session 54): EXTRA='... checkpoint_every=20' AT='60 100 160'.
 # EVAL_AT='60 100' makes the evaluate job evaluate the snapshots of each EVAL_DIRS member (a run, or a sweep's
@@ -191,27 +191,26 @@ VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:
 VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
 set -f  # no globbing of the overrides below (EXTRA='mi.k=[1]' stays as written)
-eval_snapshots() {  # MEMBER "I J ..." PREFIX: `mipriv evaluate MEMBER --at I` for each I (one process each, TL_AT s,
-  # AT_EPISODES episodes or the run's; into MEMBER/snapshots/at-I/), whose results.json is kept as PREFIX-I.json (with
-  # PREFIX-I.log); an evaluation that could not end before AT_UNTIL s of the call (default 550) is skipped, so that the
-  # call still packs its outputs within the 600 s limit. Returns 1 if any evaluation failed or was skipped.
-  local member=$1 it rc failed=0 tl_at=${TL_AT:-90}
-  for it in $2; do
-    if [ $((SECONDS + tl_at)) -gt "${AT_UNTIL:-550}" ]; then
-      echo "=== $(basename "$member") at $it skipped: ${SECONDS} s of the call gone, TL_AT=$tl_at, AT_UNTIL=${AT_UNTIL:-550}"
-      failed=1; continue
-    fi
-    rm -rf "$member/snapshots/at-$it"  # (an earlier evaluation's folder: never taken for this one's)
-    timeout "$tl_at" python3 -m mipriv.cli evaluate "$member" --at "$it" \
-      ${AT_EPISODES:+--episodes $AT_EPISODES} > "$3-$it.log" 2>&1
-    rc=$?
-    echo "=== $(basename "$member") at $it rc=$rc"
-    if [ $rc = 0 ] && cp "$member/snapshots/at-$it/results.json" "$3-$it.json"; then
-      python3 -c "import json,sys; a=next(iter(json.load(open(sys.argv[1]))['arms'].values())); print(f\"   reward {a['reward_mean']:.2f}  full MI {a['mi_mean']:.4f}\")" "$3-$it.json"
-    else
-      failed=1; tail -2 "$3-$it.log"
-    fi
+eval_snapshots() {  # MEMBER "I J ..." PREFIX: `mipriv evaluate MEMBER --at I,J,...` (all in one process and one
+  # program, TL_AT s, default 60 + 30 per snapshot; AT_EPISODES episodes or the run's; into MEMBER/snapshots/at-I/),
+  # each results.json kept as PREFIX-I.json, the log as PREFIX.log; skipped if it could not end before AT_UNTIL s of
+  # the call (default 550), so that the call still packs its outputs within the 600 s limit. Returns 1 if it failed
+  # or was skipped. (Session 56, H200: four snapshots of a 4,096-episode ant member in 39-89 s, 84 s a process.)
+  local member=$1 its=(${2//,/ }) it rc failed=0
+  local tl_at=${TL_AT:-$((60 + 30 * ${#its[@]}))} list
+  list=$(IFS=,; echo "${its[*]}")
+  if [ $((SECONDS + tl_at)) -gt "${AT_UNTIL:-550}" ]; then
+    echo "=== $(basename "$member") at $list skipped: ${SECONDS} s of the call gone, TL_AT=$tl_at, AT_UNTIL=${AT_UNTIL:-550}"
+    return 1
+  fi
+  for it in "${its[@]}"; do rm -rf "$member/snapshots/at-$it"; done  # (an earlier evaluation's: never taken for this one's)
+  timeout "$tl_at" python3 -m mipriv.cli evaluate "$member" --at "$list" ${AT_EPISODES:+--episodes $AT_EPISODES} > "$3.log" 2>&1
+  rc=$?
+  echo "=== $(basename "$member") at $list rc=$rc"
+  for it in "${its[@]}"; do
+    if [ $rc = 0 ] && cp "$member/snapshots/at-$it/results.json" "$3-$it.json"; then :; else failed=1; fi
   done
+  if [ $rc = 0 ]; then sed -n '/^iteration /,$p' "$3.log" | grep -v '^\[evaluate\]'; else tail -2 "$3.log"; fi
   return $failed
 }
 run_job() {  # JOB, or JOB-LABEL (check_job): runs/JOB-LABEL with $EXTRA_LABEL's overrides after $EXTRA's
