@@ -101,7 +101,7 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     import os
 
     from mipriv.plots import experiment_figures, figure_runs, plot_command, run_observes_u
-    from mipriv.plots.robotics import blind_reference, iterations_text
+    from mipriv.plots.robotics import blind_reference, iterations_text, members_iterations
     from mipriv.experiments import load_experiment
 
     sweep = tmp_path / "runs" / "pusher"
@@ -126,6 +126,13 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     assert ref == {"reward": pytest.approx(-27.0), "mi": pytest.approx(0.01), "policies": 2, "iterations": [300, 600]}
     assert iterations_text(ref["iterations"]) == ", 300-600 iterations" and iterations_text([]) == ""
     assert blind_reference([]) is None
+    # a blind run trained on from another (train.init_from) counts the iterations it started with
+    res = json.loads((blind_dirs[0] / "results.json").read_text())
+    res["training"]["init_from"] = {"run": "elsewhere", "member": "eps=inf seed 0", "iteration": 430}
+    (blind_dirs[0] / "results.json").write_text(json.dumps(res))
+    os.utime(blind_dirs[0] / "results.json", (2e9, 2e9))
+    assert blind_reference(blind_dirs)["iterations"] == [600, 730]
+    assert members_iterations([(math.inf, "eps=inf", {}, d) for d in [*blind_dirs, tmp_path / "gone"]]) == [600, 730]
 
     seen = {}
     module = load_experiment("pusher")

@@ -106,7 +106,7 @@ def blind_reference(references) -> dict | None:
     arms = [arm for res in results for arm in res["arms"].values()]
     if not arms:
         return None
-    iterations = sorted({int(res["training"]["iterations"]) for res in results if res.get("training")})
+    iterations = sorted({trained_iterations(res["training"]) for res in results if res.get("training")})
     return {"reward": float(np.mean([a["reward_mean"] for a in arms])), "mi": float(np.mean([a["mi_mean"] for a in arms])),
             "policies": len(arms), "iterations": iterations}
 
@@ -141,6 +141,25 @@ def tighter_bounds(by_eps: dict, order: list) -> list[float] | None:
     return bounds if under else None
 
 
+def trained_iterations(training: dict) -> int:
+    """The PPO iterations a policy has had in all: results.json ``training``'s own, plus those of the
+    run it started from (``train.init_from``: ``training["init_from"]["iteration"]``)."""
+    return int(training["iterations"]) + int((training.get("init_from") or {}).get("iteration") or 0)
+
+
+def members_iterations(members) -> list[int]:
+    """:func:`trained_iterations` of each member directory of ``members`` (sweep_members' tuples) that says."""
+    found = set()
+    for *_, mdir in members:
+        try:
+            training = json.loads((Path(mdir) / "results.json").read_text()).get("training")
+        except (OSError, ValueError):
+            continue
+        if training and training.get("iterations") is not None:
+            found.add(trained_iterations(training))
+    return sorted(found)
+
+
 def iterations_text(iterations: list) -> str:
     """", 305 iterations" / ", 300-600 iterations" for a legend; "" when unknown."""
     if not iterations:
@@ -172,7 +191,8 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
     axes[0].set_ylabel("full-trajectory MI (nats)\nmean_t I(a_1:t; u_t)")
     axes[1].errorbar(x, [stat(e, "reward_mean", np.mean) for e in order],
                      yerr=[stat(e, "reward_mean", np.std) for e in order], marker="o", capsize=3, color="tab:orange",
-                     label="reward" + (" (mean, std over seeds)" if max((len(v) for v in by_eps.values()), default=0) > 1 else ""))
+                     label="reward" + (" (mean, std over seeds)" if max((len(v) for v in by_eps.values()), default=0) > 1 else "")
+                     + iterations_text(members_iterations(members)))
     axes[1].set_ylabel("episode reward")
     if experiment == "ant":
         for ref in private_reward_lines(by_eps, order):
@@ -186,7 +206,8 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
     blind = blind_reference(references)
     if blind is not None:
         n = f" (mean of {blind['policies']})" if blind["policies"] > 1 else ""
-        trained = iterations_text(blind["iterations"])  # compare at like lengths: a blind run trained longer earns more
+        # compare at like lengths (a warm start's iterations count): a blind run trained longer earns more
+        trained = iterations_text(blind["iterations"])
         axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
                         label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
