@@ -1439,3 +1439,26 @@ def test_mi_standardize_reaches_the_mi_terms_unrolls_and_the_prefix_predictors_l
     m = jax.device_get(metrics)
     assert all(np.all(np.isfinite(np.asarray(v))) for v in m.values())
     assert np.all(np.asarray(m["loss_predictor"])[1:] > 0.3) and float(state.action_norm["count"]) == 2.0
+
+
+def test_mi_scale_grad_false_moves_the_policy_mean_alone():
+    """mi.scale_grad=false: the MI term (mi_loss, k-step unrolls through the toy's dynamics) keeps its value,
+    and its gradient on the policy's last layer is the same on the mean's outputs (the pathwise gradient
+    through later states' scales is kept) and 0 on the scale's; true (Algorithm 3) moves both."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+
+    out = {}
+    for flag in (True, False):
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.scale_grad": flag}))
+        state = jax.jit(algo.init)(toy_member(lam0=1.0))
+        psi = with_random_predictor_head(state.predictor_params, jax.random.PRNGKey(4))
+        loss = lambda net: algo.mi_loss(net, state.policy_params["norm"], psi, state.env_state, jax.random.PRNGKey(1))
+        out[flag] = jax.jit(jax.value_and_grad(loss))(state.policy_params["net"])
+    (v_t, g_t), (v_f, g_f) = out[True], out[False]
+    np.testing.assert_allclose(float(v_f), float(v_t), rtol=1e-6)
+    last = max(g_t["params"], key=lambda name: int(name.split("_")[1]))  # the Dense of [loc, raw scale]
+    kt, kf = (np.asarray(g["params"][last]["kernel"]) for g in (g_t, g_f))
+    a = kt.shape[-1] // 2
+    assert np.abs(kt[:, a:]).max() > 1e-3 * np.abs(kt[:, :a]).max() > 0
+    assert np.all(kf[:, a:] == 0)
+    np.testing.assert_allclose(kf[:, :a], kt[:, :a], rtol=1e-5, atol=1e-9)

@@ -284,6 +284,7 @@ class MIPPO:
         self.standardize = bool(m.standardize) and self.mi_on  # the training predictor reads standardised actions
         self.standardize_momentum = float(m.standardize_momentum)
         self.pre_tanh = bool(m.pre_tanh) and self.mi_on  # the training predictor reads atanh(a)
+        self.scale_grad = bool(m.scale_grad)  # the MI term's gradient reaches the policy's scale (Algorithm 3)
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.mi_hold_pid = bool(m.hold_pid)
@@ -328,9 +329,18 @@ class MIPPO:
         return jnp.sum(-0.5 * ((raw - loc) / scale) ** 2 - jnp.log(scale) - 0.5 * LOG_2PI, -1)
 
     def policy_action(self, net, norm):
-        """The reparameterised policy a = tanh(loc + scale * zeta) as a function of (obs, zeta)."""
+        """The reparameterised policy a = tanh(loc + scale * zeta) as a function of (obs, zeta). With
+        ``mi.scale_grad=false`` its scale is that of the stop-gradiented parameters (still a function of obs,
+        so the pathwise gradient through the dynamics is kept): the MI term's gradient then moves the
+        parameters through the Gaussian's mean alone (the same actions and values; PPO's loss sets the scale)."""
         norm = jax.lax.stop_gradient(norm)
-        return lambda obs, zeta: jnp.tanh(sum_loc_scale(self.dist(net, norm, obs), zeta))
+
+        def act(obs, zeta):
+            loc, scale = self.dist(net, norm, obs)
+            if not self.scale_grad:
+                scale = self.dist(jax.lax.stop_gradient(net), norm, obs)[1]
+            return jnp.tanh(sum_loc_scale((loc, scale), zeta))
+        return act
 
     def training_warning(self) -> str | None:
         """A line the runner prints before training (:func:`cpu_stall_warning`), or None."""
