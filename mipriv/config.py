@@ -372,9 +372,12 @@ class ReparamMIConfig:
     # training predictor read the leak (0.57-0.69 nats, lambda 34-59) while the policy, at tanh slope
     # 0.008-0.024, could not move it (RESULTS.md, session 53). Not the paper's
     pre_tanh: bool = False
-    # false: the MI term's gradient moves the policy's Gaussian mean only (its scale stop-gradiented in the
-    # reparameterised actions of the unrolls), so that the constraint is met by actions that do not depend
-    # on u rather than by noisier ones; PPO's loss alone sets the scale. On the ant 25 of 26 runs at lambda
+    # false: the MI term's gradient is taken through the policy's Gaussian mean only (in the unrolls'
+    # reparameterised actions the scale is that of the stop-gradiented parameters, held constant in phi), so
+    # that the constraint is met by actions that do not depend on u rather than by noisier ones. The scale's
+    # own output weights then get PPO's gradient alone; the hidden layers that the mean and the scale share
+    # still move it. mi_grad_norm (and mi_grad_norm_k*, the held gradient) measure this restricted
+    # gradient, so they do not compare across the two settings. On the ant 25 of 26 runs at lambda
     # >= 5 ended with the policy's entropy at -2.0 to -5.0 (lambda < 2, blind included: -5.7 to -7.2), and
     # reward falls as entropy rises (correlation -0.79 over 37 runs). On the toy, false kept the entropy
     # lower but left more MI (RESULTS.md, session 56). Not the paper's (true = Algorithm 3)

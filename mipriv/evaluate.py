@@ -95,8 +95,8 @@ def reevaluate_runs(run_dirs: list[Path], episodes: int | None, source: str, swe
     if all(q is not None for q in predictors):  # then also the training predictor's reading (one program: all or none)
         inputs = [{**p, "predictor": q} for p, q in zip(params, predictors)]
     elif any(q is not None for q in predictors):
-        warn("some of these runs saved no training predictor (params.npz from before session 35): "
-             "none gets the training predictor's reading this time")
+        warn("some of these policies come without a training predictor (a params.npz or snapshot from before "
+             "session 35): none gets the training predictor's reading this time")
     stacked = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *inputs)
     keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(seed), 2**31 - 1) for _, _, seed, _ in entries])
     print(f"[{cfg.name}] evaluating {len(entries)} saved polic{'y' if len(entries) == 1 else 'ies'} "
@@ -270,8 +270,11 @@ def evaluate_snapshots(run_dir: Path, iterations: list[int], out: Path | None = 
     final_episodes = source.get("reevaluation", {}).get("episodes") or OmegaConf.load(run_dir / "config.yaml").eval.episodes
     episodes = episodes or final_episodes
     if int(episodes) != int(final_episodes):
-        warn(f"the snapshot is evaluated on {episodes} episodes, the final policy's numbers came from {final_episodes}")
-    # each built beside its place and moved there whole: an interrupted evaluation leaves no half-made run
+        what = "the snapshot is" if len(iterations) == 1 else "the snapshots are"
+        warn(f"{what} evaluated on {episodes} episodes, the final policy's numbers came from {final_episodes}")
+    # each built beside its place and moved there whole: an interrupted evaluation leaves no half-made run,
+    # nor a folder it made for them (a new --out DIR)
+    made = list(dict.fromkeys(d for o in outs for d in (o.parent, *o.parent.parents) if not d.exists()))
     tmps = []
     try:
         blocks = []
@@ -293,6 +296,11 @@ def evaluate_snapshots(run_dir: Path, iterations: list[int], out: Path | None = 
     except BaseException:
         for tmp in tmps:
             shutil.rmtree(tmp, ignore_errors=True)
+        for d in made:  # deepest first
+            try:
+                d.rmdir()
+            except OSError:
+                pass
         raise
     for tmp, o in zip(tmps, outs):
         if o.exists():
@@ -344,8 +352,9 @@ def snapshot_comparison(results: dict) -> str:
 
 
 def snapshots_table(snapshots: list[dict]) -> str:
-    """Reward and MI of each evaluated snapshot (results.json of each) per arm, their mean and spread
-    over the snapshots, then the final policy's: how noisy the last checkpoints are."""
+    """Reward and MI of each evaluated snapshot (results.json of each) per arm, their mean ± sample
+    standard deviation over the snapshots (two or more), then the final policy's: how noisy the last
+    checkpoints are."""
     def cells(arm):
         return ["-" if arm.get(k) is None else f"{arm[k]:.{d}f}" for k, d in (("reward_mean", 2), ("mi_mean", 4))]
 
@@ -355,7 +364,7 @@ def snapshots_table(snapshots: list[dict]) -> str:
         values = np.array([[r["arms"][label].get(k, np.nan) for k in ("reward_mean", "mi_mean")]
                            for r in snapshots if label in r["arms"]], dtype=float)
         if len(values) > 1:
-            m, sd = np.nanmean(values, 0), np.nanstd(values, 0)
+            m, sd = np.nanmean(values, 0), np.nanstd(values, 0, ddof=1)  # sd: the sample standard deviation
             rows.append([f"mean of {len(values)}", label, f"{m[0]:.2f} ± {sd[0]:.2f}", f"{m[1]:.4f} ± {sd[1]:.4f}"])
     last = snapshots[-1]["snapshot"]
     rows += [[f"{last['final_iteration']} (final)", label, *cells(arm)] for label, arm in last.get("final_policy", {}).items()]
@@ -373,8 +382,7 @@ def evaluate_command(args) -> int:
         for results in snapshots:
             print(results_table(results))
             print(snapshot_comparison(results))
-        if len(snapshots) > 1:
-            print(snapshots_table(snapshots))
+        print(snapshots_table(snapshots))
         for out in outs:
             print(f"[evaluate] wrote the snapshot's evaluation to {out} ({args.run_dir} untouched)", file=sys.stderr)
         return 0

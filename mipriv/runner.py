@@ -349,8 +349,10 @@ def warm_start(state, cfg, algo):
     """``train.init_from=RUN``: ``state`` (the members' stacked initial state) with the fields that
     ``algo.warm_start_fields`` names (MI-PPO's policy and value networks) taken from the first member
     of RUN's checkpoint, through ``algo.warm_start`` (which adapts a u-blind source), for every member.
-    Returns (state, {"run", "member", "iteration", "observes_u"}) for results.json; UserError (one
-    line) for a source that is not a checkpointed run of the same experiment and network sizes."""
+    Returns (state, {"run", "member", "iteration", "observes_u", "trained_iterations"}) for results.json
+    ("trained_iterations": the source's checkpoint iteration plus those of the run it started from, if
+    any, so that a chain of warm starts counts all); UserError (one line) for a source that is not a
+    checkpointed run of the same experiment and network sizes."""
     src, src_cfg = init_source(cfg, algo)
     first = lambda tree: jax.tree.map(lambda x: x[0], tree)
     parts, iteration = {}, None
@@ -360,7 +362,13 @@ def warm_start(state, cfg, algo):
     started = algo.warm_start(parts, observes_u)
     n = np.asarray(state.iteration).shape[0]
     stacked = {f: jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n, *np.shape(x))), v) for f, v in started.items()}
-    info = {"run": str(src), "member": checkpoint_members(src)[0], "iteration": iteration, "observes_u": observes_u}
+    try:  # the source's own start (its init_from.json), if it had one
+        before = json.loads((src / INIT_FROM).read_text())
+    except (OSError, ValueError):
+        before = {}
+    earlier = int(before.get("trained_iterations", before.get("iteration")) or 0)
+    info = {"run": str(src), "member": checkpoint_members(src)[0], "iteration": iteration, "observes_u": observes_u,
+            "trained_iterations": int(iteration) + earlier}
     return state.replace(**stacked), info
 
 

@@ -548,12 +548,14 @@ def test_evaluate_at_a_snapshot_evaluates_that_checkpoints_policy_apart_from_the
         a, b = listed["arms"]["eps=0.05"], single["arms"]["eps=0.05"]
         for x, y in [(a, b), (a["sampled"], b["sampled"])]:  # the same episodes, up to the batch's float rounding
             for key in ("reward_mean", "mi_mean", "mi_per_t", "lam_final"):
+                assert (key in x) == (key in y), key
                 np.testing.assert_allclose(x.get(key, 0.0), y.get(key, 0.0), rtol=1e-4, atol=1e-6, err_msg=key)
+        assert {"reward_mean", "mi_mean", "mi_per_t"} <= set(a) & set(a["sampled"])
     table = both.stdout.rsplit("\niteration ", 1)[1].splitlines()  # the table of the snapshots, last
     assert [ln.split(" | ")[0].strip() for ln in table[1:]] == ["100", "200", "mean of 2", "200 (final)"], both.stdout
     rewards = [json.loads((tmp_path / "both" / f"at-{i}" / "results.json").read_text())["arms"]["eps=0.05"]["reward_mean"]
                for i in (100, 200)]
-    assert table[3].split(" | ")[2].strip() == f"{np.mean(rewards):.2f} ± {np.std(rewards):.2f}", table
+    assert table[3].split(" | ")[2].strip() == f"{np.mean(rewards):.2f} ± {np.std(rewards, ddof=1):.2f}", table
 
     # bad input: exit 2 with one error line (in-process: the same main() the subprocesses run; the
     # messages come before anything is compiled)
@@ -622,6 +624,7 @@ def test_evaluate_at_a_list_refuses_bad_input_before_making_anything(tmp_path, c
         _refused(capsys, run, f"--at={at}", message=message)
     _refused(capsys, run, "--at", "2,3,5", message="no policy snapshot at iterations 3, 5; it has: 2, 4")
     _refused(capsys, run, "--at", "2,4", message="params-000000004.npz cannot be read")
+    _refused(capsys, run, "--at", "2,4", "--out", tmp_path / "new" / "deep", message="cannot be read")  # (not left behind)
     (tmp_path / "file").write_text("")
     for where, message in [(run, "inside the run"), (tmp_path / "file", "is a file")]:
         _refused(capsys, run, "--at", "2,4", "--out", where, message=message)

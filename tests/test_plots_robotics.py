@@ -132,6 +132,12 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     (blind_dirs[0] / "results.json").write_text(json.dumps(res))
     os.utime(blind_dirs[0] / "results.json", (2e9, 2e9))
     assert blind_reference(blind_dirs)["iterations"] == [600, 730]
+    res["training"]["init_from"]["trained_iterations"] = 860  # a chain: 430 of them the source's own start's
+    (blind_dirs[0] / "results.json").write_text(json.dumps(res))
+    assert blind_reference(blind_dirs)["iterations"] == [600, 1160]
+    res["training"]["init_from"].pop("trained_iterations")
+    (blind_dirs[0] / "results.json").write_text(json.dumps(res))
+    os.utime(blind_dirs[0] / "results.json", (2e9, 2e9))
     assert members_iterations([(math.inf, "eps=inf", {}, d) for d in [*blind_dirs, tmp_path / "gone"]]) == [600, 730]
 
     seen = {}

@@ -1145,7 +1145,13 @@ def test_init_from_a_u_blind_run_starts_acting_exactly_as_it_did_then_learns_to_
     sighted = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"train.init_from": str(src)}))
     fresh = jax.jit(jax.vmap(sighted.init))(members)
     state, info = warm_start(fresh, sighted.cfg, sighted)
-    assert info == {"run": str(src), "member": "unconstrained seed 0", "iteration": 3, "observes_u": False}
+    assert info == {"run": str(src), "member": "unconstrained seed 0", "iteration": 3, "observes_u": False,
+                    "trained_iterations": 3}
+    (src / "init_from.json").write_text(json.dumps({"iteration": 5, "trained_iterations": 9}))  # src's own start
+    assert warm_start(fresh, sighted.cfg, sighted)[1]["trained_iterations"] == 12
+    (src / "init_from.json").write_text(json.dumps({"iteration": 5}))  # (recorded before session 56)
+    assert warm_start(fresh, sighted.cfg, sighted)[1]["trained_iterations"] == 8
+    (src / "init_from.json").unlink()
     assert training_block({"iterations": 2, "epochs": 2, "time_limited": False, "init_from": info})["init_from"] == info
     assert "init_from" not in training_block({"iterations": 2, "epochs": 2, "time_limited": False, "init_from": None})
     obs = jax.random.normal(jax.random.PRNGKey(1), (64, 5))
@@ -1443,22 +1449,34 @@ def test_mi_standardize_reaches_the_mi_terms_unrolls_and_the_prefix_predictors_l
 
 def test_mi_scale_grad_false_moves_the_policy_mean_alone():
     """mi.scale_grad=false: the MI term (mi_loss, k-step unrolls through the toy's dynamics) keeps its value,
-    and its gradient on the policy's last layer is the same on the mean's outputs (the pathwise gradient
-    through later states' scales is kept) and 0 on the scale's; true (Algorithm 3) moves both."""
+    and its gradient is that of a policy whose scale comes from a frozen copy of the parameters: on every
+    leaf the mean's share of Algorithm 3's gradient (true), which is the mean's share plus the scale's. The
+    scale's output weights then get none, and the pathwise gradient through later states' scales is kept."""
     from mipriv.algorithms.mi_ppo import MIPPO
 
-    out = {}
-    for flag in (True, False):
-        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.scale_grad": flag}))
-        state = jax.jit(algo.init)(toy_member(lam0=1.0))
-        psi = with_random_predictor_head(state.predictor_params, jax.random.PRNGKey(4))
-        loss = lambda net: algo.mi_loss(net, state.policy_params["norm"], psi, state.env_state, jax.random.PRNGKey(1))
-        out[flag] = jax.jit(jax.value_and_grad(loss))(state.policy_params["net"])
-    (v_t, g_t), (v_f, g_f) = out[True], out[False]
+    algos = {flag: MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.scale_grad": flag})) for flag in (True, False)}
+    state = jax.jit(algos[True].init)(toy_member(lam0=1.0))
+    net, norm = state.policy_params["net"], state.policy_params["norm"]
+    psi = with_random_predictor_head(state.predictor_params, jax.random.PRNGKey(4))
+    key = jax.random.PRNGKey(1)
+    value_grad = {flag: jax.jit(jax.value_and_grad(lambda n, a=a: a.mi_loss(n, norm, psi, state.env_state, key)))(net)
+                  for flag, a in algos.items()}
+
+    split = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config())  # the reference: mean and scale from separate copies
+
+    def split_loss(net_loc, net_scale):
+        split.policy_action = lambda n, nm: lambda obs, zeta: jnp.tanh(
+            split.dist(n, nm, obs)[0] + split.dist(net_scale, nm, obs)[1] * zeta)
+        return split.mi_loss(net_loc, norm, psi, state.env_state, key)
+
+    g_loc, g_scale = jax.jit(jax.grad(split_loss, argnums=(0, 1)))(net, net)
+    (v_t, g_t), (v_f, g_f) = value_grad[True], value_grad[False]
     np.testing.assert_allclose(float(v_f), float(v_t), rtol=1e-6)
+    close = functools.partial(np.testing.assert_allclose, rtol=1e-4, atol=1e-7)
+    jax.tree.map(lambda f, loc: close(np.asarray(f), np.asarray(loc)), g_f, g_loc)
+    jax.tree.map(lambda t, loc, sc: close(np.asarray(t), np.asarray(loc + sc)), g_t, g_loc, g_scale)
     last = max(g_t["params"], key=lambda name: int(name.split("_")[1]))  # the Dense of [loc, raw scale]
     kt, kf = (np.asarray(g["params"][last]["kernel"]) for g in (g_t, g_f))
     a = kt.shape[-1] // 2
-    assert np.abs(kt[:, a:]).max() > 1e-3 * np.abs(kt[:, :a]).max() > 0
-    assert np.all(kf[:, a:] == 0)
-    np.testing.assert_allclose(kf[:, :a], kt[:, :a], rtol=1e-5, atol=1e-9)
+    assert np.abs(kt[:, a:]).max() > 1e-3 * np.abs(kt[:, :a]).max() > 0 and np.all(kf[:, a:] == 0)
+    assert max(float(jnp.abs(x).max()) for x in jax.tree.leaves(g_scale)) > 1e-4  # the scale's share is not nothing

@@ -172,7 +172,8 @@ def test_ant_smoke_run_plot_audit_report(tmp_path):
     proc = mipriv("run", "ant", *SMOKE, f"train.init_from={run_dir}", f"hydra.run.dir={warm}", subprocess_run=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     start = json.loads((warm / "results.json").read_text())["training"]["init_from"]
-    assert start == {"run": str(run_dir), "member": "unconstrained seed 0", "iteration": 2, "observes_u": True}
+    assert start == {"run": str(run_dir), "member": "unconstrained seed 0", "iteration": 2, "observes_u": True,
+                     "trained_iterations": 2}
     assert f"STARTED FROM: {run_dir} (unconstrained seed 0, iteration 2)" in proc.stdout
 
 

@@ -104,7 +104,7 @@
 # AT='100 200' (pusher / ant jobs): after training, each member's policy snapshot at those iterations (kept at every
 # checkpoint, i.e. at multiples of checkpoint_every rounded up to train.log_every's: set it so that they exist) is
 # evaluated by one `mipriv evaluate MEMBER --at I,J,...` (AT_EPISODES, default the run's eval.episodes;
-# TL_AT s, default 60 + 30 per snapshot; none that could not end before AT_UNTIL s of the call, default 550), each results.json
+# 60 s plus TL_AT s per snapshot, TL_AT default 30; none that could not end before AT_UNTIL s of the call, default 550), each results.json
 # kept as MEMBER/at-ITER.json (packed without SNAP=1). E.g. where the
 # warm-started ant's training return peaked (iterations 58-131, session 54): EXTRA='... checkpoint_every=20' AT='60 100 160'.
 # EVAL_AT='60 100' makes the evaluate job evaluate the snapshots of each EVAL_DIRS member (a run, or a sweep's
@@ -191,24 +191,33 @@ VARIANTS="mi_off:mi.enabled=false|mi_on:mi.enabled=true;mi.k={k}|mi_on_every$E1:
 VARIANTS+="|mi_on_once:mi.k={k};mi.every=$E2;mi.hold=true;mi.rollouts=$R2"
 VARIANTS=${BENCH_VARIANTS:-$VARIANTS}  # e.g. BENCH_VARIANTS="mi_off:mi.enabled=false|..." to time fewer
 set -f  # no globbing of the overrides below (EXTRA='mi.k=[1]' stays as written)
-eval_snapshots() {  # MEMBER "I J ..." PREFIX: `mipriv evaluate MEMBER --at I,J,...` (all in one process and one
-  # program, TL_AT s, default 60 + 30 per snapshot; AT_EPISODES episodes or the run's; into MEMBER/snapshots/at-I/),
-  # each results.json kept as PREFIX-I.json, the log as PREFIX.log; skipped if it could not end before AT_UNTIL s of
-  # the call (default 550), so that the call still packs its outputs within the 600 s limit. Returns 1 if it failed
-  # or was skipped. (Session 56, H200: four snapshots of a 4,096-episode ant member in 39-89 s, 84 s a process.)
-  local member=$1 its=(${2//,/ }) it rc failed=0
-  local tl_at=${TL_AT:-$((60 + 30 * ${#its[@]}))} list
+eval_snapshots() {  # MEMBER "I J ..." PREFIX: `mipriv evaluate MEMBER --at I,J,...` of the listed snapshots MEMBER
+  # has (all in one process and one program, 60 s plus TL_AT s per snapshot, default 30; AT_EPISODES episodes or the
+  # run's; into MEMBER/snapshots/at-I/), each results.json kept as PREFIX-I.json, the log as PREFIX.log; skipped if it
+  # could not end before AT_UNTIL s of the call (default 550), so that the call still packs its outputs within the
+  # 600 s limit. A snapshot the member lacks (e.g. stopped by its time limit before it) is left out and said so.
+  # Returns 1 if any was left out, skipped or failed. (Session 56, H200: four snapshots of a 4,096-episode ant
+  # member in 39-89 s, 84 s a process.)
+  local member=$1 want=(${2//,/ }) its=() it rc failed=0 list tl_at
+  for it in "${want[@]}"; do
+    if [ -f "$(printf '%s/snapshots/params-%09d.npz' "$member" "$it" 2>/dev/null)" ]; then its+=("$it")
+    else echo "=== $(basename "$member") has no policy snapshot at $it: left out"; failed=1; fi
+  done
+  [ ${#its[@]} -gt 0 ] || return 1
   list=$(IFS=,; echo "${its[*]}")
+  tl_at=$((60 + ${TL_AT:-30} * ${#its[@]}))
   if [ $((SECONDS + tl_at)) -gt "${AT_UNTIL:-550}" ]; then
-    echo "=== $(basename "$member") at $list skipped: ${SECONDS} s of the call gone, TL_AT=$tl_at, AT_UNTIL=${AT_UNTIL:-550}"
+    echo "=== $(basename "$member") at $list skipped: ${SECONDS} s of the call gone, ${tl_at} s needed, AT_UNTIL=${AT_UNTIL:-550}"
     return 1
   fi
   for it in "${its[@]}"; do rm -rf "$member/snapshots/at-$it"; done  # (an earlier evaluation's: never taken for this one's)
-  timeout "$tl_at" python3 -m mipriv.cli evaluate "$member" --at "$list" ${AT_EPISODES:+--episodes $AT_EPISODES} > "$3.log" 2>&1
+  timeout -k 15 "$tl_at" python3 -m mipriv.cli evaluate "$member" --at "$list" ${AT_EPISODES:+--episodes $AT_EPISODES} \
+    > "$3.log" 2>&1
   rc=$?
   echo "=== $(basename "$member") at $list rc=$rc"
+  [ $rc = 0 ] || failed=1
   for it in "${its[@]}"; do
-    if [ $rc = 0 ] && cp "$member/snapshots/at-$it/results.json" "$3-$it.json"; then :; else failed=1; fi
+    if [ $rc = 0 ] && ! cp "$member/snapshots/at-$it/results.json" "$3-$it.json"; then echo "no results.json at $it"; failed=1; fi
   done
   if [ $rc = 0 ]; then sed -n '/^iteration /,$p' "$3.log" | grep -v '^\[evaluate\]'; else tail -2 "$3.log"; fi
   return $failed

@@ -331,8 +331,9 @@ class MIPPO:
     def policy_action(self, net, norm):
         """The reparameterised policy a = tanh(loc + scale * zeta) as a function of (obs, zeta). With
         ``mi.scale_grad=false`` its scale is that of the stop-gradiented parameters (still a function of obs,
-        so the pathwise gradient through the dynamics is kept): the MI term's gradient then moves the
-        parameters through the Gaussian's mean alone (the same actions and values; PPO's loss sets the scale)."""
+        so the pathwise gradient through the dynamics is kept): the MI term's gradient is then taken through
+        the Gaussian's mean alone, the scale held constant in phi (the same actions and values). Its step on
+        the hidden layers, which the mean and the scale share, still moves the scale as a side effect."""
         norm = jax.lax.stop_gradient(norm)
 
         def act(obs, zeta):

@@ -143,12 +143,14 @@ def tighter_bounds(by_eps: dict, order: list) -> list[float] | None:
 
 def trained_iterations(training: dict) -> int:
     """The PPO iterations a policy has had in all: results.json ``training``'s own, plus those of the
-    run it started from (``train.init_from``: ``training["init_from"]["iteration"]``)."""
-    return int(training["iterations"]) + int((training.get("init_from") or {}).get("iteration") or 0)
+    run it started from (``train.init_from``: ``training["init_from"]["trained_iterations"]``, which counts
+    a chain of warm starts; runs from before session 56 record only the source's ``"iteration"``)."""
+    start = training.get("init_from") or {}
+    return int(training["iterations"]) + int(start.get("trained_iterations", start.get("iteration")) or 0)
 
 
 def members_iterations(members) -> list[int]:
-    """:func:`trained_iterations` of each member directory of ``members`` (sweep_members' tuples) that says."""
+    """The distinct :func:`trained_iterations` of ``members``' directories (sweep_members' tuples), sorted."""
     found = set()
     for *_, mdir in members:
         try:
