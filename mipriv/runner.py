@@ -613,7 +613,9 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
     ``kl_warn`` (``ppo.final_kl_warn``) or is not finite, with their evaluated reward: the update
     that ends training can collapse the policy that is then evaluated and reported. Members of a
     constrained arm (finite ``eps``) with the MI term's reading ``mi_batch`` also get "constraint_tail"
-    (:func:`constraint_tail`), and a warning where it says the PID had not reached the budget.
+    (:func:`constraint_tail`), and a warning where it says the PID had not reached the budget, and
+    "entropy" (:func:`entropy_rise`), with a warning where the policy's entropy rose by more than
+    :data:`ENTROPY_RISE_NATS` over training.
     """
     by_member: dict = {}
     for row in read_metric_rows(metrics_path):
@@ -641,6 +643,15 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
                     f"{tail_mi['mi_mean'] / tail_mi['eps']:.1f}x the budget eps={tail_mi['eps']:g}, and lambda was still "
                     f"rising ({tail_mi['lam_start']:.3g} -> {tail_mi['lam_end']:.3g}): the PID had not brought the "
                     f"constraint to its budget when training stopped (a longer run gives up more reward for it)")
+        rise = entropy_rise(rows) if np.isfinite(_mean_or_nan(arms.get(label, {}).get("eps"))) else None
+        if rise is not None:
+            m["entropy"] = rise
+            if rise["last"] - rise["first"] > ENTROPY_RISE_NATS:
+                warnings.append(
+                    f"{label} seed {seed}: the policy's entropy rose from {rise['first']:.2f} to {rise['last']:.2f} "
+                    f"nats over training (means over its first and last {rise['iterations']} iterations): it meets "
+                    f"the budget partly with noisier actions, which costs reward (mi.scale_grad=false takes the MI "
+                    f"gradient through the policy's mean only)")
         members.append(m)
         if kl_warn is not None and not kl <= kl_warn:  # NaN warns too
             evaluated = next((r.get("reward_sampled") for r in arms.get(label, {}).get("per_seed", [])
@@ -653,6 +664,24 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
                 f"metrics.csv iteration {m['iteration']}, median {median}){reward}{ret}: the "
                 f"reported policy may have collapsed in that update (ppo.target_kl caps an iteration's change)")
     return {"members": members, "warnings": warnings, "kl_warn": kl_warn}
+
+
+# Rise (nats) of a constrained member's policy entropy over training for a warning (entropy_rise). On the ant
+# started from the blind policy (-6.2) 16 of the 18 runs at lambda >= 5 rose by 1.1-5.1, the runs at eps >= 0.1
+# fell by 0.2-1.0 (benchmarks/RESULTS.md, session 56). A cold start begins near +7.4 and falls: no warning there
+ENTROPY_RISE_NATS = 1.0
+
+
+def entropy_rise(rows: list[dict], fraction: float = 0.1, min_iterations: int = 5) -> dict | None:
+    """The policy's entropy (metrics ``entropy``: the pre-tanh Gaussian's, summed over action dimensions)
+    averaged over the first and the last ``fraction`` of a member's iterations that logged it (metrics
+    rows in order; at least ``min_iterations`` each): {"first", "last", "iterations"}; None for fewer than
+    twice ``min_iterations`` such rows."""
+    ent = [float(r["entropy"]) for r in rows if np.isfinite(r.get("entropy", np.nan))]
+    n = max(min_iterations, int(len(ent) * fraction))
+    if len(ent) < 2 * n:
+        return None
+    return {"first": float(np.mean(ent[:n])), "last": float(np.mean(ent[-n:])), "iterations": n}
 
 
 CONSTRAINT_TAIL_BLOCKS = 5  # batch means over the tail: the MI reading is autocorrelated (held unrolls repeat it)

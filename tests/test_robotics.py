@@ -738,6 +738,36 @@ def test_constraint_tail_warns_where_the_pid_had_not_reached_the_budget_when_tra
     assert constraint_tail([{"lam": 1.0}] * 40, 0.001) is None
 
 
+def test_final_update_warns_where_a_constrained_policy_grew_noisier_over_training(tmp_path):
+    """final_update's "entropy" (mipriv.runner.entropy_rise): the policy entropy's means over the first and last
+    tenth of a constrained member's logged iterations (at least 5 each), and a warning where it rose by more
+    than ENTROPY_RISE_NATS (the ant meeting its budget with noisier actions, session 56). Not for an
+    unconstrained arm, a steady or falling entropy, or too short a run."""
+    from mipriv.loggers import MetricsCSV
+    from mipriv.runner import ENTROPY_RISE_NATS, entropy_rise, final_update_block
+
+    series = {"noisier": np.linspace(-6.0, -3.0, 100), "steady": np.full(100, -6.0), "cold": np.linspace(7.0, -4.0, 100),
+              "unconstrained": np.linspace(-6.0, -3.0, 100), "short": np.linspace(-6.0, -3.0, 9)}
+    log = MetricsCSV(tmp_path / "metrics.csv", horizon=2)
+    for label, ent in series.items():
+        log.write([{"arm": label, "seed": 0, "iteration": i, "approx_kl": 0.01, "return": 1.0, "entropy": float(e)}
+                   for i, e in enumerate(ent)])
+    log.close()
+    arms = {label: {"eps": [0.001, 0.001]} for label in series}
+    arms["unconstrained"] = {"eps": None}
+    block = final_update_block(tmp_path / "metrics.csv", arms, kl_warn=1.0)
+    got = {m["arm"]: m.get("entropy") for m in block["members"]}
+    assert got["noisier"]["iterations"] == 10 and got["noisier"]["first"] == pytest.approx(np.mean(series["noisier"][:10]))
+    rise = got["noisier"]["last"] - got["noisier"]["first"]
+    assert rise == pytest.approx(2.7273, abs=1e-3) and rise > ENTROPY_RISE_NATS
+    assert got["steady"] == {"first": -6.0, "last": -6.0, "iterations": 10} and got["cold"]["last"] < got["cold"]["first"]
+    assert got["unconstrained"] is None and got["short"] is None
+    warned = [w for w in block["warnings"] if "entropy" in w]
+    assert len(warned) == 1 and warned[0].startswith("noisier seed 0: the policy's entropy rose from -5.86 to -3.14 nats")
+    assert "first and last 10 iterations" in warned[0] and "mi.scale_grad=false" in warned[0]
+    assert entropy_rise([{"entropy": 1.0}] * 9) is None and entropy_rise([{"return": 1.0}] * 40) is None
+
+
 def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_results_and_table():
     """runner.mi_caveats (results.json "mi_caveats", the table's WARNING lines): a seed whose fresh
     predictor kept its initial parameters (best step 0) reads MI exactly 0 because nothing was
