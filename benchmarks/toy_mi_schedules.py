@@ -28,6 +28,8 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
                vanish where the policy's tanh is flat (session 53)
   *_kl         the same with ``ppo.target_kl=0.1`` (each iteration's policy change capped; the ant's session 54
                warm-start recipe is every16_holdpid_episode_std_pt_kl with ``--init-blind``)
+  *_mean       the same with ``mi.scale_grad=false``: the MI term's gradient through the policy's mean only, so
+               that it cannot hide u by noisier actions (session 56; the table's entropy column shows which)
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
@@ -87,6 +89,10 @@ for base in ("every1", "episode", "episode_pkl"):
 SCHEDULES["every16_holdpid_episode_std_pt"] = {**SCHEDULES["every16_holdpid_episode"], **STD, **PT}
 SCHEDULES["every16_holdpid_episode_std_pt_kl"] = {**SCHEDULES["every16_holdpid_episode_std_pt"], "ppo.target_kl": 0.1}
 SCHEDULES["unconstrained_kl"] = {**SCHEDULES["unconstrained"], "ppo.target_kl": 0.1}
+# session 56's mi.scale_grad=false: the MI gradient through the policy's mean only (the constrained ant raised its
+# entropy: privacy partly bought with noisier actions)
+for base in ("every1", "every16_holdpid_episode_std_pt_kl"):
+    SCHEDULES[f"{base}_mean"] = {**SCHEDULES[base], "mi.scale_grad": False}
 
 
 def last10(metrics, key, overrides):
@@ -235,6 +241,8 @@ def main(argv=None) -> int:
                # pathwise MI gradient through its actions vanishes whatever the predictor says
                "tanh_slope": slope.tolist(),
                "mi_batch_last10": np.asarray(metrics["mi_batch"])[:, -10:].mean(1).tolist(),
+               # the policy's (pre-tanh Gaussian) entropy: constrained policies raise it to blur u (session 56)
+               "entropy_last10": np.asarray(metrics["entropy"])[:, -10:].mean(1).tolist(),
                # |d I / d phi| of the unrolls (with an unroll every 2nd iteration, the held one's repeated
                # between) and the training predictor's NLL on its likelihood steps: a saturated, confident
                # predictor has an NLL near 0 and a small gradient (None with the MI term off)
@@ -252,14 +260,15 @@ def main(argv=None) -> int:
           f"gradient steps, {args.seeds} seeds, {args.episodes} evaluation episodes (mean ± std over seeds)\n")
     print("| schedule | full-trajectory MI (fresh predictor) | worst seed | training predictor's reading "
           "| return | path ends apart by u | final lambda "
-          "| training reading, last 10 it. | \\|d I / d phi\\|, last 10 it. | predictor NLL, last 10 it. |\n"
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| training reading, last 10 it. | \\|d I / d phi\\|, last 10 it. | predictor NLL, last 10 it. "
+          "| policy entropy, last 10 it. |\n"
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     opt = lambda v: "-" if v is None else f3(v)
     for r in rows:
         print(f"| {r['schedule']} | {f3(r['full_mi'])} | {max(r['full_mi']):.3f} | {opt(r['training_predictor_mi'])} | "
               f"{f3(r['return'])} | "
               f"{f3(r['end_gap_by_u'])} | {f3(r['lam_final'])} | {f3(r['mi_batch_last10'])} | "
-              f"{opt(r['mi_grad_norm_last10'])} | {opt(r['loss_predictor_last10'])} |")
+              f"{opt(r['mi_grad_norm_last10'])} | {opt(r['loss_predictor_last10'])} | {f3(r['entropy_last10'])} |")
     return 0
 
 

@@ -380,7 +380,8 @@ class ReparamMIConfig:
     # gradient, so they do not compare across the two settings. On the ant 25 of 26 runs at lambda
     # >= 5 ended with the policy's entropy at -2.0 to -5.0 (lambda < 2, blind included: -5.7 to -7.2), and
     # reward falls as entropy rises (correlation -0.79 over 37 runs). On the toy, false kept the entropy
-    # lower but left more MI (RESULTS.md, session 56). Not the paper's (true = Algorithm 3)
+    # low but the warm-started recipe then leaked (full MI 0.30 against -0.02): the noise is how the budget
+    # is met there, and false is no fix (RESULTS.md, session 56). Not the paper's (true = Algorithm 3)
     scale_grad: bool = True
     # mi.context=episode: episode prefixes per gradient step for the predictor's likelihood, drawn
     # among the minibatch's 2n (n envs' current and new episodes) that hold a step to train on; null:

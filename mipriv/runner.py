@@ -650,8 +650,7 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
                 warnings.append(
                     f"{label} seed {seed}: the policy's entropy rose from {rise['first']:.2f} to {rise['last']:.2f} "
                     f"nats over training (means over its first and last {rise['iterations']} iterations): it meets "
-                    f"the budget partly with noisier actions, which costs reward (mi.scale_grad=false takes the MI "
-                    f"gradient through the policy's mean only)")
+                    f"the budget partly with noisier actions, which costs reward (benchmarks/RESULTS.md, session 56)")
         members.append(m)
         if kl_warn is not None and not kl <= kl_warn:  # NaN warns too
             evaluated = next((r.get("reward_sampled") for r in arms.get(label, {}).get("per_seed", [])

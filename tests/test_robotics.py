@@ -764,7 +764,7 @@ def test_final_update_warns_where_a_constrained_policy_grew_noisier_over_trainin
     assert got["unconstrained"] is None and got["short"] is None
     warned = [w for w in block["warnings"] if "entropy" in w]
     assert len(warned) == 1 and warned[0].startswith("noisier seed 0: the policy's entropy rose from -5.86 to -3.14 nats")
-    assert "first and last 10 iterations" in warned[0] and "mi.scale_grad=false" in warned[0]
+    assert "first and last 10 iterations" in warned[0] and "noisier actions" in warned[0]
     assert entropy_rise([{"entropy": 1.0}] * 9) is None and entropy_rise([{"return": 1.0}] * 40) is None
 
 
