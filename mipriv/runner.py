@@ -366,10 +366,17 @@ def warm_start(state, cfg, algo):
         before = json.loads((src / INIT_FROM).read_text())
     except (OSError, ValueError):
         before = {}
-    earlier = int(before.get("trained_iterations", before.get("iteration")) or 0)
     info = {"run": str(src), "member": checkpoint_members(src)[0], "iteration": iteration, "observes_u": observes_u,
-            "trained_iterations": int(iteration) + earlier}
+            "trained_iterations": int(iteration) + start_iterations(before)}
     return state.replace(**stacked), info
+
+
+def start_iterations(init_from: dict | None) -> int:
+    """The PPO iterations a warm start's record (``init_from.json`` / results.json ``training["init_from"]``,
+    :func:`warm_start`) brought with it: its ``"trained_iterations"``, or for records from before session 56
+    the source's checkpoint ``"iteration"`` alone; 0 for no record."""
+    start = init_from or {}
+    return int(start.get("trained_iterations", start.get("iteration")) or 0)
 
 
 def missing_late_fields(run_dir, algo) -> tuple:
@@ -633,7 +640,8 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
         m = {"arm": label, "seed": seed, "iteration": rows[-1]["iteration"], "approx_kl": finite(kl),
              "approx_kl_median": float(np.median(kls)) if kls else None,
              "return_last": float(np.mean(tail)) if tail else None, "last": len(tail)}
-        tail_mi = constraint_tail(rows, _mean_or_nan(arms.get(label, {}).get("eps")))
+        eps = _mean_or_nan(arms.get(label, {}).get("eps"))
+        tail_mi = constraint_tail(rows, eps)
         if tail_mi is not None:
             m["constraint_tail"] = tail_mi
             if tail_mi["unmet"]:
@@ -643,7 +651,7 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
                     f"{tail_mi['mi_mean'] / tail_mi['eps']:.1f}x the budget eps={tail_mi['eps']:g}, and lambda was still "
                     f"rising ({tail_mi['lam_start']:.3g} -> {tail_mi['lam_end']:.3g}): the PID had not brought the "
                     f"constraint to its budget when training stopped (a longer run gives up more reward for it)")
-        rise = entropy_rise(rows) if np.isfinite(_mean_or_nan(arms.get(label, {}).get("eps"))) else None
+        rise = entropy_rise(rows) if np.isfinite(eps) else None
         if rise is not None:
             m["entropy"] = rise
             if rise["last"] - rise["first"] > ENTROPY_RISE_NATS:

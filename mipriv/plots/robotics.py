@@ -145,8 +145,9 @@ def trained_iterations(training: dict) -> int:
     """The PPO iterations a policy has had in all: results.json ``training``'s own, plus those of the
     run it started from (``train.init_from``: ``training["init_from"]["trained_iterations"]``, which counts
     a chain of warm starts; runs from before session 56 record only the source's ``"iteration"``)."""
-    start = training.get("init_from") or {}
-    return int(training["iterations"]) + int(start.get("trained_iterations", start.get("iteration")) or 0)
+    from mipriv.runner import start_iterations
+
+    return int(training["iterations"]) + start_iterations(training.get("init_from"))
 
 
 def members_iterations(members) -> list[int]:
