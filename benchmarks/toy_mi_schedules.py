@@ -30,6 +30,8 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
                warm-start recipe is every16_holdpid_episode_std_pt_kl with ``--init-blind``)
   *_mean       the same with ``mi.scale_grad=false``: the MI term's gradient through the policy's mean only, so
                that it cannot hide u by noisier actions (session 56; the table's entropy column shows which)
+  *_blindctl   the MI-noise control: the schedule on a policy that never sees u (``env.observe_u=false``, the MI
+               term on): its MI is 0 by construction, so what it loses is the MI gradient's cost apart from privacy
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
@@ -93,6 +95,11 @@ SCHEDULES["unconstrained_kl"] = {**SCHEDULES["unconstrained"], "ppo.target_kl": 
 # entropy: privacy partly bought with noisier actions)
 for base in ("every1", "every16_holdpid_episode_std_pt_kl"):
     SCHEDULES[f"{base}_mean"] = {**SCHEDULES[base], "mi.scale_grad": False}
+# session 57's MI-noise control: the same schedule on a u-blind policy (env.observe_u=false), the MI term on. Its
+# I(a; u) is 0 by construction, so what it loses against the blind policy trained as long is what the MI term's
+# gradient costs apart from hiding u (with --init-blind it starts from the blind policy, as the others do)
+SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl"] = {**SCHEDULES["every16_holdpid_episode_std_pt_kl"],
+                                                         "env.observe_u": False}
 
 
 def last10(metrics, key, overrides):
@@ -196,7 +203,8 @@ def main(argv=None) -> int:
         return state, metrics, time.perf_counter() - t0
 
     # (row name, algo, its overrides, its training already done or None)
-    jobs = [(name, MIPPO(EpisodeEnv(ToyTurning(), T), toy_config(**{**base, **SCHEDULES[name]})), SCHEDULES[name], None)
+    jobs = [(name, MIPPO(EpisodeEnv(ToyTurning(observe_u=SCHEDULES[name].get("env.observe_u", True)), T),
+                         toy_config(**{**base, **SCHEDULES[name]})), SCHEDULES[name], None)
             for name in args.schedules.split(",")]
     blind_start = None
     if args.init_blind:  # a u-blind reference row each (MI 0 by construction); the first is the schedules' start
@@ -206,8 +214,8 @@ def main(argv=None) -> int:
         jobs = [(f"blind_{args.init_blind}", source, over, trained),
                 (f"blind_{args.init_blind + args.iterations}", *blind_algo(args.init_blind + args.iterations), None)] + jobs
     for name, algo, overrides, trained in jobs:
-        sighted = algo.env.observe_u  # the blind rows train from their own init
-        state, metrics, train_s = trained or train(algo, blind_start if sighted else None)
+        reference = name.startswith("blind_")  # the blind rows train from their own init, the schedules from the start
+        state, metrics, train_s = trained or train(algo, None if reference else blind_start)
         ev = jax.jit(jax.vmap(lambda prm, k: algo.evaluate(prm, k, args.episodes, 64)))(
             jax.vmap(algo.eval_params)(state), members.key)
         mi = np.asarray(ev["mi_per_t"]).mean(1)  # full-trajectory MI per seed, mean over t
