@@ -1,0 +1,15 @@
+- +preset=robotics_fast
+- train.epochs=3000
+- train.log_every=5
+- train.time_limit_s=380
+- mi.every=32
+- train.log_every=10
+- mi.hold_pid=true
+- train.epochs=430
+- eval.episodes=4096
+- mi.eval_standardize=true
+- checkpoint_every=20
+- env.observe_u=false
+- mi.enabled=false
+- seed=0
+- (sweep member eps=inf seed=0)
