@@ -17,6 +17,8 @@ The table's columns, per window of iterations [a, b):
                 are left out)
   over_clip     iterations whose raw MI-gradient norm exceeded ``mi.max_grad_norm`` (read from the
                 run's config.yaml; '-' when the run had no clip of its own)
+  cos_mean      mean cosine between each unroll's two half-batch MI gradients (``mi_grad_cos``, logged with
+                ``mi.grad_halves``: the gradient's signal against its noise, 0 for pure noise; '-' without it)
 
 ``--spikes KL`` adds the iterations whose approx_kl exceeded KL, each with its raw MI-gradient norm and
 that norm's percentile among the run's iterations with an unroll, lambda and the total gradient norm;
@@ -37,7 +39,7 @@ from mipriv.loggers import read_metric_rows
 
 # metrics.csv columns kept in curve.json, in this order (those the run logged)
 CURVE_KEYS = ("iteration", "return", "entropy", "grad_norm", "lam", "mi_batch", "mi_grad_norm", "mi_dropped",
-              "loss_predictor", "approx_kl", "kl_stopped_steps")
+              "loss_predictor", "approx_kl", "kl_stopped_steps", "mi_grad_cos")
 
 
 class CurveError(Exception):
@@ -125,6 +127,7 @@ def summarize(curve: list[dict], windows: list[tuple[int, int]], mi_clip: float 
         kl, ret, mi = col(rows, "approx_kl"), col(rows, "return"), col(rows, "mi_batch")
         mig = [g for g in col(rows, "mi_grad_norm") if g > 0]
         stops = col(rows, "kl_stopped_steps")
+        cos = col(rows, "mi_grad_cos")
         out.append({
             "iterations": f"{a}-{b}", "n": len(rows),
             "return": statistics.fmean(ret) if ret else None,
@@ -134,6 +137,7 @@ def summarize(curve: list[dict], windows: list[tuple[int, int]], mi_clip: float 
             "kl_stops": sum(s > 0 for s in stops) if stops else None,
             "mig_med": statistics.median(mig) if mig else None, "mig_max": max(mig) if mig else None,
             "over_clip": None if mi_clip is None else sum(g > mi_clip for g in mig),
+            "cos_mean": statistics.fmean(cos) if cos else None,
         })
     return out
 
@@ -198,7 +202,7 @@ def format_spikes(report: dict, threshold: float) -> str:
 
 def format_table(summary: list[dict]) -> str:
     cols = ["iterations", "n", "return", "mi_batch", "lam_end", "kl_med", "kl_max", "kl_stops", "mig_med",
-            "mig_max", "over_clip"]
+            "mig_max", "over_clip", "cos_mean"]
 
     def cell(v):
         if v is None:

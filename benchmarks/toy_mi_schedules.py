@@ -131,6 +131,9 @@ def main(argv=None) -> int:
                    "off) this many iterations per seed and start every schedule from it (train.init_from's warm "
                    "start: it acts exactly as the blind policy, MI 0, until training moves its u weights); adds the "
                    "rows blind_N (the start) and blind_N+I (the blind policy trained on as long as the schedules)")
+    p.add_argument("--grad-halves", action="store_true", help="mi.grad_halves on every MI schedule: each unroll as two "
+                   "half-batch unrolls, and the cosine between their MI gradients in the table (the gradient's signal "
+                   "against its noise; needs mi.rollouts = 32 even, as here)")
     p.add_argument("--out", default="")
     args = p.parse_args(argv)
     if args.iterations % 2:
@@ -157,7 +160,7 @@ def main(argv=None) -> int:
     base = {"train.epochs": args.iterations, "train.log_every": args.iterations, "ppo.num_envs": 64,
             "ppo.unroll_length": 8, "ppo.num_minibatches": 4, "mi.k": args.k, "mi.rollouts": 32, "mi.windows": 64,
             "mi.d_model": 16, "mi.eval_steps": 200, "mi.eval_d_model": 16, "eval.episodes": args.episodes,
-            "env.horizon": T, "mi.eval_standardize": bool(args.standardize)}
+            "env.horizon": T, "mi.eval_standardize": bool(args.standardize), "mi.grad_halves": bool(args.grad_halves)}
     members = jax.tree.map(lambda *x: jnp.stack(x), *[
         Member(key=jax.random.PRNGKey(100 + s), lam0=jnp.full((T,), args.lam0), eps=jnp.full((T,), args.eps),
                dual_lr=jnp.asarray(1.0)) for s in range(args.seeds)])
@@ -256,6 +259,8 @@ def main(argv=None) -> int:
                # predictor has an NLL near 0 and a small gradient (None with the MI term off)
                "mi_grad_norm_last10": last10(metrics, "mi_grad_norm", overrides),
                "loss_predictor_last10": last10(metrics, "loss_predictor", overrides),
+               # --grad-halves: the cosine between each unroll's two half-batch MI gradients (0: all noise)
+               "mi_grad_cos_last10": last10(metrics, "mi_grad_cos", overrides) if "mi_grad_cos" in metrics else None,
                "compile_and_train_s": train_s}
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -269,14 +274,15 @@ def main(argv=None) -> int:
     print("| schedule | full-trajectory MI (fresh predictor) | worst seed | training predictor's reading "
           "| return | path ends apart by u | final lambda "
           "| training reading, last 10 it. | \\|d I / d phi\\|, last 10 it. | predictor NLL, last 10 it. "
-          "| policy entropy, last 10 it. |\n"
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| policy entropy, last 10 it. | half-batch MI-gradient cosine, last 10 it. |\n"
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     opt = lambda v: "-" if v is None else f3(v)
     for r in rows:
         print(f"| {r['schedule']} | {f3(r['full_mi'])} | {max(r['full_mi']):.3f} | {opt(r['training_predictor_mi'])} | "
               f"{f3(r['return'])} | "
               f"{f3(r['end_gap_by_u'])} | {f3(r['lam_final'])} | {f3(r['mi_batch_last10'])} | "
-              f"{opt(r['mi_grad_norm_last10'])} | {opt(r['loss_predictor_last10'])} | {f3(r['entropy_last10'])} |")
+              f"{opt(r['mi_grad_norm_last10'])} | {opt(r['loss_predictor_last10'])} | {f3(r['entropy_last10'])} | "
+              f"{opt(r['mi_grad_cos_last10'])} |")
     return 0
 
 

@@ -383,6 +383,14 @@ class ReparamMIConfig:
     # low but the warm-started recipe then leaked (full MI 0.30 against -0.02): the noise is how the budget
     # is met there, and false is no fix (RESULTS.md, session 56). Not the paper's (true = Algorithm 3)
     scale_grad: bool = True
+    # diagnostic: each unroll's r rollouts as two independent halves of r / 2 (needs an even mi.rollouts).
+    # The MI term's value and gradient are the halves' means, which is the same estimator as one unroll of r
+    # up to the halves' unmasked-position counts; the cosine between the two halves' d I / d phi is logged
+    # as mi_grad_cos, the gradient's signal against its sampling noise: about 0 where the gradient is all noise
+    # (the MI-noise control, env.observe_u=false: its I is 0 and it still cost the ant 34 reward, RESULTS.md,
+    # session 57), near 1 where the r / 2 rollouts agree. For a mean-of-r estimate with signal g and noise
+    # variance s2 per rollout, E cos ~ |g|^2 / (|g|^2 + 2 s2 / r). Not the paper's (false = Algorithm 3)
+    grad_halves: bool = False
     # mi.context=episode: episode prefixes per gradient step for the predictor's likelihood, drawn
     # among the minibatch's 2n (n envs' current and new episodes) that hold a step to train on; null:
     # all 2n. Each is trained on at all its recorded steps; on the split pusher 32 x T = 100 positions
@@ -693,6 +701,8 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (m.grad_temperature > 0 and math.isfinite(m.grad_temperature)):
         raise UserError(f"mi.grad_temperature must be finite and > 0 (1 = Algorithm 3's gradient), got {m.grad_temperature}")
+    if m.enabled and m.grad_halves and int(m.rollouts) % 2:
+        raise UserError(f"mi.grad_halves=true splits each unroll's rollouts in two halves: mi.rollouts must be even, got {m.rollouts}")
     if not 0.0 <= m.standardize_momentum < 1.0:
         raise UserError(f"mi.standardize_momentum must be in [0, 1) (0: each iteration's batch alone), got {m.standardize_momentum}")
     if m.grad_temperature != 1 and m.term != "likelihood":

@@ -622,7 +622,8 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
     constrained arm (finite ``eps``) with the MI term's reading ``mi_batch`` also get "constraint_tail"
     (:func:`constraint_tail`), and a warning where it says the PID had not reached the budget, and
     "entropy" (:func:`entropy_rise`), with a warning where the policy's entropy rose by more than
-    :data:`ENTROPY_RISE_NATS` over training.
+    :data:`ENTROPY_RISE_NATS` over training. Members that logged ``mi_grad_cos`` (``mi.grad_halves``) get
+    "mi_grad_cos" (:func:`grad_cos_tail`).
     """
     by_member: dict = {}
     for row in read_metric_rows(metrics_path):
@@ -659,6 +660,9 @@ def final_update_block(metrics_path: Path, arms: dict, kl_warn: float | None, la
                     f"{label} seed {seed}: the policy's entropy rose from {rise['first']:.2f} to {rise['last']:.2f} "
                     f"nats over training (means over its first and last {rise['iterations']} iterations): it meets "
                     f"the budget partly with noisier actions, which costs reward (benchmarks/RESULTS.md, session 56)")
+        cos = grad_cos_tail(rows)
+        if cos is not None:
+            m["mi_grad_cos"] = cos
         members.append(m)
         if kl_warn is not None and not kl <= kl_warn:  # NaN warns too
             evaluated = next((r.get("reward_sampled") for r in arms.get(label, {}).get("per_seed", [])
@@ -689,6 +693,17 @@ def entropy_rise(rows: list[dict], fraction: float = 0.1, min_iterations: int = 
     if len(ent) < 2 * n:
         return None
     return {"first": float(np.mean(ent[:n])), "last": float(np.mean(ent[-n:])), "iterations": n}
+
+
+def grad_cos_tail(rows: list[dict], fraction: float = 0.1, min_iterations: int = 5) -> dict | None:
+    """``mi.grad_halves``' ``mi_grad_cos`` (the cosine between one unroll's two half-batch MI gradients: their
+    signal against their sampling noise, 0 for pure noise) averaged over the last ``fraction`` of a member's
+    iterations that logged it (at least ``min_iterations``): {"mean", "iterations"}; None without it."""
+    cos = [float(r["mi_grad_cos"]) for r in rows if np.isfinite(r.get("mi_grad_cos", np.nan))]
+    n = max(min_iterations, int(len(cos) * fraction))
+    if len(cos) < n:
+        return None
+    return {"mean": float(np.mean(cos[-n:])), "iterations": n}
 
 
 CONSTRAINT_TAIL_BLOCKS = 5  # batch means over the tail: the MI reading is autocorrelated (held unrolls repeat it)

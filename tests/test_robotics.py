@@ -768,6 +768,24 @@ def test_final_update_warns_where_a_constrained_policy_grew_noisier_over_trainin
     assert entropy_rise([{"entropy": 1.0}] * 9) is None and entropy_rise([{"return": 1.0}] * 40) is None
 
 
+def test_final_update_averages_the_mi_gradients_half_batch_cosine_over_the_last_tenth(tmp_path):
+    """final_update's "mi_grad_cos" (mipriv.runner.grad_cos_tail, mi.grad_halves): the mean of the logged
+    cosines over the last tenth of a member's iterations (at least 5); absent where none was logged."""
+    from mipriv.loggers import MetricsCSV
+    from mipriv.runner import final_update_block, grad_cos_tail
+
+    cos = np.linspace(0.9, 0.0, 100)
+    log = MetricsCSV(tmp_path / "metrics.csv", horizon=2)
+    log.write([{"arm": "a", "seed": 0, "iteration": i, "approx_kl": 0.01, "return": 1.0, "mi_grad_cos": float(c)}
+               for i, c in enumerate(cos)])
+    log.close()
+    block = final_update_block(tmp_path / "metrics.csv", {"a": {"eps": None}}, kl_warn=1.0)
+    got = block["members"][0]["mi_grad_cos"]
+    assert got["iterations"] == 10 and got["mean"] == pytest.approx(float(np.mean(cos[-10:])))
+    assert grad_cos_tail([{"mi_grad_cos": 0.5}] * 7) == {"mean": 0.5, "iterations": 5}
+    assert grad_cos_tail([{"mi_grad_cos": 0.5}] * 4) is None and grad_cos_tail([{"return": 1.0}] * 40) is None
+
+
 def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_results_and_table():
     """runner.mi_caveats (results.json "mi_caveats", the table's WARNING lines): a seed whose fresh
     predictor kept its initial parameters (best step 0) reads MI exactly 0 because nothing was
@@ -1510,3 +1528,74 @@ def test_mi_scale_grad_false_moves_the_policy_mean_alone():
     a = kt.shape[-1] // 2
     assert np.abs(kt[:, a:]).max() > 1e-3 * np.abs(kt[:, :a]).max() > 0 and np.all(kf[:, a:] == 0)
     assert max(float(jnp.abs(x).max()) for x in jax.tree.leaves(g_scale)) > 1e-4  # the scale's share is not nothing
+
+
+def test_mi_grad_halves_are_two_half_unrolls_and_their_cosine_tracks_the_gradients_noise():
+    """mi.grad_halves: one unroll's I and d I / d phi are the means over two independent half-batch
+    unrolls (r / 2 rollouts each, the key split in two), and the cosine between the halves' gradients is
+    their signal against their sampling noise: on the toy, with a predictor that reads the actions, it
+    rises from ~0.2 at r = 4 to ~0.75 at r = 64 (64 keys each; halves drawn with one key would read 1
+    at every r). Off, the cosine is 0 and I and its gradient are mi_loss's."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.algorithms.score_pg import global_norm
+
+    def setup(**over):
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"ppo.num_envs": 64, **over}))
+        state = jax.jit(algo.init)(toy_member(lam0=1.0))
+        psi = with_random_predictor_head(state.predictor_params, jax.random.PRNGKey(4))
+        return algo, state.policy_params["net"], state.policy_params["norm"], psi, state.env_state
+
+    algo, net, norm, psi, starts = setup(**{"mi.grad_halves": True, "mi.rollouts": 8})
+    key = jax.random.PRNGKey(1)
+    mi, g, cos = jax.jit(lambda k: algo.mi_value_and_grad(net, norm, psi, starts, k))(key)
+    halves = [jax.jit(jax.value_and_grad(lambda n, kk=kk: algo.mi_loss(n, norm, psi, starts, kk, None, 4)))(net)
+              for kk in jax.random.split(key)]
+    (m1, g1), (m2, g2) = halves
+    np.testing.assert_allclose(float(mi), 0.5 * (float(m1) + float(m2)), rtol=1e-5)
+    jax.tree.map(lambda x, a, b: np.testing.assert_allclose(np.asarray(x), 0.5 * np.asarray(a + b), rtol=1e-4, atol=1e-8),
+                 g, g1, g2)
+    dot = sum(float(jnp.vdot(a, b)) for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)))
+    assert float(cos) == pytest.approx(dot / float(global_norm(g1) * global_norm(g2)), rel=1e-4)
+    assert abs(float(m1) - float(m2)) > 0  # two draws, not one
+
+    keys = jax.random.split(jax.random.PRNGKey(7), 64)
+    mean_cos = {}
+    for r in (4, 64):
+        algo, net, norm, psi, starts = setup(**{"mi.grad_halves": True, "mi.rollouts": r})
+        cosines = jax.jit(jax.vmap(lambda k, a=algo, n=net, nm=norm, p=psi, st=starts: a.mi_value_and_grad(n, nm, p, st, k)[2]))(keys)
+        assert np.all(np.abs(np.asarray(cosines)) <= 1 + 1e-5)
+        mean_cos[r] = float(np.mean(np.asarray(cosines)))
+    assert mean_cos[64] > mean_cos[4] + 0.3 and mean_cos[64] > 0.5, mean_cos
+
+    plain, net, norm, psi, starts = setup()
+    mi0, g0, cos0 = plain.mi_value_and_grad(net, norm, psi, starts, key)
+    ref_mi, ref_g = jax.value_and_grad(lambda n: plain.mi_loss(n, norm, psi, starts, key))(net)
+    assert float(cos0) == 0.0 and float(mi0) == pytest.approx(float(ref_mi), rel=1e-6)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6), g0, ref_g)
+
+
+def test_mi_grad_halves_logs_mi_grad_cos_on_held_iterations_and_refuses_odd_rollouts():
+    """A training chunk with mi.grad_halves (an unroll every 2nd iteration, held between: mi.every = 2 x the
+    steps per iteration) logs mi_grad_cos, finite and in [-1, 1], repeated on the iterations between
+    unrolls as mi_grad_norm is; without it the metric is absent; an odd mi.rollouts is refused in one line."""
+    from mipriv.algorithms.mi_ppo import MIPPO
+    from mipriv.config import validate_robotics
+    from mipriv.errors import UserError
+
+    over = {"mi.every": 8, "mi.hold": True, "train.epochs": 4, "train.log_every": 4}  # 4 gradient steps per iteration
+    for halves in (True, False):
+        algo = MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**over, **{"mi.grad_halves": halves}))
+        member = toy_member(lam0=1.0)
+        state = jax.jit(algo.init)(member)
+        if not halves:  # traced, not compiled: the metrics' names
+            assert "mi_grad_cos" not in jax.eval_shape(algo.run_chunk, state, member)[1]
+            continue
+        _, metrics, _ = jax.jit(algo.run_chunk)(state, member)
+        cos, gn = np.asarray(metrics["mi_grad_cos"]), np.asarray(metrics["mi_grad_norm"])
+        assert cos.shape == (4,) and np.all(np.isfinite(cos)) and np.all(np.abs(cos) <= 1 + 1e-5)
+        assert np.any(cos != 0)
+        np.testing.assert_array_equal(cos[1::2], cos[0::2])  # held: the unroll's reading repeated
+        np.testing.assert_array_equal(gn[1::2], gn[0::2])
+    validate_robotics(toy_config(**{"mi.grad_halves": True}))
+    with pytest.raises(UserError, match="mi.rollouts must be even, got 5"):
+        validate_robotics(toy_config(**{"mi.grad_halves": True, "mi.rollouts": 5}))

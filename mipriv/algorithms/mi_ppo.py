@@ -285,6 +285,7 @@ class MIPPO:
         self.standardize_momentum = float(m.standardize_momentum)
         self.pre_tanh = bool(m.pre_tanh) and self.mi_on  # the training predictor reads atanh(a)
         self.scale_grad = bool(m.scale_grad)  # the MI term's gradient reaches the policy's scale (Algorithm 3)
+        self.grad_halves = bool(m.grad_halves) and self.mi_on  # two half-batch MI gradients, their cosine logged
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.mi_hold_pid = bool(m.hold_pid)
@@ -366,7 +367,8 @@ class MIPPO:
             key=key,
             iteration=jnp.asarray(0, jnp.int32),
             mi_held=jax.tree.map(jnp.zeros_like, net),
-            mi_last={"mi": jnp.zeros(()), "grad_norm": jnp.zeros(())},
+            mi_last={"mi": jnp.zeros(()), "grad_norm": jnp.zeros(()),
+                     **({"grad_cos": jnp.zeros(())} if self.grad_halves else {})},
             action_norm=init_position_stats(self.T, self.A),
         )
 
@@ -450,24 +452,41 @@ class MIPPO:
         """(shift, scale) [T, A] of the running action statistics with ``mi.standardize``, else None."""
         return stats_standardizer(action_norm) if self.standardize else None
 
-    def mi_loss(self, net, norm, psi, starts, key, standardizer=None):
-        """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n]; the predictor
-        reads the actions through ``standardizer`` (:meth:`predictor_apply`)."""
+    def mi_loss(self, net, norm, psi, starts, key, standardizer=None, r: int | None = None):
+        """Algorithm 3's I on r start states drawn (with replacement) from ``starts`` [n] (``r``: that
+        many instead of ``mi.rollouts``); the predictor reads the actions through ``standardizer``
+        (:meth:`predictor_apply`)."""
         k = self.k
+        r = self.r if r is None else int(r)
         k_idx, k_roll = jax.random.split(key)
         n = starts.t.shape[0]
         if self.context == "episode":  # drawn among the starts with a full history (all of them after ~T / L iterations)
             valid = (starts.history_from == 0).astype(jnp.float32)
             count = jnp.sum(valid)
-            idx = jax.random.choice(k_idx, n, (self.r,), p=jnp.where(count > 0, valid / jnp.maximum(count, 1.0), 1.0 / n))
+            idx = jax.random.choice(k_idx, n, (r,), p=jnp.where(count > 0, valid / jnp.maximum(count, 1.0), 1.0 / n))
         else:
-            idx = jax.random.randint(k_idx, (self.r,), 0, n)
+            idx = jax.random.randint(k_idx, (r,), 0, n)
         s = jax.tree.map(lambda x: x[idx], starts)
         prefix = {"history": s.history, "valid": valid[idx]} if self.context == "episode" else {}
         mi, _ = truncated_mi_term(self.env.env, self.policy_action(net, norm), self.predictor_apply(standardizer), psi,
                                   s.env, s.t, s.env.info["u"], k, self.T, self.num_u, k_roll, self.mi_remat, term=self.term,
                                   grad_temperature=self.grad_temperature, **prefix)
         return mi
+
+    def mi_value_and_grad(self, net, norm, psi, starts, key, standardizer=None):
+        """(I, d I / d phi, cosine) of one unroll (:meth:`mi_loss`). With ``mi.grad_halves`` the r rollouts
+        are two independent halves of r / 2 (vmapped), I and its gradient their means, and the cosine
+        between the halves' gradients measures the gradient's signal against its sampling noise (0 for
+        pure noise); without it the cosine is 0 and nothing else changes."""
+        if not self.grad_halves:
+            mi, g = jax.value_and_grad(self.mi_loss)(net, norm, psi, starts, key, standardizer)
+            return mi, g, jnp.zeros(())
+        half = lambda kk: jax.value_and_grad(self.mi_loss)(net, norm, psi, starts, kk, standardizer, self.r // 2)
+        mis, gs = jax.vmap(half)(jax.random.split(key))
+        g1, g2 = (jax.tree.map(lambda x: x[i], gs) for i in (0, 1))
+        dot = sum(jnp.vdot(a, b) for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g2)))
+        cos = dot / jnp.maximum(global_norm(g1) * global_norm(g2), 1e-30)
+        return jnp.mean(mis), jax.tree.map(lambda x: jnp.mean(x, axis=0), gs), cos
 
     def mi_curve(self, net, norm, psi, starts, key, standardizer=None):
         """I_k for k in ``mi.grad_norm_ks`` on r start states of ``starts`` (one unroll of max k)."""
@@ -590,7 +609,7 @@ class MIPPO:
                 stopped = (kl_skips > 0) | (kl > 1.5 * p.target_kl)
             grads = {"policy": g[0], "value": g[1], "predictor": jax.tree.map(jnp.zeros_like, params["predictor"])}
             lam = pid.lam
-            mi = l_psi = mi_gn = jnp.zeros(())
+            mi = l_psi = mi_gn = mi_cos = jnp.zeros(())
             starts = jax.tree.map(lambda x: x[idx], start_states)
             if self.mi_on and with_psi:  # the predictor's likelihood (every step by default), the unrolls on MI steps
                 data, windows = (mb, self.W) if pe == 1 else (tr, self.W * pe)  # predictor_every: the whole batch
@@ -600,13 +619,13 @@ class MIPPO:
             g_mi = held
             mi_ok = jnp.asarray(True)
             if with_mi:
-                mi, g_mi = jax.value_and_grad(self.mi_loss)(params["policy"], norm, params["predictor"], starts, k_mi, stdz)
+                mi, g_mi, mi_cos = self.mi_value_and_grad(params["policy"], norm, params["predictor"], starts, k_mi, stdz)
                 fault = jnp.where(state.iteration == self.cfg.debug.nan_mi_at_iteration, jnp.nan, 1.0)  # tests
                 mi, g_mi = mi * fault, jax.tree.map(lambda x: x * fault, g_mi)
                 mi_gn = global_norm(g_mi)
                 # a non-finite unroll (value or gradient) is dropped, not applied and not fed to the PID
                 mi_ok = jnp.isfinite(mi) & jnp.isfinite(mi_gn)
-                mi, mi_gn = jnp.where(mi_ok, mi, 0.0), jnp.where(mi_ok, mi_gn, 0.0)
+                mi, mi_gn, mi_cos = (jnp.where(mi_ok, x, 0.0) for x in (mi, mi_gn, mi_cos))
                 g_mi = jax.tree.map(lambda x: jnp.where(mi_ok, x, 0.0), g_mi)
                 if self.cfg.mi.max_grad_norm is not None:  # its own clip (mi_grad_norm reports the raw norm)
                     g_mi = clip_global_norm(g_mi, mi_gn, self.cfg.mi.max_grad_norm)
@@ -626,6 +645,8 @@ class MIPPO:
             out = {"loss": loss, "loss_pi": l_pi, "loss_v": l_v, "entropy": ent, "mi": mi, "loss_psi": l_psi,
                    "mi_grad_norm": mi_gn, "grad_norm": jnp.where(step_ok, gn, 0.0), "lam": lam,
                    "mi_dropped": 1.0 - mi_ok.astype(jnp.float32), "skipped": 1.0 - step_ok.astype(jnp.float32)}
+            if self.grad_halves:
+                out["mi_grad_cos"] = mi_cos
             return (params, opt_state, pid, kl_skips + stopped.astype(jnp.int32)), out, g_mi
 
         n_steps = self.steps_per_iteration
@@ -699,7 +720,8 @@ class MIPPO:
         # this iteration's unrolls (0 where all were dropped, as mi_dropped says); an iteration
         # without one repeats the last good unroll's, whose held gradient stays in force until the
         # next good one (a dropped unroll does not zero the penalty of the iterations after it)
-        own = {"mi": masked(out["mi"], valid_mi), "grad_norm": masked(out["mi_grad_norm"], valid_mi)}
+        own = {"mi": masked(out["mi"], valid_mi), "grad_norm": masked(out["mi_grad_norm"], valid_mi),
+               **({"grad_cos": masked(out["mi_grad_cos"], valid_mi)} if self.grad_halves else {})}
         mi_shown = own if unroll else state.mi_last
         fresh = jnp.sum(valid_mi) > 0 if self.mi_on and unroll else jnp.asarray(False)
         mi_last = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), own, state.mi_last)
@@ -733,6 +755,7 @@ class MIPPO:
             "loss_predictor": mean(out["loss_psi"]),
             "grad_norm": jnp.where(all_skipped, jnp.nan, masked(out["grad_norm"], own_ok)),
             "mi_grad_norm": mi_shown["grad_norm"],
+            **({"mi_grad_cos": mi_shown["grad_cos"]} if self.grad_halves else {}),  # mi.grad_halves' signal / noise
             "mi_dropped": jnp.sum(out["mi_dropped"]),  # unrolls with a non-finite I or d I / d phi (dropped)
             "steps_skipped": jnp.sum(out["skipped_total"]),  # gradient steps skipped for a non-finite gradient
             "episodes_done": jnp.sum(tr.done),
