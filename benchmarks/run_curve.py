@@ -18,7 +18,8 @@ The table's columns, per window of iterations [a, b):
   over_clip     iterations whose raw MI-gradient norm exceeded ``mi.max_grad_norm`` (read from the
                 run's config.yaml; '-' when the run had no clip of its own)
   cos_mean      mean cosine between each unroll's two half-batch MI gradients (``mi_grad_cos``, logged with
-                ``mi.grad_halves``: the gradient's signal against its noise, 0 for pure noise; '-' without it)
+                ``mi.grad_halves``: the gradient's signal against its noise, 0 for pure noise; iterations with a dropped
+                unroll left out; '-' without it)
 
 ``--spikes KL`` adds the iterations whose approx_kl exceeded KL, each with its raw MI-gradient norm and
 that norm's percentile among the run's iterations with an unroll, lambda and the total gradient norm;
@@ -127,7 +128,7 @@ def summarize(curve: list[dict], windows: list[tuple[int, int]], mi_clip: float 
         kl, ret, mi = col(rows, "approx_kl"), col(rows, "return"), col(rows, "mi_batch")
         mig = [g for g in col(rows, "mi_grad_norm") if g > 0]
         stops = col(rows, "kl_stopped_steps")
-        cos = col(rows, "mi_grad_cos")
+        cos = [r["mi_grad_cos"] for r in rows if "mi_grad_cos" in r and not r.get("mi_dropped", 0) > 0]  # a dropped unroll logs 0
         out.append({
             "iterations": f"{a}-{b}", "n": len(rows),
             "return": statistics.fmean(ret) if ret else None,

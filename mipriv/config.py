@@ -385,11 +385,15 @@ class ReparamMIConfig:
     scale_grad: bool = True
     # diagnostic: each unroll's r rollouts as two independent halves of r / 2 (needs an even mi.rollouts).
     # The MI term's value and gradient are the halves' means, which is the same estimator as one unroll of r
-    # up to the halves' unmasked-position counts; the cosine between the two halves' d I / d phi is logged
-    # as mi_grad_cos, the gradient's signal against its sampling noise: about 0 where the gradient is all noise
-    # (the MI-noise control, env.observe_u=false: its I is 0 and it still cost the ant 34 reward, RESULTS.md,
-    # session 57), near 1 where the r / 2 rollouts agree. For a mean-of-r estimate with signal g and noise
-    # variance s2 per rollout, E cos ~ |g|^2 / (|g|^2 + 2 s2 / r). Not the paper's (false = Algorithm 3)
+    # up to the halves' unmasked-position counts (but other random draws: a run with it is not seed-for-seed
+    # one without); the cosine between the two halves' d I / d phi is logged as mi_grad_cos, the gradient's
+    # signal against its sampling noise: about 0 where the gradient is all noise, near 1 where the r / 2
+    # rollouts agree. For signal g and per-rollout noise of total variance s2, E cos ~ |g|^2 / (|g|^2 + 2 s2 / r):
+    # the cosine is of r / 2-rollout gradients, and the applied mean of r has twice their |g|^2 / variance.
+    # The MI-noise control (env.observe_u=false, MI 0 by construction, which still cost the ant 34 reward,
+    # RESULTS.md, session 57) reads ~0 only once its predictor is near uniform: for a predictor that is not,
+    # the expected gradient is that of -KL(p(u) || p_psi(.|a)), not 0 (the toy's warm-started control: 0.007,
+    # its recipe 0.27). Not the paper's (false = Algorithm 3)
     grad_halves: bool = False
     # mi.context=episode: episode prefixes per gradient step for the predictor's likelihood, drawn
     # among the minibatch's 2n (n envs' current and new episodes) that hold a step to train on; null:

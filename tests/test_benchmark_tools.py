@@ -64,6 +64,16 @@ def test_window_summary_counts_kl_stops_and_mi_gradients_over_the_clip(tmp_path)
     assert unclipped[0]["over_clip"] is None and "| - |" in run_curve.format_table(unclipped)
 
 
+def test_window_summary_averages_the_half_batch_cosine_without_dropped_unrolls():
+    """cos_mean: the window's mean mi_grad_cos (mi.grad_halves), leaving out iterations whose unroll was
+    dropped (they log 0, which is not a reading); '-' for a run that did not log it."""
+    curve = [{"iteration": 0, "mi_grad_cos": 0.4, "mi_dropped": 0.0}, {"iteration": 1, "mi_grad_cos": 0.0, "mi_dropped": 1.0},
+             {"iteration": 2, "mi_grad_cos": 0.6, "mi_dropped": 0.0}]
+    (row,) = run_curve.summarize(curve, [(0, 3)], None)
+    assert row["cos_mean"] == pytest.approx(0.5) and "cos_mean" in run_curve.format_table([row])
+    assert run_curve.summarize([{"iteration": 0, "return": 1.0}], [(0, 1)], None)[0]["cos_mean"] is None
+
+
 def test_default_windows_are_thirds_and_bad_windows_fail_in_one_line():
     assert run_curve.parse_windows(None, 300) == [(0, 100), (100, 200), (200, 300)]
     assert run_curve.parse_windows(None, 2) == [(0, 1), (1, 2)]

@@ -784,6 +784,8 @@ def test_final_update_averages_the_mi_gradients_half_batch_cosine_over_the_last_
     assert got["iterations"] == 10 and got["mean"] == pytest.approx(float(np.mean(cos[-10:])))
     assert grad_cos_tail([{"mi_grad_cos": 0.5}] * 7) == {"mean": 0.5, "iterations": 5}
     assert grad_cos_tail([{"mi_grad_cos": 0.5}] * 4) is None and grad_cos_tail([{"return": 1.0}] * 40) is None
+    dropped = [{"mi_grad_cos": 0.5, "mi_dropped": 0.0}] * 6 + [{"mi_grad_cos": 0.0, "mi_dropped": 1.0}] * 3
+    assert grad_cos_tail(dropped) == {"mean": 0.5, "iterations": 5}  # a dropped unroll's 0 is not a reading
 
 
 def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_results_and_table():
@@ -1599,3 +1601,5 @@ def test_mi_grad_halves_logs_mi_grad_cos_on_held_iterations_and_refuses_odd_roll
     validate_robotics(toy_config(**{"mi.grad_halves": True}))
     with pytest.raises(UserError, match="mi.rollouts must be even, got 5"):
         validate_robotics(toy_config(**{"mi.grad_halves": True, "mi.rollouts": 5}))
+    with pytest.raises(UserError, match="mi.rollouts must be even, got 5"):  # built directly, without the validation
+        MIPPO(EpisodeEnv(ToyTurning(), 8), toy_config(**{"mi.grad_halves": True, "mi.rollouts": 5}))
