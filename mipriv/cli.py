@@ -64,6 +64,17 @@ def _config_source():
     return initialize_config_dir(config_dir=str(source), version_base="1.3")
 
 
+def _quote_hint(overrides: list[str]) -> str:
+    """For a failed composition: the overrides whose value holds an unquoted '=' (a sweep member's folder,
+    ``.../eps=inf_seed=0``), which Hydra's grammar refuses ("mismatched input '='"), with the quoted form."""
+    bad = [o for o in overrides if "=" in o.partition("=")[2] and o.partition("=")[2][:1] not in ("'", '"')]
+    if not bad:
+        return ""
+    key, _, value = bad[0].partition("=")
+    more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+    return f"; a value with '=' in it must be quoted: {key}='{value}'{more}"
+
+
 def compose_config(experiment: str, overrides: list[str]):
     """Compose conf/ (package data ``mipriv.conf``) for EXP with the user's overrides."""
     from hydra import compose
@@ -81,7 +92,7 @@ def compose_config(experiment: str, overrides: list[str]):
         run_dir = str(cfg.hydra.run.dir)
         sweep_dir = str(cfg.hydra.sweep.dir)
     except Exception as e:  # Hydra's own messages (mistyped key, wrong type, bad syntax)
-        raise UserError(f"invalid override: {_one_line(e)}") from None
+        raise UserError(f"invalid override: {_one_line(e)}{_quote_hint(overrides)}") from None
     finally:
         GlobalHydra.instance().clear()
     OmegaConf.set_readonly(cfg, False)

@@ -241,6 +241,8 @@ def test_bad_inputs(tmp_path, capsys):
         (["run", "vpn", "env.n_mirrors=1"], "n_mirrors must be >= 2"),
         (["run", "vpn", "estimator.leave_one_out=true", "estimator.pseudocount=0"], "needs estimator.pseudocount"),
         (["run", "vpn", "'seed=[1'"], "invalid override"),
+        (["sweep", "ant", "train.init_from=/tmp/keep/ant-blind/eps=inf_seed=0"],
+         "a value with '=' in it must be quoted: train.init_from='/tmp/keep/ant-blind/eps=inf_seed=0'"),
         (["run", "vpn", f"hydra.run.dir={a_file}"], "exists and is not a directory"),
         (["run", "vpn", f"hydra.run.dir={a_file}/sub"], "cannot write to run directory"),
         (["run", "--resume", str(tmp_path / "missing")], "not a run directory"),

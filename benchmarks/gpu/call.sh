@@ -112,7 +112,8 @@
 # (NAME: the run folder's, or JOB_eps=..._seed=... for a sweep member).
 # KEEP=1 also copies each job's run folder, checkpoints included, to /tmp/keep/JOB (KEEP_DIR), which lives as long
 # as the machine stays warm (it idles back 30 s after a call): a next call can start from it, e.g. the u-blind
-# ant as a warm start, train.init_from=/tmp/keep/ant-blind/eps=inf_seed=0 (a cold machine has no such folder, and
+# ant as a warm start, train.init_from='/tmp/keep/ant-blind/eps=inf_seed=0' (quoted: Hydra refuses an unquoted '=' in a
+# value, session 57; a cold machine has no such folder, and
 # the run refuses it in one line; CKPT=1 brings the checkpoint back here as well, to carry next time).
 # SNAP=1 also packs the runs' policy snapshots (snapshots/, for `mipriv evaluate RUN --at ITER`; left out by default).
 # PAR=1 runs the listed jobs at once (one GPU, memory not preallocated; their compiles overlap the
