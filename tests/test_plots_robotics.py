@@ -161,6 +161,46 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
     assert seen["run"].parent == tmp_path / "runs" / "blind" and len(seen["refs"]) == 1
 
 
+def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_reference(tmp_path, monkeypatch):
+    """A u-blind run trained with the MI term on a finite budget (config.yaml mi.enabled, an arm with a
+    finite eps: session 57's MI-noise control) is left out of blind_reference's u-blind line and drawn as a
+    line of its own (blind_reference(..., control=True)); a u-blind run with the MI term off, or one
+    without a readable config.yaml, stays the reference."""
+    import matplotlib.axes
+
+    from mipriv.plots.robotics import blind_reference, mi_noise_control, plot_mi_reward
+
+    sweep = tmp_path / "ant"
+    for eps, reward, mi in ((0.001, 100.0, 0.004), (math.inf, 200.0, 0.6)):
+        _member(sweep, eps, 0, reward, mi, episodes=False)
+    runs = {}
+    for name, mi_on, eps, reward in (("blind", False, math.inf, 180.0), ("control", True, 0.001, 150.0),
+                                     ("blind_mi_inf", True, math.inf, 178.0), ("no_config", None, 0.001, 170.0)):
+        d = _member(tmp_path / name, eps, 0, reward, 0.0, episodes=False)
+        res = json.loads((d / "results.json").read_text())
+        arm = res["arms"][f"eps={eps:g}"]
+        arm.update(observes_u=False, eps=[eps] * T)
+        (d / "results.json").write_text(json.dumps(res))
+        if mi_on is not None:
+            (d / "config.yaml").write_text(f"mi:\n  enabled: {str(mi_on).lower()}\n")
+        runs[name] = d
+    assert [mi_noise_control(d) for d in runs.values()] == [False, True, False, False]
+    refs = list(runs.values())
+    assert blind_reference(refs)["reward"] == pytest.approx((180.0 + 178.0 + 170.0) / 3)
+    assert blind_reference(refs, control=True)["reward"] == 150.0 and blind_reference(refs, control=True)["policies"] == 1
+    assert blind_reference([runs["blind"]], control=True) is None
+
+    lines = []
+    real = matplotlib.axes.Axes.axhline
+    monkeypatch.setattr(matplotlib.axes.Axes, "axhline",
+                        lambda self, y=0, *a, **k: (lines.append((y, k.get("label", ""))), real(self, y, *a, **k))[1])
+    plot_mi_reward(sweep / "eps=0.001_seed=0", tmp_path / "figs", "ant", references=refs)
+    labels = {label: y for y, label in lines}
+    control = [y for label, y in labels.items() if "MI-noise control" in label]
+    assert control == [150.0]
+    assert any(label.startswith("u-blind policy (mean of 3)") and y == pytest.approx(176.0) for label, y in labels.items())
+
+
 def test_figure_4_adds_the_tighter_mi_bound_where_the_fresh_predictor_under_read(tmp_path, monkeypatch):
     """plots.robotics.tighter_bounds: per budget the mean over members of the larger of the fresh and the
     training predictor's readings (runner.tighter_mi_bound), drawn as a second series; a member without the training reading

@@ -8,6 +8,8 @@
   scaled by 1/sqrt(2) (moving diagonally at the same speed). With u-blind reference runs
   (``env.observe_u=false`` under the same ``--runs``): their measured reward (MI 0 by construction),
   the most a private policy can be expected to reach, and their measured MI (the estimator's floor).
+  u-blind runs trained with the MI term on a finite budget (the MI-noise control) are not that
+  reference: their mean reward is a line of its own, what the MI term's gradient costs apart from privacy.
 - ``EXP_qualitative`` (Figure 3): ant, top-down torso paths coloured by u; pusher, the two
   balls' paths (active ball solid) and the fingertip, unconstrained vs the tightest budget.
 - ``grad_norm_horizon_EXP`` (appendix "Control of Variance"): the MI-term gradient norm during
@@ -99,9 +101,26 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
     return lines
 
 
-def blind_reference(references) -> dict | None:
+def mi_noise_control(run_dir: Path) -> bool:
+    """Whether a u-blind run (``env.observe_u=false``) trained with the MI term on a finite budget
+    (``mi.enabled`` in its config.yaml, an arm with a finite eps): the MI-noise control, whose MI is 0 by
+    construction and whose reward is what the MI term's gradient costs apart from privacy (RESULTS.md,
+    session 57), not the u-blind reference. False where its config.yaml cannot be read."""
+    from omegaconf import OmegaConf
+
+    try:
+        enabled = bool(OmegaConf.load(Path(run_dir) / "config.yaml").mi.enabled)
+        arms = json.loads((Path(run_dir) / "results.json").read_text())["arms"].values()
+    except Exception:
+        return False
+    return enabled and any(math.isfinite(float(e)) for arm in arms for e in (arm.get("eps") or []))
+
+
+def blind_reference(references, control: bool = False) -> dict | None:
     """Mean reward / full-trajectory MI over the arms of u-blind reference runs (``env.observe_u=false``;
-    each arm a trained policy: one per seed), or None without any."""
+    each arm a trained policy: one per seed), or None without any. ``control``: over the MI-noise controls
+    among them instead (:func:`mi_noise_control`), which the u-blind reference leaves out."""
+    references = [r for r in references if mi_noise_control(r) == control]
     results = [json.loads((Path(r) / "results.json").read_text()) for r in references]
     arms = [arm for res in results for arm in res["arms"].values()]
     if not arms:
@@ -214,6 +233,11 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
         axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
                         label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
+    control = blind_reference(references, control=True)
+    if control is not None:  # the u-blind policy trained with the MI term on: what its gradient costs alone
+        n = f" (mean of {control['policies']})" if control["policies"] > 1 else ""
+        axes[1].axhline(control["reward"], color="tab:gray", ls=":",
+                        label=f"u-blind, MI term on (MI-noise control){n}{iterations_text(control['iterations'])}")
     for ax, lax in zip(axes, legend_axes):
         lax.axis("off")
         handles, labels = ax.get_legend_handles_labels()
