@@ -182,13 +182,21 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
         arm.update(observes_u=False, eps=[eps] * T)
         (d / "results.json").write_text(json.dumps(res))
         if mi_on is not None:
-            (d / "config.yaml").write_text(f"mi:\n  enabled: {str(mi_on).lower()}\n")
+            eps_yaml = ".inf" if math.isinf(eps) else eps
+            (d / "config.yaml").write_text(f"mi:\n  enabled: {str(mi_on).lower()}\narms:\n  a:\n    eps:\n    - {eps_yaml}\n")
         runs[name] = d
     assert [mi_noise_control(d) for d in runs.values()] == [False, True, False, False]
     refs = list(runs.values())
     assert blind_reference(refs)["reward"] == pytest.approx((180.0 + 178.0 + 170.0) / 3)
     assert blind_reference(refs, control=True)["reward"] == 150.0 and blind_reference(refs, control=True)["policies"] == 1
     assert blind_reference([runs["blind"]], control=True) is None
+    from mipriv.cli import compose_config
+    from mipriv.experiments.robotics import BLIND_NOTE, CONTROL_NOTE, paper_block
+
+    # results.json's paper note, on the ant's own arms (unconstrained, and constrained at eps 0.01)
+    note = lambda *o: paper_block({}, [], compose_config("ant", ["env.observe_u=false", *o])[0])["note"]
+    assert note().endswith(CONTROL_NOTE) and note("mi.enabled=false").endswith(BLIND_NOTE)
+    assert note("arms.constrained.eps=[inf]").endswith(BLIND_NOTE)  # no finite budget: lambda stays 0
 
     lines = []
     real = matplotlib.axes.Axes.axhline

@@ -12,6 +12,8 @@ trained on held-out evaluation episodes of the final policy (not the training pr
 
 from __future__ import annotations
 
+import math
+
 PAPER_NOTE = ("the paper reports these experiments as figures only (Figures 3-4, no numbers); "
               "its runs used 5e9 environment steps")
 
@@ -41,12 +43,27 @@ BLIND_NOTE = ("this run's agent is blind to u (env.observe_u=false): its actions
               "by construction; its reward is the reference a private policy can at best reach, not the paper's method")
 
 
+CONTROL_NOTE = ("this run's agent is blind to u (env.observe_u=false) and trained with the MI term on a finite budget: "
+                "the MI-noise control. Its MI is 0 by construction, so what it earns less than a u-blind run with the MI "
+                "term off is the cost of the MI term's gradient apart from privacy (benchmarks/RESULTS.md, session 57); "
+                "it is not the reference a private policy can reach")
+
+
 def paper_block(claims: dict, arm_labels, cfg=None) -> dict:
     block = {label: {"claim": claims[label]} for label in arm_labels if label in claims}
     block["note"] = PAPER_NOTE
     if not observes_u(cfg):
-        block["note"] = f"{PAPER_NOTE}; {BLIND_NOTE}"
+        block["note"] = f"{PAPER_NOTE}; {CONTROL_NOTE if mi_noise_control(cfg) else BLIND_NOTE}"
     return block
+
+
+def mi_noise_control(cfg) -> bool:
+    """Whether a u-blind config trains with the MI term on a finite budget (``mi.enabled`` and an arm with
+    a finite eps): the MI-noise control rather than the u-blind reference."""
+    mi = getattr(cfg, "mi", None)
+    arms = getattr(cfg, "arms", None) or {}
+    finite = any(math.isfinite(float(e)) for arm in arms.values() for e in (getattr(arm, "eps", None) or []))
+    return bool(getattr(mi, "enabled", False)) and finite
 
 
 def observes_u(cfg) -> bool:

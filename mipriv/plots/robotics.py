@@ -103,17 +103,17 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
 
 def mi_noise_control(run_dir: Path) -> bool:
     """Whether a u-blind run (``env.observe_u=false``) trained with the MI term on a finite budget
-    (``mi.enabled`` in its config.yaml, an arm with a finite eps): the MI-noise control, whose MI is 0 by
-    construction and whose reward is what the MI term's gradient costs apart from privacy (RESULTS.md,
-    session 57), not the u-blind reference. False where its config.yaml cannot be read."""
+    (:func:`mipriv.experiments.robotics.mi_noise_control` of its config.yaml): the MI-noise control, whose
+    MI is 0 by construction and whose reward is what the MI term's gradient costs apart from privacy
+    (RESULTS.md, session 57), not the u-blind reference. False where its config.yaml cannot be read."""
     from omegaconf import OmegaConf
 
+    from mipriv.experiments.robotics import mi_noise_control as trains_with_the_mi_term
+
     try:
-        enabled = bool(OmegaConf.load(Path(run_dir) / "config.yaml").mi.enabled)
-        arms = json.loads((Path(run_dir) / "results.json").read_text())["arms"].values()
+        return trains_with_the_mi_term(OmegaConf.load(Path(run_dir) / "config.yaml"))
     except Exception:
         return False
-    return enabled and any(math.isfinite(float(e)) for arm in arms for e in (arm.get("eps") or []))
 
 
 def blind_reference(references, control: bool = False) -> dict | None:
