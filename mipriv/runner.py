@@ -708,6 +708,18 @@ def grad_cos_tail(rows: list[dict], fraction: float = 0.1, min_iterations: int =
     return {"mean": float(np.mean(cos[-n:])), "iterations": n}
 
 
+def grad_cos_line(results: dict) -> str | None:
+    """The results table's line for the members' ``final_update`` "mi_grad_cos" (:func:`grad_cos_tail`,
+    ``mi.grad_halves``), or None where no member has one."""
+    members = [m for m in (results.get("final_update") or {}).get("members", []) if m.get("mi_grad_cos")]
+    if not members:
+        return None
+    parts = ", ".join(f"{m['arm']} seed {m['seed']} {m['mi_grad_cos']['mean']:.3f}" for m in members)
+    n = sorted({m["mi_grad_cos"]["iterations"] for m in members})
+    return (f"MI-GRADIENT COSINE (mi.grad_halves: two half-batch d I / d phi, mean over the last "
+            f"{'/'.join(map(str, n))} iterations; ~0 = noise, ~1 = the rollouts agree): {parts}")
+
+
 CONSTRAINT_TAIL_BLOCKS = 5  # batch means over the tail: the MI reading is autocorrelated (held unrolls repeat it)
 
 
@@ -1128,6 +1140,9 @@ def results_table(results: dict) -> str:
         lines.append(f"STARTED FROM: {start['run']}{at}" + ("" if start.get("observes_u", True) else ", a u-blind policy"))
     for text in (results.get("final_update") or {}).get("warnings", []) + results.get("mi_caveats", []):
         lines.append(f"WARNING: {text}")
+    cos = grad_cos_line(results)
+    if cos:
+        lines.append(cos)
     if any("mi_per_t_training_predictor" in a for a in results["arms"].values()):
         lines.append("mean I, training = the MI term's score (mi.term) from the training predictor on the same held-out "
                      "episodes (beside 'ours', the fresh predictor's bound)")

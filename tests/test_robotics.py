@@ -786,6 +786,12 @@ def test_final_update_averages_the_mi_gradients_half_batch_cosine_over_the_last_
     assert grad_cos_tail([{"mi_grad_cos": 0.5}] * 4) is None and grad_cos_tail([{"return": 1.0}] * 40) is None
     dropped = [{"mi_grad_cos": 0.5, "mi_dropped": 0.0}] * 6 + [{"mi_grad_cos": 0.0, "mi_dropped": 1.0}] * 3
     assert grad_cos_tail(dropped) == {"mean": 0.5, "iterations": 5}  # a dropped unroll's 0 is not a reading
+    from mipriv.runner import grad_cos_line  # the results table's line
+
+    line = grad_cos_line({"final_update": block})
+    assert line.startswith("MI-GRADIENT COSINE (mi.grad_halves") and "last 10 iterations" in line
+    assert line.endswith(f"a seed 0 {np.mean(cos[-10:]):.3f}")
+    assert grad_cos_line({"final_update": {"members": [{"arm": "a", "seed": 0}]}}) is None and grad_cos_line({}) is None
 
 
 def test_mi_caveats_flag_an_unmeasured_zero_and_too_few_evaluation_episodes_in_results_and_table():
