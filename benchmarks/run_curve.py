@@ -36,7 +36,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from mipriv.loggers import read_metric_rows
+from mipriv.loggers import grad_cos_readings, read_metric_rows
 
 # metrics.csv columns kept in curve.json, in this order (those the run logged)
 CURVE_KEYS = ("iteration", "return", "entropy", "grad_norm", "lam", "mi_batch", "mi_grad_norm", "mi_dropped",
@@ -128,7 +128,7 @@ def summarize(curve: list[dict], windows: list[tuple[int, int]], mi_clip: float 
         kl, ret, mi = col(rows, "approx_kl"), col(rows, "return"), col(rows, "mi_batch")
         mig = [g for g in col(rows, "mi_grad_norm") if g > 0]
         stops = col(rows, "kl_stopped_steps")
-        cos = [r["mi_grad_cos"] for r in rows if "mi_grad_cos" in r and not r.get("mi_dropped", 0) > 0]  # a dropped unroll logs 0
+        cos = grad_cos_readings(rows)  # a dropped unroll's 0 left out
         out.append({
             "iterations": f"{a}-{b}", "n": len(rows),
             "return": statistics.fmean(ret) if ret else None,

@@ -647,6 +647,14 @@ def model_free_arms(cfg) -> Dict[str, dict]:
     return arms
 
 
+def check_grad_halves(m) -> None:
+    """``mi.grad_halves`` (config ``mi``) splits each unroll's rollouts in two: UserError (one line) for an
+    odd ``mi.rollouts`` with the MI term on. Called by :func:`validate_robotics` and by MIPPO itself (built
+    directly, as the toy benchmarks do, it is not validated)."""
+    if m.enabled and m.grad_halves and int(m.rollouts) % 2:
+        raise UserError(f"mi.grad_halves=true splits each unroll's rollouts in two halves: mi.rollouts must be even, got {m.rollouts}")
+
+
 def validate_robotics(cfg) -> None:
     p, m = cfg.ppo, cfg.mi
     for key, arm in cfg.arms.items():  # MI-PPO holds one budget and one multiplier per arm (Algorithm 4)
@@ -705,8 +713,7 @@ def validate_robotics(cfg) -> None:
         raise UserError(f"mi.grad_norm_ks must be > 0, got {list(m.grad_norm_ks)}")
     if not (m.grad_temperature > 0 and math.isfinite(m.grad_temperature)):
         raise UserError(f"mi.grad_temperature must be finite and > 0 (1 = Algorithm 3's gradient), got {m.grad_temperature}")
-    if m.enabled and m.grad_halves and int(m.rollouts) % 2:
-        raise UserError(f"mi.grad_halves=true splits each unroll's rollouts in two halves: mi.rollouts must be even, got {m.rollouts}")
+    check_grad_halves(m)
     if not 0.0 <= m.standardize_momentum < 1.0:
         raise UserError(f"mi.standardize_momentum must be in [0, 1) (0: each iteration's batch alone), got {m.standardize_momentum}")
     if m.grad_temperature != 1 and m.term != "likelihood":

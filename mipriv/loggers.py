@@ -53,6 +53,14 @@ def metric_rows(label: str, seed: int, metrics: dict, summary: dict | None) -> l
     return rows
 
 
+def grad_cos_readings(rows: list[dict]) -> list[float]:
+    """``mi.grad_halves``' ``mi_grad_cos`` of metrics rows (:func:`read_metric_rows`, in order) that logged
+    one, leaving out the iterations whose unroll was dropped as non-finite (``mi_dropped`` > 0): they log 0,
+    which is no reading."""
+    return [float(r["mi_grad_cos"]) for r in rows
+            if np.isfinite(r.get("mi_grad_cos", np.nan)) and not r.get("mi_dropped", 0) > 0]
+
+
 def read_metric_rows(path: Path) -> list[dict]:
     """Rows of a metrics.csv as written by :class:`MetricsCSV` (empty cells dropped); where it is
     missing, of its gzip ``metrics.csv.gz`` (how the run records under benchmarks/ are kept)."""

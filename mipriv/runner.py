@@ -41,7 +41,7 @@ from mipriv.algorithms.score_pg import Member
 from mipriv.errors import RunFailure, UserError, warn
 from mipriv.checkpoint import (checkpoint_iteration, checkpoint_leaf_paths, checkpoint_members, load_checkpoint,
                                load_checkpoint_member_part, save_checkpoint, write_npz_atomic)
-from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, metric_rows, read_metric_rows
+from mipriv.loggers import McapLogger, MetricsCSV, RerunLogger, grad_cos_readings, metric_rows, read_metric_rows
 
 RESULTS = "results.json"
 INIT_FROM = "init_from.json"  # train.init_from: the networks a run started from (mipriv.runner.warm_start)
@@ -698,10 +698,8 @@ def entropy_rise(rows: list[dict], fraction: float = 0.1, min_iterations: int = 
 def grad_cos_tail(rows: list[dict], fraction: float = 0.1, min_iterations: int = 5) -> dict | None:
     """``mi.grad_halves``' ``mi_grad_cos`` (the cosine between one unroll's two half-batch MI gradients: their
     signal against their sampling noise, 0 for pure noise) averaged over the last ``fraction`` of a member's
-    iterations that logged it (at least ``min_iterations``; iterations whose unroll was dropped as non-finite,
-    ``mi_dropped`` > 0, log 0 and are left out): {"mean", "iterations"}; None without it."""
-    cos = [float(r["mi_grad_cos"]) for r in rows
-           if np.isfinite(r.get("mi_grad_cos", np.nan)) and not r.get("mi_dropped", 0) > 0]
+    readings (:func:`grad_cos_readings`; at least ``min_iterations``): {"mean", "iterations"}; None without it."""
+    cos = grad_cos_readings(rows)
     n = max(min_iterations, int(len(cos) * fraction))
     if len(cos) < n:
         return None

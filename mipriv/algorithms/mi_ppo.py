@@ -72,6 +72,7 @@ import jaxlib
 import optax
 
 from mipriv.algorithms.score_pg import global_norm, scan_iterations
+from mipriv.config import check_grad_halves
 from mipriv.errors import UserError
 from mipriv.estimators.predictor import (CausalTransformerPredictor, FittedPredictor, fit_predictor, heldout_mi,
                                         init_position_stats, predictor_nll, reading_mi_per_t, standardized_at,
@@ -285,9 +286,8 @@ class MIPPO:
         self.standardize_momentum = float(m.standardize_momentum)
         self.pre_tanh = bool(m.pre_tanh) and self.mi_on  # the training predictor reads atanh(a)
         self.scale_grad = bool(m.scale_grad)  # the MI term's gradient reaches the policy's scale (Algorithm 3)
+        check_grad_halves(m)  # (validate_robotics says so first for mipriv run / sweep)
         self.grad_halves = bool(m.grad_halves) and self.mi_on  # two half-batch MI gradients, their cosine logged
-        if self.grad_halves and self.r % 2:  # (validate_robotics says so first for mipriv run / sweep)
-            raise UserError(f"mi.grad_halves=true splits each unroll's rollouts in two halves: mi.rollouts must be even, got {self.r}")
         self.mi_every = int(m.every)
         self.mi_hold = bool(m.hold)
         self.mi_hold_pid = bool(m.hold_pid)

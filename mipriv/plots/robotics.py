@@ -101,19 +101,24 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
     return lines
 
 
+def _config_says(run_dir: Path, predicate) -> bool:
+    """``predicate`` of the run's config.yaml; False where it is missing or malformed (no claim then)."""
+    from omegaconf import OmegaConf
+
+    try:
+        return bool(predicate(OmegaConf.load(Path(run_dir) / "config.yaml")))
+    except Exception:
+        return False
+
+
 def mi_noise_control(run_dir: Path) -> bool:
     """Whether a u-blind run (``env.observe_u=false``) trained with the MI term on a finite budget
     (:func:`mipriv.experiments.robotics.mi_noise_control` of its config.yaml): the MI-noise control, whose
     MI is 0 by construction and whose reward is what the MI term's gradient costs apart from privacy
     (RESULTS.md, session 57), not the u-blind reference. False where its config.yaml cannot be read."""
-    from omegaconf import OmegaConf
-
     from mipriv.experiments.robotics import mi_noise_control as trains_with_the_mi_term
 
-    try:
-        return trains_with_the_mi_term(OmegaConf.load(Path(run_dir) / "config.yaml"))
-    except Exception:
-        return False
+    return _config_says(run_dir, trains_with_the_mi_term)
 
 
 def blind_reference(references, control: bool = False) -> dict | None:
@@ -132,14 +137,9 @@ def blind_reference(references, control: bool = False) -> dict | None:
 
 def _reads_a_bound(member_dir: Path) -> bool:
     """:func:`runner.training_reads_a_bound` of the member's config.yaml; False where it cannot be read."""
-    from omegaconf import OmegaConf
-
     from mipriv.runner import training_reads_a_bound
 
-    try:
-        return training_reads_a_bound(OmegaConf.load(Path(member_dir) / "config.yaml"))
-    except Exception:  # missing or malformed: no claim that its reading bounds anything
-        return False
+    return _config_says(member_dir, training_reads_a_bound)
 
 
 def tighter_bounds(by_eps: dict, order: list) -> list[float] | None:
