@@ -1,0 +1,18 @@
+- +preset=robotics_fast
+- mi.every=32
+- train.log_every=2
+- mi.hold_pid=true
+- train.epochs=60
+- eval.episodes=512
+- mi.eval_standardize=true
+- checkpoint_every=20
+- mi.context=episode
+- mi.standardize=true
+- mi.pre_tanh=true
+- ppo.target_kl=0.1
+- lagrange.lam_init=7
+- mi.grad_halves=true
+- seed=0
+- train.init_from='/work/main/.gpu_init/ablind_s57_0'
+- train.time_limit_s=2400
+- (sweep member eps=0.001 seed=0)
