@@ -164,18 +164,20 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
 def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_reference(tmp_path, monkeypatch):
     """A u-blind run trained with the MI term on a finite budget (config.yaml mi.enabled, an arm with a
     finite eps: session 57's MI-noise control) is left out of blind_reference's u-blind line and drawn as a
-    line of its own (blind_reference(..., control=True)); a u-blind run with the MI term off, or one
-    without a readable config.yaml, stays the reference."""
+    line of its own (blind_reference(..., control=True)), one per mi.term (session 58's posterior_kl control
+    is not averaged with the likelihood one); a u-blind run with the MI term off, or one without a
+    readable config.yaml, stays the reference."""
     import matplotlib.axes
 
-    from mipriv.plots.robotics import blind_reference, mi_noise_control, plot_mi_reward
+    from mipriv.plots.robotics import blind_reference, mi_noise_control, mi_term_of, plot_mi_reward
 
     sweep = tmp_path / "ant"
     for eps, reward, mi in ((0.001, 100.0, 0.004), (math.inf, 200.0, 0.6)):
         _member(sweep, eps, 0, reward, mi, episodes=False)
     runs = {}
     for name, mi_on, eps, reward in (("blind", False, math.inf, 180.0), ("control", True, 0.001, 150.0),
-                                     ("blind_mi_inf", True, math.inf, 178.0), ("no_config", None, 0.001, 170.0)):
+                                     ("blind_mi_inf", True, math.inf, 178.0), ("no_config", None, 0.001, 170.0),
+                                     ("control_pkl", True, 0.001, 168.0)):
         d = _member(tmp_path / name, eps, 0, reward, 0.0, episodes=False)
         res = json.loads((d / "results.json").read_text())
         arm = res["arms"][f"eps={eps:g}"]
@@ -183,12 +185,17 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
         (d / "results.json").write_text(json.dumps(res))
         if mi_on is not None:
             eps_yaml = ".inf" if math.isinf(eps) else eps
-            (d / "config.yaml").write_text(f"mi:\n  enabled: {str(mi_on).lower()}\narms:\n  a:\n    eps:\n    - {eps_yaml}\n")
+            term = "  term: posterior_kl\n" if name == "control_pkl" else ""
+            (d / "config.yaml").write_text(f"mi:\n  enabled: {str(mi_on).lower()}\n{term}arms:\n  a:\n    eps:\n    - {eps_yaml}\n")
         runs[name] = d
-    assert [mi_noise_control(d) for d in runs.values()] == [False, True, False, False]
+    assert [mi_noise_control(d) for d in runs.values()] == [False, True, False, False, True]
+    assert [mi_term_of(d) for d in runs.values()] == ["likelihood"] * 4 + ["posterior_kl"]
     refs = list(runs.values())
     assert blind_reference(refs)["reward"] == pytest.approx((180.0 + 178.0 + 170.0) / 3)
-    assert blind_reference(refs, control=True)["reward"] == 150.0 and blind_reference(refs, control=True)["policies"] == 1
+    assert blind_reference(refs, control=True)["reward"] == pytest.approx((150.0 + 168.0) / 2)
+    likelihood = blind_reference(refs, control=True, term="likelihood")
+    assert likelihood["reward"] == 150.0 and likelihood["policies"] == 1
+    assert blind_reference(refs, control=True, term="posterior_kl")["reward"] == 168.0
     assert blind_reference([runs["blind"]], control=True) is None
     from mipriv.cli import compose_config
     from mipriv.experiments.robotics import BLIND_NOTE, CONTROL_NOTE, paper_block
@@ -204,8 +211,9 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
                         lambda self, y=0, *a, **k: (lines.append((y, k.get("label", ""))), real(self, y, *a, **k))[1])
     plot_mi_reward(sweep / "eps=0.001_seed=0", tmp_path / "figs", "ant", references=refs)
     labels = {label: y for y, label in lines}
-    control = [y for label, y in labels.items() if "MI-noise control" in label]
-    assert control == [150.0]
+    control = {label: y for label, y in labels.items() if "MI-noise control" in label}  # one line per mi.term
+    assert sorted(control.values()) == [150.0, 168.0]
+    assert [y for label, y in control.items() if "mi.term=posterior_kl" in label] == [168.0]
     assert any(label.startswith("u-blind policy (mean of 3)") and y == pytest.approx(176.0) for label, y in labels.items())
 
 

@@ -101,14 +101,24 @@ def private_reward_lines(by_eps: dict, order: list) -> list[dict]:
     return lines
 
 
-def _config_says(run_dir: Path, predicate) -> bool:
-    """``predicate`` of the run's config.yaml; False where it is missing or malformed (no claim then)."""
+def _config_value(run_dir: Path, read, default):
+    """``read`` of the run's config.yaml; ``default`` where it is missing or malformed (no claim then)."""
     from omegaconf import OmegaConf
 
     try:
-        return bool(predicate(OmegaConf.load(Path(run_dir) / "config.yaml")))
+        return read(OmegaConf.load(Path(run_dir) / "config.yaml"))
     except Exception:
-        return False
+        return default
+
+
+def _config_says(run_dir: Path, predicate) -> bool:
+    """``predicate`` of the run's config.yaml; False where it is missing or malformed (no claim then)."""
+    return bool(_config_value(run_dir, predicate, False))
+
+
+def mi_term_of(run_dir: Path) -> str:
+    """The run's ``mi.term`` (config.yaml; 'likelihood', Algorithm 3's score, where it is not said)."""
+    return str(_config_value(run_dir, lambda cfg: cfg.mi.get("term", "likelihood"), "likelihood"))
 
 
 def mi_noise_control(run_dir: Path) -> bool:
@@ -121,11 +131,16 @@ def mi_noise_control(run_dir: Path) -> bool:
     return _config_says(run_dir, trains_with_the_mi_term)
 
 
-def blind_reference(references, control: bool = False) -> dict | None:
+def blind_reference(references, control: bool = False, term: str | None = None) -> dict | None:
     """Mean reward / full-trajectory MI over the arms of u-blind reference runs (``env.observe_u=false``;
     each arm a trained policy: one per seed), or None without any. ``control``: over the MI-noise controls
-    among them instead (:func:`mi_noise_control`), which the u-blind reference leaves out."""
+    among them instead (:func:`mi_noise_control`), which the u-blind reference leaves out; ``term``: only
+    the controls trained with that ``mi.term`` (:func:`mi_term_of`): the likelihood score's gradient cost a
+    u-blind ant 18 reward where posterior_kl's cost none (RESULTS.md, session 58), so the two are not
+    averaged into one line."""
     references = [r for r in references if mi_noise_control(r) == control]
+    if term is not None:
+        references = [r for r in references if mi_term_of(r) == term]
     results = [json.loads((Path(r) / "results.json").read_text()) for r in references]
     arms = [arm for res in results for arm in res["arms"].values()]
     if not arms:
@@ -233,11 +248,13 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
         axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
                         label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
-    control = blind_reference(references, control=True)
-    if control is not None:  # the u-blind policy trained with the MI term on: what its gradient costs alone
+    terms = sorted({mi_term_of(r) for r in references if mi_noise_control(r)}, key=lambda t: (t != "likelihood", t))
+    for i, term in enumerate(terms):  # the u-blind policy trained with the MI term on: what its gradient costs alone
+        control = blind_reference(references, control=True, term=term)
         n = f" (mean of {control['policies']})" if control["policies"] > 1 else ""
-        axes[1].axhline(control["reward"], color="tab:gray", ls=":",
-                        label=f"u-blind, MI term on (MI-noise control){n}{iterations_text(control['iterations'])}")
+        said = "" if term == "likelihood" else f", mi.term={term}"
+        axes[1].axhline(control["reward"], color="tab:gray" if i == 0 else "tab:brown", ls=":" if i == 0 else (0, (1, 3)),
+                        label=f"u-blind, MI term on (MI-noise control{said}){n}{iterations_text(control['iterations'])}")
     for ax, lax in zip(axes, legend_axes):
         lax.axis("off")
         handles, labels = ax.get_legend_handles_labels()
