@@ -32,6 +32,8 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
                that it cannot hide u by noisier actions (session 56; the table's entropy column shows which)
   *_blindctl   the MI-noise control: the schedule on a policy that never sees u (``env.observe_u=false``, the MI
                term on): its MI is 0 by construction, so what it loses is the MI gradient's cost apart from privacy
+  *_blindctl_pkl / *_blindctl_r4  the control scored with ``mi.term=posterior_kl`` (its gradient does not read
+               the sampled u) / with 4x the rollouts (``mi.rollouts`` 128: the likelihood score's u-noise halved)
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
@@ -100,6 +102,12 @@ for base in ("every1", "every16_holdpid_episode_std_pt_kl"):
 # gradient costs apart from hiding u (with --init-blind it starts from the blind policy, as the others do)
 SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl"] = {**SCHEDULES["every16_holdpid_episode_std_pt_kl"],
                                                          "env.observe_u": False}
+# session 58: the same control scored with posterior_kl (no sampled u in its gradient), and with 4x the rollouts
+# (the likelihood score's u-noise halved, its mean push unchanged): which part of the control's cost is the noise
+SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl_pkl"] = {**SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl"],
+                                                             "mi.term": "posterior_kl"}
+SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl_r4"] = {**SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl"],
+                                                            "mi.rollouts": 128}
 
 
 def last10(metrics, key, overrides):
