@@ -411,7 +411,7 @@ class ReparamMIConfig:
     # grow. Built when the split pusher's training predictor read -0.32 nats of evaluation episodes a
     # fresh predictor read 0.39 from (RESULTS.md, session 35). On the ant (session 58, one seed, eps
     # 0.001): the KL score did not read the sampled u, so a u-blind policy trained with it lost nothing
-    # to the MI term (168.3 against the blind 168.5; the likelihood score's cost it 18), but where u was
+    # to the MI term (168.3 against the blind 168.5; the likelihood score cost it 18), but where u was
     # to hide it leaked (full MI 0.063) as lambda ran to 28 and the policy's entropy rose 6 nats: R 47
     term: str = "likelihood"
     # T > 1: the MI term's gradient through the predictor's log-probabilities tempered by T, times T
