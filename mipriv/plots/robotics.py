@@ -141,6 +141,11 @@ def blind_reference(references, control: bool = False, term: str | None = None) 
     references = [r for r in references if mi_noise_control(r) == control]
     if term is not None:
         references = [r for r in references if mi_term_of(r) == term]
+    return reference_mean(references)
+
+
+def reference_mean(references) -> dict | None:
+    """:func:`blind_reference`'s mean over the arms of these runs, whichever they are (their results.json)."""
     results = [json.loads((Path(r) / "results.json").read_text()) for r in references]
     arms = [arm for res in results for arm in res["arms"].values()]
     if not arms:
@@ -240,7 +245,8 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
                 continue
             axes[1].axhline(ref["value"], color=color, ls="--", label=f"optimal private reward, seed {ref['seed']}")
             axes[1].plot(*zip(*ref["rewards"]), color=color, ls=":", marker=".", label=f"reward, seed {ref['seed']}")
-    blind = blind_reference(references)
+    control_terms = {r: mi_term_of(r) for r in references if mi_noise_control(r)}  # each config.yaml read once
+    blind = reference_mean([r for r in references if r not in control_terms])
     if blind is not None:
         n = f" (mean of {blind['policies']})" if blind["policies"] > 1 else ""
         # compare at like lengths (a warm start's iterations count): a blind run trained longer earns more
@@ -248,9 +254,9 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
         axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
                         label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
-    terms = sorted({mi_term_of(r) for r in references if mi_noise_control(r)}, key=lambda t: (t != "likelihood", t))
+    terms = sorted(set(control_terms.values()), key=lambda t: (t != "likelihood", t))
     for i, term in enumerate(terms):  # the u-blind policy trained with the MI term on: what its gradient costs alone
-        control = blind_reference(references, control=True, term=term)
+        control = reference_mean([r for r, t in control_terms.items() if t == term])  # blind_reference(..., True, term)
         n = f" (mean of {control['policies']})" if control["policies"] > 1 else ""
         said = "" if term == "likelihood" else f", mi.term={term}"
         axes[1].axhline(control["reward"], color="tab:gray" if i == 0 else "tab:brown", ls=":" if i == 0 else (0, (1, 3)),
