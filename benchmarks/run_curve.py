@@ -11,6 +11,8 @@ The table's columns, per window of iterations [a, b):
   return        mean training return (``return``)
   mi_batch      mean truncated k-step MI of the training predictor (what the PID holds under eps)
   lam_end       lambda at the window's last iteration
+  entropy       mean policy entropy (``entropy``): a policy hiding u by noisier actions reads higher than its
+                blind reference (sessions 56-59)
   kl_med/max    median / max ``approx_kl`` (the k3 estimate of KL(behaviour || new), mipriv.algorithms.mi_ppo)
   kl_stops      iterations in which ``ppo.target_kl`` stopped the gradient steps early
   mig_med/max   median / max raw norm of d I / d phi (``mi_grad_norm``; 0 on iterations without an unroll
@@ -134,6 +136,7 @@ def summarize(curve: list[dict], windows: list[tuple[int, int]], mi_clip: float 
             "return": statistics.fmean(ret) if ret else None,
             "mi_batch": statistics.fmean(mi) if mi else None,
             "lam_end": rows[-1].get("lam") if rows else None,
+            "entropy": statistics.fmean(ent) if (ent := col(rows, "entropy")) else None,
             "kl_med": statistics.median(kl) if kl else None, "kl_max": max(kl) if kl else None,
             "kl_stops": sum(s > 0 for s in stops) if stops else None,
             "mig_med": statistics.median(mig) if mig else None, "mig_max": max(mig) if mig else None,
@@ -202,7 +205,7 @@ def format_spikes(report: dict, threshold: float) -> str:
 
 
 def format_table(summary: list[dict]) -> str:
-    cols = ["iterations", "n", "return", "mi_batch", "lam_end", "kl_med", "kl_max", "kl_stops", "mig_med",
+    cols = ["iterations", "n", "return", "mi_batch", "lam_end", "entropy", "kl_med", "kl_max", "kl_stops", "mig_med",
             "mig_max", "over_clip", "cos_mean"]
 
     def cell(v):

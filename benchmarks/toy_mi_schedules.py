@@ -34,6 +34,7 @@ the turning-ant in miniature), PID lambda at eps, several seeds, for MI schedule
                term on): its MI is 0 by construction, so what it loses is the MI gradient's cost apart from privacy
   *_blindctl_pkl / *_blindctl_r4  the control scored with ``mi.term=posterior_kl`` (its gradient does not read
                the sampled u) / with 4x the rollouts (``mi.rollouts`` 128: the likelihood score's u-noise halved)
+  *_kl_r4 / *_kl_r4_plr  the recipe itself with 4x the rollouts, and with a 3.3x faster training predictor as well
 
 Each schedule is one compiled program over the seeds (vmapped members); after training, a FRESH
 predictor on held-out episodes measures the full-trajectory MI (as `mipriv run` evaluates), and the
@@ -108,6 +109,12 @@ SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl_pkl"] = {**SCHEDULES["ever
                                                              "mi.term": "posterior_kl"}
 SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl_r4"] = {**SCHEDULES["every16_holdpid_episode_std_pt_kl_blindctl"],
                                                             "mi.rollouts": 128}
+# session 59: on the ant, 4x the rollouts nearly removed the control's cost but let the kl recipe leak past its training
+# predictor (full MI 0.059 / 0.021 on seeds 0 / 1, against 0.012 at 1x): the recipe itself with 4x the rollouts, and
+# with the training predictor's step 3.3x faster as well (mi.predictor_lr: can the adversary keep up with the cleaner push?)
+SCHEDULES["every16_holdpid_episode_std_pt_kl_r4"] = {**SCHEDULES["every16_holdpid_episode_std_pt_kl"], "mi.rollouts": 128}
+SCHEDULES["every16_holdpid_episode_std_pt_kl_r4_plr"] = {**SCHEDULES["every16_holdpid_episode_std_pt_kl_r4"],
+                                                        "mi.predictor_lr": 1e-2}
 
 
 def last10(metrics, key, overrides):

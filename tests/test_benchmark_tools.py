@@ -28,7 +28,7 @@ def _write_run(run_dir: Path, arms=("constrained",), clip=None, iterations=6):
     for arm in arms:
         for i in range(iterations):
             rows.append({"arm": arm, "seed": 0, "iteration": i, "return": float(i), "lam": 0.1 * i,
-                         "mi_batch": 0.01 * i, "approx_kl": [0.01, 0.2, 0.03, 0.04, 0.05, 0.5][i % 6],
+                         "mi_batch": 0.01 * i, "entropy": -1.0 - i, "approx_kl": [0.01, 0.2, 0.03, 0.04, 0.05, 0.5][i % 6],
                          "kl_stopped_steps": float(i % 2), "mi_grad_norm": [0.0, 3.0, 12.0][i % 3],
                          "not_a_curve_key": 7.0})
     log.write(rows)
@@ -58,6 +58,7 @@ def test_window_summary_counts_kl_stops_and_mi_gradients_over_the_clip(tmp_path)
     assert first["n"] == 3 and first["return"] == pytest.approx(1.0) and first["lam_end"] == pytest.approx(0.2)
     assert first["kl_med"] == pytest.approx(0.03) and first["kl_max"] == pytest.approx(0.2)
     assert first["kl_stops"] == 1  # iteration 1 only
+    assert first["entropy"] == pytest.approx(-2.0) and second["entropy"] == pytest.approx(-5.0)
     assert first["mig_med"] == pytest.approx(7.5) and first["over_clip"] == 1  # 0.0 (no unroll) left out
     assert second["kl_max"] == pytest.approx(0.5) and second["kl_stops"] == 2 and second["over_clip"] == 1
     unclipped = run_curve.summarize(curve, [(0, 6)], run_curve.run_mi_clip(_write_run(tmp_path / "b")))

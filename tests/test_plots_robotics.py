@@ -164,12 +164,12 @@ def test_u_blind_runs_are_figure_4_references_never_its_subject(tmp_path, capsys
 def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_reference(tmp_path, monkeypatch):
     """A u-blind run trained with the MI term on a finite budget (config.yaml mi.enabled, an arm with a
     finite eps: session 57's MI-noise control) is left out of blind_reference's u-blind line and drawn as a
-    line of its own (blind_reference(..., control=True)), one per mi.term (session 58's posterior_kl control
-    is not averaged with the likelihood one); a u-blind run with the MI term off, or one without a
+    line of its own (blind_reference(..., control=True)), one per mi.term and mi.rollouts (session 58's
+    posterior_kl control and session 59's 4x-rollout one are not averaged with the likelihood one); a u-blind run with the MI term off, or one without a
     readable config.yaml, stays the reference."""
     import matplotlib.axes
 
-    from mipriv.plots.robotics import blind_reference, mi_noise_control, mi_term_of, plot_mi_reward
+    from mipriv.plots.robotics import blind_reference, mi_noise_control, mi_rollouts_of, mi_term_of, plot_mi_reward
 
     sweep = tmp_path / "ant"
     for eps, reward, mi in ((0.001, 100.0, 0.004), (math.inf, 200.0, 0.6)):
@@ -177,7 +177,7 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
     runs = {}
     for name, mi_on, eps, reward in (("blind", False, math.inf, 180.0), ("control", True, 0.001, 150.0),
                                      ("blind_mi_inf", True, math.inf, 178.0), ("no_config", None, 0.001, 170.0),
-                                     ("control_pkl", True, 0.001, 168.0)):
+                                     ("control_pkl", True, 0.001, 168.0), ("control_r4", True, 0.001, 162.0)):
         d = _member(tmp_path / name, eps, 0, reward, 0.0, episodes=False)
         res = json.loads((d / "results.json").read_text())
         arm = res["arms"][f"eps={eps:g}"]
@@ -185,16 +185,18 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
         (d / "results.json").write_text(json.dumps(res))
         if mi_on is not None:
             eps_yaml = ".inf" if math.isinf(eps) else eps
-            term = "  term: posterior_kl\n" if name == "control_pkl" else ""
+            term = {"control_pkl": "  term: posterior_kl\n", "control_r4": "  rollouts: 4096\n"}.get(name, "")
             (d / "config.yaml").write_text(f"mi:\n  enabled: {str(mi_on).lower()}\n{term}arms:\n  a:\n    eps:\n    - {eps_yaml}\n")
         runs[name] = d
-    assert [mi_noise_control(d) for d in runs.values()] == [False, True, False, False, True]
-    assert [mi_term_of(d) for d in runs.values()] == ["likelihood"] * 4 + ["posterior_kl"]
+    assert [mi_noise_control(d) for d in runs.values()] == [False, True, False, False, True, True]
+    assert [mi_term_of(d) for d in runs.values()] == ["likelihood"] * 4 + ["posterior_kl", "likelihood"]
+    assert [mi_rollouts_of(d) for d in runs.values()] == [None] * 5 + [4096]
     refs = list(runs.values())
     assert blind_reference(refs)["reward"] == pytest.approx((180.0 + 178.0 + 170.0) / 3)
-    assert blind_reference(refs, control=True)["reward"] == pytest.approx((150.0 + 168.0) / 2)
+    assert blind_reference(refs, control=True)["reward"] == pytest.approx((150.0 + 168.0 + 162.0) / 3)
     likelihood = blind_reference(refs, control=True, term="likelihood")
-    assert likelihood["reward"] == 150.0 and likelihood["policies"] == 1
+    assert likelihood["reward"] == pytest.approx(156.0) and likelihood["policies"] == 2
+    assert blind_reference(refs, control=True, term="likelihood", rollouts=4096)["reward"] == 162.0
     assert blind_reference(refs, control=True, term="posterior_kl")["reward"] == 168.0
     assert blind_reference([runs["blind"]], control=True) is None
     from mipriv.cli import compose_config
@@ -211,9 +213,10 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
                         lambda self, y=0, *a, **k: (lines.append((y, k.get("label", ""))), real(self, y, *a, **k))[1])
     plot_mi_reward(sweep / "eps=0.001_seed=0", tmp_path / "figs", "ant", references=refs)
     labels = {label: y for y, label in lines}
-    control = {label: y for label, y in labels.items() if "MI-noise control" in label}  # one line per mi.term
-    assert sorted(control.values()) == [150.0, 168.0]
+    control = {label: y for label, y in labels.items() if "MI-noise control" in label}  # one per mi.term, mi.rollouts
+    assert sorted(control.values()) == [150.0, 162.0, 168.0]
     assert [y for label, y in control.items() if "mi.term=posterior_kl" in label] == [168.0]
+    assert [y for label, y in control.items() if "mi.rollouts=4096" in label] == [162.0]
     assert any(label.startswith("u-blind policy (mean of 3)") and y == pytest.approx(176.0) for label, y in labels.items())
 
 

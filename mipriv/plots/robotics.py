@@ -121,6 +121,12 @@ def mi_term_of(run_dir: Path) -> str:
     return str(_config_value(run_dir, lambda cfg: cfg.mi.get("term", "likelihood"), "likelihood"))
 
 
+def mi_rollouts_of(run_dir: Path) -> int | None:
+    """The run's ``mi.rollouts`` (config.yaml; None where it is not said)."""
+    value = _config_value(run_dir, lambda cfg: cfg.mi.get("rollouts", None), None)
+    return None if value is None else int(value)
+
+
 def mi_noise_control(run_dir: Path) -> bool:
     """Whether a u-blind run (``env.observe_u=false``) trained with the MI term on a finite budget
     (:func:`mipriv.experiments.robotics.mi_noise_control` of its config.yaml): the MI-noise control, whose
@@ -131,16 +137,20 @@ def mi_noise_control(run_dir: Path) -> bool:
     return _config_says(run_dir, trains_with_the_mi_term)
 
 
-def blind_reference(references, control: bool = False, term: str | None = None) -> dict | None:
+def blind_reference(references, control: bool = False, term: str | None = None,
+                    rollouts: int | None = None) -> dict | None:
     """Mean reward / full-trajectory MI over the arms of u-blind reference runs (``env.observe_u=false``;
     each arm a trained policy: one per seed), or None without any. ``control``: over the MI-noise controls
     among them instead (:func:`mi_noise_control`), which the u-blind reference leaves out; ``term``: only
     the controls trained with that ``mi.term`` (:func:`mi_term_of`): the likelihood score's gradient cost a
     u-blind ant 18 reward where posterior_kl's cost none (RESULTS.md, session 58), so the two are not
-    averaged into one line."""
+    averaged into one line; ``rollouts``: only those with that ``mi.rollouts`` (:func:`mi_rollouts_of`):
+    4x the rollouts took most of the likelihood control's cost away (session 59)."""
     references = [r for r in references if mi_noise_control(r) == control]
     if term is not None:
         references = [r for r in references if mi_term_of(r) == term]
+    if rollouts is not None:
+        references = [r for r in references if mi_rollouts_of(r) == rollouts]
     return reference_mean(references)
 
 
@@ -245,7 +255,8 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
                 continue
             axes[1].axhline(ref["value"], color=color, ls="--", label=f"optimal private reward, seed {ref['seed']}")
             axes[1].plot(*zip(*ref["rewards"]), color=color, ls=":", marker=".", label=f"reward, seed {ref['seed']}")
-    control_terms = {r: mi_term_of(r) for r in references if mi_noise_control(r)}  # each config.yaml read once
+    # the MI-noise controls by (mi.term, mi.rollouts): each config.yaml read once
+    control_terms = {r: (mi_term_of(r), mi_rollouts_of(r)) for r in references if mi_noise_control(r)}
     blind = reference_mean([r for r in references if r not in control_terms])
     if blind is not None:
         n = f" (mean of {blind['policies']})" if blind["policies"] > 1 else ""
@@ -254,12 +265,16 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
         axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
                         label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
-    terms = sorted(set(control_terms.values()), key=lambda t: (t != "likelihood", t))
-    for i, term in enumerate(terms):  # the u-blind policy trained with the MI term on: what its gradient costs alone
-        control = reference_mean([r for r, t in control_terms.items() if t == term])  # blind_reference(..., True, term)
+    groups = sorted(set(control_terms.values()), key=lambda g: (g[0] != "likelihood", g[0], g[1] or 0))
+    several_rollouts = len({r for _, r in groups}) > 1  # then each line says its mi.rollouts
+    styles = [("tab:gray", ":"), ("tab:brown", (0, (1, 3))), ("tab:olive", (0, (3, 1, 1, 1))), ("tab:pink", (0, (5, 2)))]
+    for i, (term, rollouts) in enumerate(groups):  # the u-blind policy trained with the MI term on: its gradient's cost
+        control = reference_mean([r for r, g in control_terms.items() if g == (term, rollouts)])  # blind_reference(...)
         n = f" (mean of {control['policies']})" if control["policies"] > 1 else ""
-        said = "" if term == "likelihood" else f", mi.term={term}"
-        axes[1].axhline(control["reward"], color="tab:gray" if i == 0 else "tab:brown", ls=":" if i == 0 else (0, (1, 3)),
+        said = ("" if term == "likelihood" else f", mi.term={term}") + (
+            f", mi.rollouts={rollouts}" if several_rollouts and rollouts is not None else "")
+        color, ls = styles[i % len(styles)]
+        axes[1].axhline(control["reward"], color=color, ls=ls,
                         label=f"u-blind, MI term on (MI-noise control{said}){n}{iterations_text(control['iterations'])}")
     for ax, lax in zip(axes, legend_axes):
         lax.axis("off")
