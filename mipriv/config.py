@@ -313,7 +313,13 @@ class ReparamMIConfig:
 
     enabled: bool = True  # false: plain PPO (no predictor, no k-step unrolls)
     k: int = 10  # truncation horizon of the differentiable unrolls and predictor windows
-    rollouts: int = 128  # truncated rollouts r per gradient step
+    # truncated rollouts r per gradient step (per unroll). The likelihood score's gradient carries the sampled
+    # u's noise, which r averages: on the ant (+preset=robotics_fast's 1024, eps 0.001, lambda ~6-10) 4x (4096)
+    # took the MI-noise control's cost away (u-blind, MI term on: 172.8 against 144.9 at 1024 and the blind
+    # policy's 172.4, seeds 0-1) and raised the kl recipe's reward 26 (seed 0, 108.8 -> 134.6), but that policy
+    # then leaked past its training predictor (full MI 0.059 against 0.012; seed 1 0.021), which read ~0.
+    # Cost: +16% training time and +40 s compile side by side on an H200 (RESULTS.md, session 59)
+    rollouts: int = 128
     windows: int = 256  # (a_{t-k:t}, u) windows per gradient step for the predictor's likelihood
     # the k-step unrolls (and PID update) on every n-th gradient step only (1 = Algorithm 3); n divides
     # the gradient steps per iteration (ppo.update_epochs x ppo.num_minibatches) or is a multiple of
