@@ -256,8 +256,8 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
             axes[1].axhline(ref["value"], color=color, ls="--", label=f"optimal private reward, seed {ref['seed']}")
             axes[1].plot(*zip(*ref["rewards"]), color=color, ls=":", marker=".", label=f"reward, seed {ref['seed']}")
     # the MI-noise controls by (mi.term, mi.rollouts): each config.yaml read once
-    control_terms = {r: (mi_term_of(r), mi_rollouts_of(r)) for r in references if mi_noise_control(r)}
-    blind = reference_mean([r for r in references if r not in control_terms])
+    control_groups = {r: (mi_term_of(r), mi_rollouts_of(r)) for r in references if mi_noise_control(r)}
+    blind = reference_mean([r for r in references if r not in control_groups])
     if blind is not None:
         n = f" (mean of {blind['policies']})" if blind["policies"] > 1 else ""
         # compare at like lengths (a warm start's iterations count): a blind run trained longer earns more
@@ -265,11 +265,11 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
         axes[1].axhline(blind["reward"], color="tab:purple", ls="-.",
                         label=f"u-blind policy{n}{trained}: MI 0 by construction")
         axes[0].axhline(blind["mi"], color="tab:purple", ls="-.", label=f"u-blind policy{n}, as measured (floor)")
-    groups = sorted(set(control_terms.values()), key=lambda g: (g[0] != "likelihood", g[0], g[1] or 0))
+    groups = sorted(set(control_groups.values()), key=lambda g: (g[0] != "likelihood", g[0], g[1] or 0))
     several_rollouts = len({r for _, r in groups}) > 1  # then each line says its mi.rollouts
     styles = [("tab:gray", ":"), ("tab:brown", (0, (1, 3))), ("tab:olive", (0, (3, 1, 1, 1))), ("tab:pink", (0, (5, 2)))]
     for i, (term, rollouts) in enumerate(groups):  # the u-blind policy trained with the MI term on: its gradient's cost
-        control = reference_mean([r for r, g in control_terms.items() if g == (term, rollouts)])  # blind_reference(...)
+        control = reference_mean([r for r, g in control_groups.items() if g == (term, rollouts)])  # blind_reference(...)
         n = f" (mean of {control['policies']})" if control["policies"] > 1 else ""
         said = ("" if term == "likelihood" else f", mi.term={term}") + (
             f", mi.rollouts={rollouts}" if several_rollouts and rollouts is not None else "")
