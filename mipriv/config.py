@@ -317,7 +317,8 @@ class ReparamMIConfig:
     # u's noise, which r averages: on the ant (+preset=robotics_fast's 1024, eps 0.001, lambda ~6-10) 4x (4096)
     # took the MI-noise control's cost away (u-blind, MI term on: 172.8 against 144.9 at 1024 and the blind
     # policy's 172.4, seeds 0-1) and raised the kl recipe's reward 26 (seed 0, 108.8 -> 134.6), but that policy
-    # then leaked past its training predictor (full MI 0.059 against 0.012; seed 1 0.021), which read ~0.
+    # then leaked past its training predictor (full MI 0.059 against 0.012 on 4,096 episodes, 0.024 on 8,192; seed 1
+    # 0.021), which read ~0.
     # Cost: +16% training time and +40 s compile side by side on an H200 (RESULTS.md, session 59)
     rollouts: int = 128
     windows: int = 256  # (a_{t-k:t}, u) windows per gradient step for the predictor's likelihood
