@@ -438,6 +438,9 @@ class ReparamMIConfig:
     eval_steps: int = 1000
     eval_d_model: int = 64
     eval_layers: int = 2
+    # the fresh predictor's Adam step size. On the ant's 4x-rollout kl policy (session 59, 8,192 CPU episodes) 1e-3
+    # never beat the uniform prior on validation (MI NOT MEASURED) where 3e-4 read 0.100 nats (best step 172 of
+    # 1,000); its 4,096-episode fit at 1e-3 read 0.063 from step 57. One policy: a lower rate may read more on others
     eval_lr: float = 1.0e-3
     eval_validation: float = 0.25  # of the fitting half, held out for early stopping (0 = none)
     # the fresh predictor reads each a_t standardised per timestep and dimension (the fitting half's mean
