@@ -169,7 +169,8 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
     readable config.yaml, stays the reference."""
     import matplotlib.axes
 
-    from mipriv.plots.robotics import blind_reference, mi_noise_control, mi_rollouts_of, mi_term_of, plot_mi_reward
+    from mipriv.plots.robotics import (blind_reference, control_group_of, mi_noise_control, mi_rollouts_of, mi_term_of,
+                                       plot_mi_reward)
 
     sweep = tmp_path / "ant"
     for eps, reward, mi in ((0.001, 100.0, 0.004), (math.inf, 200.0, 0.6)):
@@ -191,6 +192,8 @@ def test_an_mi_noise_control_is_its_own_figure_4_line_not_part_of_the_u_blind_re
     assert [mi_noise_control(d) for d in runs.values()] == [False, True, False, False, True, True]
     assert [mi_term_of(d) for d in runs.values()] == ["likelihood"] * 4 + ["posterior_kl", "likelihood"]
     assert [mi_rollouts_of(d) for d in runs.values()] == [None] * 5 + [4096]
+    assert [control_group_of(d) for d in runs.values()] == [None, ("likelihood", None), None, None,
+                                                           ("posterior_kl", None), ("likelihood", 4096)]
     refs = list(runs.values())
     assert blind_reference(refs)["reward"] == pytest.approx((180.0 + 178.0 + 170.0) / 3)
     assert blind_reference(refs, control=True)["reward"] == pytest.approx((150.0 + 168.0 + 162.0) / 3)

@@ -116,15 +116,32 @@ def _config_says(run_dir: Path, predicate) -> bool:
     return bool(_config_value(run_dir, predicate, False))
 
 
+def _mi_term(cfg) -> str:
+    return str(cfg.mi.get("term", "likelihood"))
+
+
+def _mi_rollouts(cfg) -> int | None:
+    value = cfg.mi.get("rollouts", None)
+    return None if value is None else int(value)
+
+
 def mi_term_of(run_dir: Path) -> str:
     """The run's ``mi.term`` (config.yaml; 'likelihood', Algorithm 3's score, where it is not said)."""
-    return str(_config_value(run_dir, lambda cfg: cfg.mi.get("term", "likelihood"), "likelihood"))
+    return _config_value(run_dir, _mi_term, "likelihood")
 
 
 def mi_rollouts_of(run_dir: Path) -> int | None:
     """The run's ``mi.rollouts`` (config.yaml; None where it is not said)."""
-    value = _config_value(run_dir, lambda cfg: cfg.mi.get("rollouts", None), None)
-    return None if value is None else int(value)
+    return _config_value(run_dir, _mi_rollouts, None)
+
+
+def control_group_of(run_dir: Path) -> tuple[str, int | None] | None:
+    """(``mi.term``, ``mi.rollouts``) of an MI-noise control (:func:`mi_noise_control`), None for any other
+    run, from one read of its config.yaml: Figure 4 draws one control line per group."""
+    from mipriv.experiments.robotics import mi_noise_control as trains_with_the_mi_term
+
+    return _config_value(run_dir, lambda cfg: (_mi_term(cfg), _mi_rollouts(cfg)) if trains_with_the_mi_term(cfg) else None,
+                         None)
 
 
 def mi_noise_control(run_dir: Path) -> bool:
@@ -256,7 +273,7 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
             axes[1].axhline(ref["value"], color=color, ls="--", label=f"optimal private reward, seed {ref['seed']}")
             axes[1].plot(*zip(*ref["rewards"]), color=color, ls=":", marker=".", label=f"reward, seed {ref['seed']}")
     # the MI-noise controls by (mi.term, mi.rollouts): each config.yaml read once
-    control_groups = {r: (mi_term_of(r), mi_rollouts_of(r)) for r in references if mi_noise_control(r)}
+    control_groups = {r: g for r in references if (g := control_group_of(r)) is not None}
     blind = reference_mean([r for r in references if r not in control_groups])
     if blind is not None:
         n = f" (mean of {blind['policies']})" if blind["policies"] > 1 else ""
@@ -269,7 +286,7 @@ def plot_mi_reward(run_dir: Path, out_dir: Path, experiment: str, references=())
     several_rollouts = len({r for _, r in groups}) > 1  # then each line says its mi.rollouts
     styles = [("tab:gray", ":"), ("tab:brown", (0, (1, 3))), ("tab:olive", (0, (3, 1, 1, 1))), ("tab:pink", (0, (5, 2)))]
     for i, (term, rollouts) in enumerate(groups):  # the u-blind policy trained with the MI term on: its gradient's cost
-        control = reference_mean([r for r, g in control_groups.items() if g == (term, rollouts)])  # blind_reference(...)
+        control = reference_mean([r for r, g in control_groups.items() if g == (term, rollouts)])
         n = f" (mean of {control['policies']})" if control["policies"] > 1 else ""
         said = ("" if term == "likelihood" else f", mi.term={term}") + (
             f", mi.rollouts={rollouts}" if several_rollouts and rollouts is not None else "")
